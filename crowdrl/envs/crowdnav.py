@@ -222,7 +222,15 @@ class CrowdNavEnv(EnvBase):
         idx = torch.nonzero(mask).squeeze(-1)
         cases = None if case_ids is None else case_ids.reshape(self.num_envs)[idx]
         self._reset_envs(idx, cases)
-        return self._observe(is_init=mask)
+        if idx.numel() == self.num_envs:
+            return self._observe(is_init=mask)
+        # partial reset: TorchRL keeps the other envs' entries of the caller's tensordict
+        # (``_update_during_reset``), so only the reset envs are observed; the rest are zeros
+        sub = self._observe(is_init=torch.ones_like(idx, dtype=torch.bool), envs=idx)
+        out = sub.apply(lambda v: v.new_zeros((self.num_envs, *v.shape[1:])),
+                        batch_size=[self.num_envs])
+        out[idx] = sub
+        return out
 
     def _reset_envs(self, idx: torch.Tensor, case_ids: torch.Tensor | None) -> None:
         """Start new episodes in envs ``idx`` (vectorised over them)."""
@@ -251,24 +259,23 @@ class CrowdNavEnv(EnvBase):
     # ------------------------------------------------------------------ observation
     def _observe(
         self, *, is_init: torch.Tensor, info: dict[str, torch.Tensor] | None = None,
-        terms: dict[str, torch.Tensor] | None = None, mask: torch.Tensor | None = None,
+        terms: dict[str, torch.Tensor] | None = None, envs: torch.Tensor | None = None,
     ) -> TensorDictBase:
         """Build the observation of the current state; update history and predictions.
 
-        ``mask`` limits which envs update their history and predictions (all by default).
+        ``envs`` (an index tensor) limits the work to those envs: the result then has batch size
+        ``len(envs)`` and only their history and predictions advance (a partial reset).
         """
-        s, cfg = self.state, self.cfg
+        full, cfg = self.state, self.cfg
+        s = full if envs is None else {k: v[envs] for k, v in full.items()}
+        b = s["robot_pos"].shape[0]
         vis = visibility(s, cfg)
-        upd = is_init if mask is None else mask
         # a respawned human teleports: forget its history so no displacement crosses the jump
         # (the reference keeps it; its GST then reads one huge displacement)
         jump = torch.linalg.vector_norm(s["human_pos"] - s["pos_hist"][:, -1], dim=-1)
         old_v = s["vis_hist"] & ~(jump > TELEPORT_DIST)[:, None]
-        hist_p = torch.cat((s["pos_hist"][:, 1:], s["human_pos"][:, None]), 1)
-        hist_v = torch.cat((old_v[:, 1:], vis[:, None]), 1)
-        s["pos_hist"] = torch.where(upd[:, None, None, None], hist_p, s["pos_hist"])
-        s["vis_hist"] = torch.where(upd[:, None, None], hist_v, s["vis_hist"])
-        b = self.num_envs
+        s["pos_hist"] = torch.cat((s["pos_hist"][:, 1:], s["human_pos"][:, None]), 1)
+        s["vis_hist"] = torch.cat((old_v[:, 1:], vis[:, None]), 1)
         out: dict[str, Any] = {
             "robot_node": robot_node(s, cfg), "temporal_edges": s["robot_vel"].clone(),
             "visible_masks": vis,
@@ -276,7 +283,7 @@ class CrowdNavEnv(EnvBase):
             "human_pos": s["human_pos"].clone(), "human_vel": s["human_vel"].clone(),
             "human_radius": s["human_radius"].clone(), "robot_pos": s["robot_pos"].clone(),
             "robot_goal": s["robot_goal"].clone(), "is_init": is_init.reshape(b, 1).clone(),
-            "case_id": self.case_id.clone(),
+            "case_id": self.case_id.clone() if envs is None else self.case_id[envs],
         }
         if self.predictor is not None:
             ptd = TensorDict({"visible_masks": vis}, batch_size=[b], device=self.device)
@@ -288,15 +295,16 @@ class CrowdNavEnv(EnvBase):
             if self.predictor.needs_future:
                 ptd.set("human_future", core.human_future(s, cfg, self.K))
             ptd = self.predictor(ptd)
-            pred_mask = ptd.get("pred_mask") & vis
-            s["pred_pos"] = torch.where(upd[:, None, None, None], ptd.get("pred_pos"),
-                                        s["pred_pos"])
-            s["pred_mask"] = torch.where(upd[:, None], pred_mask, s["pred_mask"])
+            s["pred_pos"], s["pred_mask"] = ptd.get("pred_pos"), ptd.get("pred_mask") & vis
             out["pred_pos"], out["pred_mask"] = s["pred_pos"].clone(), s["pred_mask"].clone()
             out["spatial_edges"] = spatial_edges(s["robot_pos"], s["human_pos"], vis, cfg,
                                                  s["pred_pos"], s["pred_mask"])
         else:
             out["spatial_edges"] = spatial_edges(s["robot_pos"], s["human_pos"], vis, cfg)
+        if envs is not None:  # write the advanced buffers back
+            for k in ("pos_hist", "vis_hist", "pred_pos", "pred_mask"):
+                if k in s:
+                    full[k][envs] = s[k]
         zeros = torch.zeros(b, dtype=self.dtype, device=self.device)
         if info is None:
             info = {"outcome": torch.zeros(b, dtype=torch.int64, device=self.device),
@@ -361,8 +369,7 @@ class CrowdNavEnv(EnvBase):
             info["intrusion"] = torch.zeros_like(done)
             info["intrusion_dist"] = torch.zeros_like(d_min)
         not_init = torch.zeros(self.num_envs, dtype=torch.bool, device=self.device)
-        out = self._observe(is_init=not_init, info=info, terms=r.terms,
-                            mask=torch.ones_like(not_init))
+        out = self._observe(is_init=not_init, info=info, terms=r.terms)
         core.step_humans_events(s, self.rng, cfg)
         self.rng.advance()
         out.set("reward", r.reward.reshape(-1, 1).to(self.dtype))

@@ -65,13 +65,27 @@ class BatchRNG:
         dtype: torch.dtype = torch.float32,
     ) -> torch.Tensor:
         """Uniform [0, 1) draws of shape ``[len(idx), *shape]`` for envs ``idx`` (None = all)."""
-        key = self.key if idx is None else self.key[idx]
-        ctr = self.counter if idx is None else self.counter[idx]
-        base = mix32(key ^ mix32(ctr * 0x632BE5AB + slot * 0x85EBCA6B + 0x27D4EB2F))
         n = 1
         for s in shape:
             n *= s
-        elem = torch.arange(n, dtype=torch.int64, device=key.device)
-        h = mix32(base[:, None] ^ mix32(elem[None, :] * 0x9E3779B9 + 0x7F4A7C15))
-        u = (h >> 8).to(dtype) * (1.0 / 16777216.0)
-        return u.reshape((key.shape[0], *shape))
+        elem = torch.arange(n, dtype=torch.int64, device=self.key.device)[None, :]
+        rows = self.key.shape[0] if idx is None else idx.shape[0]
+        return self.uniform_at(idx, elem, slot, dtype).reshape((rows, *shape))
+
+    def uniform_at(
+        self,
+        idx: torch.Tensor | None,
+        elem: torch.Tensor,
+        slot: int,
+        dtype: torch.dtype = torch.float32,
+    ) -> torch.Tensor:
+        """Elements ``elem [R, K]`` (int64, broadcastable) of the streams of envs ``idx [R]``.
+
+        ``uniform(idx, shape, slot)`` is ``uniform_at`` with ``elem = arange(prod(shape))``; asking
+        for chosen elements only gives the same numbers without drawing the rest.
+        """
+        key = self.key if idx is None else self.key[idx]
+        ctr = self.counter if idx is None else self.counter[idx]
+        base = mix32(key ^ mix32(ctr * 0x632BE5AB + slot * 0x85EBCA6B + 0x27D4EB2F))
+        h = mix32(base[:, None] ^ mix32(elem * 0x9E3779B9 + 0x7F4A7C15))
+        return (h >> 8).to(dtype) * (1.0 / 16777216.0)

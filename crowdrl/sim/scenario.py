@@ -151,54 +151,65 @@ def place_humans(
     pairs of :func:`_clearance_pairs`. The reference places humans one after the other; here all
     pending humans propose ``CANDIDATES`` points per round at once, and a human whose first valid
     proposal conflicts with a lower-indexed human placed in the same round retries in the next
-    round: the same constraints hold after a few rounds instead of N sequential loops.
+    round: the same constraints hold after a few rounds instead of N sequential loops. Only the
+    pending ``(env, human)`` pairs are drawn and tested (a respawn costs one human, not N).
     Returns the new ``(pos, goal)`` ``[b, N, 2]`` (unchanged where ``todo`` is False).
     """
     b, n = todo.shape
     dev = pos.device
     pos, goal = pos.clone(), goal.clone()
     pending = todo.clone()
-    eye = torch.eye(n, dtype=torch.bool, device=dev)
+    humans = torch.arange(n, device=dev)
     lower = torch.ones(n, n, dtype=torch.bool, device=dev).tril(-1)  # j < i
     min_hh = radius.unsqueeze(-1) + radius.unsqueeze(-2) + cfg.spawn_clearance  # [b, N, N]
-    min_hr = (radius + cfg.robot_radius + cfg.spawn_clearance)[..., None, None]  # [b, N, 1, 1]
-    robot_pts = (robot_pos[:, None, None], robot_goal[:, None, None])  # [b, 1, 1, 2]
+    min_hh2 = min_hh * min_hh
+    min_hr = radius + cfg.robot_radius + cfg.spawn_clearance  # [b, N]
+    robot_pts = (robot_pos, robot_goal)  # [b, 2] each
     pairs = _clearance_pairs(cfg, mode)
     noise = "centered" if mode == "goal" else cfg.start_noise
+    elems = torch.arange(CANDIDATES * 4, device=dev)
     for r in range(MAX_ROUNDS):
-        u = rng.uniform(idx, (n, CANDIDATES, 4), slot + r, pos.dtype)  # [b, N, C, 4]
-        p, g = _propose(u, cfg, v_pref.unsqueeze(-1),
-                        as_goal_for=pos.unsqueeze(-2) if mode == "goal" else None, noise=noise)
+        e, i = pending.nonzero(as_tuple=True)  # the P pending humans
+        # draws [P, C, 4]: the elements (i, :, :) of env e's [N, C, 4] block of this round
+        u = rng.uniform_at(idx[e], i[:, None] * elems.numel() + elems, slot + r,
+                           pos.dtype).view(-1, CANDIDATES, 4)
+        here = pos[e, i].unsqueeze(-2)  # [P, 1, 2]
+        p, g = _propose(u, cfg, v_pref[e, i].unsqueeze(-1),
+                        as_goal_for=here if mode == "goal" else None, noise=noise)
         if mode == "goal":  # the proposal is a new goal; the start stays
-            p, g = pos.unsqueeze(-2).expand_as(p), p
-        mine = (p, g)  # [b, N, C, 2] each
-        others = (pos, goal)  # [b, N, 2]
-        obstacles = (~pending).unsqueeze(-2) & ~eye  # [b, i, j]: j placed (or kept), j != i
-        bad = torch.zeros(p.shape[:-1], dtype=torch.bool, device=dev)
+            p, g = here.expand_as(p), p
+        mine = (p, g)  # [P, C, 2] each
+        others = (pos[e], goal[e])  # [P, N, 2]
+        obstacles = (~pending[e] & (humans != i[:, None])).unsqueeze(-2)  # [P, 1, N]: placed
+        lim_hh = min_hh2[e, i].unsqueeze(-2)  # [P, 1, N]
+        lim_hr = (min_hr[e, i] ** 2).unsqueeze(-1)  # [P, 1]
+        bad = torch.zeros(p.shape[:-1], dtype=torch.bool, device=dev)  # [P, C]
         for a, c in pairs:
-            dr = mine[a] - robot_pts[c]
-            bad = bad | ((dr * dr).sum(-1) < min_hr[..., 0] ** 2)
-            close = _sq_dist(mine[a].flatten(1, 2), others[c]).view(b, n, CANDIDATES, n)
-            close = close < (min_hh * min_hh).unsqueeze(-2)  # [b, N, C, N]
-            bad = bad | (close & obstacles.unsqueeze(-2)).any(-1)
+            dr = mine[a] - robot_pts[c][e].unsqueeze(-2)
+            bad = bad | ((dr * dr).sum(-1) < lim_hr)
+            bad = bad | ((_sq_dist(mine[a], others[c]) < lim_hh) & obstacles).any(-1)
         valid = ~bad
         if cfg.kinematics == "unicycle" and mode == "spawn":
-            far = torch.linalg.vector_norm(p - robot_pos[:, None, None], dim=-1)
+            far = torch.linalg.vector_norm(p - robot_pos[e].unsqueeze(-2), dim=-1)
             valid = valid & (far >= cfg.circle_radius / 2)
         if r == MAX_ROUNDS - 1:  # the reference would loop forever: take the last proposal
             valid = valid | ~valid.any(-1, keepdim=True)
-        chosen, ok = _first_valid(torch.cat((p, g), -1), valid)  # [b, N, 4], [b, N]
-        ok = ok & pending
-        cp, cg = chosen[..., :2], chosen[..., 2:]
-        chosen_pts = (cp, cg)
+        chosen, ok = _first_valid(torch.cat((p, g), -1), valid)  # [P, 4], [P]
+        # conflicts with lower-indexed humans of the same env chosen in this round (dense [b, N])
+        ok_all = torch.zeros(b, n, dtype=torch.bool, device=dev)
+        ok_all[e, i] = ok
+        pts = torch.zeros(b, n, 4, dtype=pos.dtype, device=dev)
+        pts[e, i] = chosen
         clash = torch.zeros(b, n, n, dtype=torch.bool, device=dev)
-        for a, c in pairs:  # against lower-indexed humans proposed in this same round
-            d = chosen_pts[a].unsqueeze(-2) - chosen_pts[c].unsqueeze(-3)
-            clash = clash | ((d * d).sum(-1) < min_hh * min_hh)
-        accept = ok & ~(clash & lower & ok.unsqueeze(-2)).any(-1)
-        pos = torch.where(accept[..., None], cp, pos)
-        goal = torch.where(accept[..., None], cg, goal)
-        pending = pending & ~accept
+        for a, c in pairs:
+            d = pts[..., 2 * a:2 * a + 2].unsqueeze(-2) - pts[..., 2 * c:2 * c + 2].unsqueeze(-3)
+            clash = clash | ((d * d).sum(-1) < min_hh2)
+        rejected = (clash & lower & ok_all.unsqueeze(-2)).any(-1)  # [b, N]
+        accept = ok & ~rejected[e, i]
+        ea, ia = e[accept], i[accept]
+        pos[ea, ia] = chosen[accept, :2]
+        goal[ea, ia] = chosen[accept, 2:]
+        pending[ea, ia] = False
         if not bool(pending.any()):
             break
     return pos, goal
