@@ -123,9 +123,14 @@ def _propose(
 
 
 def _sq_dist(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
-    """Squared distances ``[..., I, J]`` of ``a [..., I, 2]`` and ``b [..., J, 2]`` (one bmm)."""
-    return ((a * a).sum(-1, keepdim=True) + (b * b).sum(-1).unsqueeze(-2)
-            - 2.0 * a @ b.transpose(-1, -2))
+    """Squared distances ``[..., I, J]`` of ``a [..., I, 2]`` and ``b [..., J, 2]``.
+
+    ``|a|^2 + |b|^2 - 2 a.b`` with the dot product written out (a batched matmul of 2-vectors is
+    slower than these few elementwise kernels).
+    """
+    bx, by = b[..., 0].unsqueeze(-2), b[..., 1].unsqueeze(-2)
+    dot = a[..., 0:1] * bx + a[..., 1:2] * by
+    return (a * a).sum(-1, keepdim=True) + (bx * bx + by * by) - 2.0 * dot
 
 
 def _clearance_pairs(cfg: SimConfig, mode: str) -> tuple[tuple[int, int], ...]:
@@ -183,11 +188,13 @@ def place_humans(
         obstacles = (~pending[e] & (humans != i[:, None])).unsqueeze(-2)  # [P, 1, N]: placed
         lim_hh = min_hh2[e, i].unsqueeze(-2)  # [P, 1, N]
         lim_hr = (min_hr[e, i] ** 2).unsqueeze(-1)  # [P, 1]
+        any_placed = r > 0 or bool((~pending).any())  # a fresh spawn's first round: nobody
         bad = torch.zeros(p.shape[:-1], dtype=torch.bool, device=dev)  # [P, C]
         for a, c in pairs:
             dr = mine[a] - robot_pts[c][e].unsqueeze(-2)
             bad = bad | ((dr * dr).sum(-1) < lim_hr)
-            bad = bad | ((_sq_dist(mine[a], others[c]) < lim_hh) & obstacles).any(-1)
+            if any_placed:
+                bad = bad | ((_sq_dist(mine[a], others[c]) < lim_hh) & obstacles).any(-1)
         valid = ~bad
         if cfg.kinematics == "unicycle" and mode == "spawn":
             far = torch.linalg.vector_norm(p - robot_pos[e].unsqueeze(-2), dim=-1)
