@@ -192,6 +192,27 @@ def test_spawn_clearance(scenario):
         assert torch.all(torch.sign(p[..., 0]) == -torch.sign(g[..., 0]))
 
 
+def test_placement_in_env_chunks_and_uniform_at_match_the_whole_batch(monkeypatch):
+    """Large batches are placed in chunks of envs; the humans must not depend on the chunking,
+    and ``uniform_at`` must return exactly the matching elements of ``uniform``."""
+    import crowdrl.sim.scenario as scenario
+
+    cfg = SimConfig()
+    b = 40
+    rng = _rng(b, 7)
+    idx = torch.arange(b)
+    rp, rg, _ = sample_robot(rng, idx, cfg, torch.float32)
+    whole = spawn_humans(rng, idx, cfg, rp, rg, torch.float32)
+    monkeypatch.setattr(scenario, "PLACE_CHUNK_ENVS", 7)
+    chunked = spawn_humans(rng, idx, cfg, rp, rg, torch.float32)
+    for k in whole:
+        assert torch.equal(whole[k], chunked[k]), k
+    full = rng.uniform(idx, (20, 8, 4), 123)
+    sel = torch.tensor([[5, 70], [0, 639], [3, 3]])
+    part = rng.uniform_at(idx[[2, 9, 39]], sel, 123)
+    assert torch.equal(part, full.flatten(1)[[2, 9, 39]].gather(1, sel))
+
+
 def test_goal_change_and_respawn_touch_only_selected_humans():
     cfg = SimConfig(num_humans=4)
     b = 8

@@ -19,6 +19,7 @@ from crowdrl.sim.rng import BatchRNG
 
 CANDIDATES = 8
 MAX_ROUNDS = 64
+PLACE_CHUNK_ENVS = 256  # envs placed per pass (bounds temporary memory; same results)
 
 # slot bases, one per call site (rounds and humans are added to them)
 SLOT_ROBOT = 10_000
@@ -159,8 +160,15 @@ def place_humans(
     round: the same constraints hold after a few rounds instead of N sequential loops. Only the
     pending ``(env, human)`` pairs are drawn and tested (a respawn costs one human, not N).
     Returns the new ``(pos, goal)`` ``[b, N, 2]`` (unchanged where ``todo`` is False).
+    Envs are independent, so large batches are placed ``PLACE_CHUNK_ENVS`` envs at a time (the
+    ``[P, C, N]`` temporaries of 4096 fresh envs would take ~0.3 GB at once).
     """
     b, n = todo.shape
+    if b > PLACE_CHUNK_ENVS:
+        parts = [place_humans(rng, idx[c], cfg, slot, todo[c], pos[c], goal[c], radius[c],
+                              v_pref[c], robot_pos[c], robot_goal[c], mode=mode)
+                 for c in (slice(s, s + PLACE_CHUNK_ENVS) for s in range(0, b, PLACE_CHUNK_ENVS))]
+        return torch.cat([p for p, _ in parts]), torch.cat([g for _, g in parts])
     dev = pos.device
     pos, goal = pos.clone(), goal.clone()
     pending = todo.clone()
