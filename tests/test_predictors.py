@@ -19,7 +19,14 @@ from crowdrl.predict.collect import (
     train_tensors,
 )
 from crowdrl.predict.evaluate import RESULT_KEYS, evaluate, record_test_episodes
-from crowdrl.predict.gst import GST, GSTConfig, gst_nll_loss, read_gst_checkpoint, save_gst
+from crowdrl.predict.gst import (
+    GST,
+    GSTConfig,
+    gst_nll_loss,
+    gst_position_mse,
+    read_gst_checkpoint,
+    save_gst,
+)
 from crowdrl.predict.gst_predictor import HUMAN_MODELS, gst_weights_path
 from crowdrl.predict.train_gst import main as train_main
 from crowdrl.predict.train_gst import parse_args
@@ -271,13 +278,42 @@ def test_train_gst_loss_decreases(tiny_data, tmp_path):
     info = train_main(_train_args(tiny_data, tmp_path, "a", "epochs=3"))
     rows = _log(tmp_path, "a")
     assert [int(r["epoch"]) for r in rows] == [1, 2, 3]
-    assert float(rows[-1]["train_nll"]) < float(rows[0]["train_nll"])
+    assert float(rows[-1]["train_loss"]) < float(rows[0]["train_loss"])
     assert float(rows[-1]["val_nll"]) < float(rows[0]["val_nll"])
-    assert set(rows[0]) == {"epoch", "train_nll", "val_nll", "val_ade", "val_fde", "lr",
-                            "seconds"}
+    assert set(rows[0]) == {"epoch", "train_loss", "val_nll", "val_mse", "val_ade", "val_fde",
+                            "lr", "seconds"}
     sidecar = json.loads((tmp_path / "a.json").read_text())
     assert sidecar == info and sidecar["data"]["windows_train"] > 0
     assert read_gst_checkpoint(tmp_path / "a.pt").meta["training"]["epochs"] == 3
+
+
+def test_train_gst_fine_tunes_with_position_mse(tiny_data, tmp_path):
+    """``init=`` starts from saved weights (recorded in the sidecar) and ``mse_weight=`` adds the
+    position MSE, which then falls from the starting weights' value."""
+    train_main(_train_args(tiny_data, tmp_path, "base", "epochs=2"))
+    start = _log(tmp_path, "base")[-1]
+    info = train_main(_train_args(tiny_data, tmp_path, "ft", "epochs=2", "mse_weight=10",
+                                  f"init={tmp_path / 'base.pt'}", "lr=3e-4"))
+    rows = _log(tmp_path, "ft")
+    assert float(rows[-1]["val_mse"]) < float(start["val_mse"])
+    assert info["training"]["mse_weight"] == 10 and info["training"]["init"].endswith("base.pt")
+    assert info["init_from"]["training"]["epochs"] == 2
+    with pytest.raises(ValueError, match="mse_weight"):
+        train_main(_train_args(tiny_data, tmp_path, "bad", "mse_weight=-1"))
+    with pytest.raises(ValueError, match="no such weight file"):
+        train_main(_train_args(tiny_data, tmp_path, "bad", "init=/nonexistent.pt"))
+
+
+def test_gst_position_mse_closed_form():
+    """Two steps of displacement error (0.1, 0) and (0.1, 0): positions off by 0.1 then 0.2."""
+    params = torch.zeros(1, 1, 2, 5)
+    params[..., 2:4] = 1.0
+    target = torch.full((1, 1, 2, 2), 0.0)
+    target[..., 0] = -0.1
+    mask = torch.ones(1, 1, 2, dtype=torch.bool)
+    assert torch.allclose(gst_position_mse(params, target, mask), torch.tensor(0.025))
+    mask[..., 0] = False  # a position needs every displacement before it: nothing counts
+    assert gst_position_mse(params, target, mask) == 0
 
 
 def test_train_gst_resumes(tiny_data, tmp_path):

@@ -36,6 +36,7 @@ __all__ = [
     "build_rel_mask",
     "cumulative_stats",
     "gst_nll_loss",
+    "gst_position_mse",
     "head_to_params",
     "load_gst",
     "load_npz_state_dict",
@@ -410,6 +411,28 @@ def gst_nll_loss(outputs: Tensor, target_disp: Tensor, loss_mask: Tensor) -> Ten
     per_scene_count = maskf.flatten(1).sum(1)
     per_scene = (nll * maskf).flatten(1).sum(1) / per_scene_count.clamp_min(1.0)
     has_valid = (per_scene_count > 0).to(nll.dtype)
+    return (per_scene * has_valid).sum() / has_valid.sum().clamp_min(1.0)
+
+
+def gst_position_mse(outputs: Tensor, target_disp: Tensor, loss_mask: Tensor) -> Tensor:
+    """Masked squared error (m^2) of the mean *positions* ``cumsum(mu)`` against the true ones.
+
+    The reference's ``--deterministic`` objective. Step k counts where steps 0..k are all in
+    ``loss_mask`` (a position needs every displacement before it); scenes are averaged as in
+    :func:`gst_nll_loss`. Added to the NLL (``train_gst mse_weight=``) it pulls the mean toward
+    the ADE/FDE-optimal prediction, which the NLL alone weights by ``1 / sigma^2``.
+    """
+    mask = loss_mask.bool().to(torch.int32).cumprod(-1).bool()
+    m2 = mask.unsqueeze(-1)
+    zeros2 = torch.zeros_like(target_disp)
+    mu = torch.where(loss_mask.bool().unsqueeze(-1), outputs[..., :2], zeros2)
+    d = torch.where(loss_mask.bool().unsqueeze(-1), target_disp, zeros2)
+    err = torch.where(m2, mu.cumsum(-2) - d.cumsum(-2), zeros2)
+    se = (err * err).sum(-1)
+    maskf = mask.to(se.dtype)
+    count = maskf.flatten(1).sum(1)
+    per_scene = (se * maskf).flatten(1).sum(1) / count.clamp_min(1.0)
+    has_valid = (count > 0).to(se.dtype)
     return (per_scene * has_valid).sum() / has_valid.sum().clamp_min(1.0)
 
 

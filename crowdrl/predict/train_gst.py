@@ -2,7 +2,10 @@
 
     python -m crowdrl.predict.train_gst humans=orca [epochs=N] [data=PATH] [out=PATH] [seed=0]
 
-Arguments are ``key=value`` (Hydra style; keys: the fields of :class:`TrainConfig`). The data
+Arguments are ``key=value`` (Hydra style; keys: the fields of :class:`TrainConfig`; ``--help``
+lists them). ``init=WEIGHTS`` fine-tunes saved weights; ``mse_weight=W`` adds W x the squared
+error of the mean positions to the NLL (the shipped ORCA weights were fine-tuned that way, see
+``docs/predictors.md``). The data
 file is collected first if it does not exist (:mod:`crowdrl.predict.collect`). Training follows
 the CrowdNav-side GST script (``shared/reference/gst.md`` §3): masked bivariate NLL of the per-step
 displacements, Adam lr 1e-3, StepLR every 25% of the epochs with gamma 0.3, 64 scenes per batch,
@@ -38,12 +41,20 @@ from crowdrl.predict.collect import (
     save_data,
     split_envs,
 )
-from crowdrl.predict.gst import GST, GSTConfig, gst_nll_loss, save_gst
+from crowdrl.predict.gst import (
+    GST,
+    GSTConfig,
+    gst_nll_loss,
+    gst_position_mse,
+    load_gst,
+    read_gst_checkpoint,
+    save_gst,
+)
 from crowdrl.predict.gst_predictor import HUMAN_MODELS, gst_weights_path
 
 CHECKPOINT = "checkpoint.pt"
 LOG = "log.csv"
-LOG_FIELDS = ("epoch", "train_nll", "val_nll", "val_ade", "val_fde", "lr", "seconds")
+LOG_FIELDS = ("epoch", "train_loss", "val_nll", "val_mse", "val_ade", "val_fde", "lr", "seconds")
 REFERENCE_NLL = {"non_randomised": -6.80, "randomised": -3.70}  # gst.md §6, shipped CN++ GST
 # keys that do not change what is trained (excluded from the resume check; the data file's
 # contents are checked by fingerprint instead of by path)
@@ -72,12 +83,18 @@ class TrainConfig:
     threads: int = 1
     progress: bool = True
     stop_after: int = 0  # stop this invocation after that many epochs (0 = run to the end)
+    init: str = ""  # start from these weights (a save_gst file: fine-tuning) instead of random
+    mse_weight: float = 0.0  # loss = NLL + mse_weight * position MSE (m^2); 0 = the reference
 
     def resolved(self) -> TrainConfig:
         if self.humans not in HUMAN_MODELS:
             raise ValueError(f"humans={self.humans!r}; valid: {HUMAN_MODELS}")
         if self.epochs < 1 or self.batch_size < 1:
             raise ValueError("epochs and batch_size must be >= 1")
+        if self.mse_weight < 0:
+            raise ValueError(f"mse_weight must be >= 0, got {self.mse_weight}")
+        if self.init and not Path(self.init).is_file():
+            raise ValueError(f"init={self.init!r}: no such weight file")
         c = copy.copy(self)
         c.data = c.data or str(default_data_path(c.humans))
         c.out = c.out or str(gst_weights_path(c.humans))
@@ -105,6 +122,10 @@ def parse_args(argv: list[str]) -> TrainConfig:
     known = {f.name for f in fields(TrainConfig)}
     values: dict[str, Any] = {}
     for arg in argv:
+        if arg in ("-h", "--help"):
+            print(__doc__.strip() + "\n\nkeys and defaults: " + ", ".join(
+                f"{f.name}={getattr(defaults, f.name)!r}" for f in fields(TrainConfig)))
+            raise SystemExit(0)
         key, sep, raw = arg.lstrip("+").partition("=")
         if not sep:
             raise ValueError(f"argument {arg!r} is not key=value (keys: {sorted(known)})")
@@ -131,32 +152,41 @@ def ade_fde_sums(pred_disp: Tensor, b: TrainBatch) -> tuple[float, float, int]:
 
 @torch.no_grad()
 def evaluate_windows(model: GST, ds: WindowDataset, batch_size: int = 256) -> dict[str, float]:
-    """Validation NLL (mean over windows of each window's masked mean), ADE/FDE of the mean
-    prediction, and the constant-velocity ADE/FDE on the same humans."""
+    """Validation NLL and position MSE (means over windows of each window's masked mean), ADE /
+    FDE of the mean prediction, and the constant-velocity ADE / FDE on the same humans."""
     was = model.training
     model.eval()
-    nll = ade = fde = cv_ade = cv_fde = 0.0
+    nll = mse = ade = fde = cv_ade = cv_fde = 0.0
     count = 0
     try:
         for idx in torch.argsort(ds.humans_seen, stable=True).split(batch_size):
             b = ds.batch(idx)
             params, _ = model(b.disp, b.rel)
             nll += float(gst_nll_loss(params, b.target, b.loss_mask)) * b.disp.shape[0]
+            mse += float(gst_position_mse(params, b.target, b.loss_mask)) * b.disp.shape[0]
             a, f, n = ade_fde_sums(params[..., :2], b)
             cv = b.disp[:, -1, :, None].expand_as(b.target)  # last displacement, repeated
             ca, cf, _ = ade_fde_sums(cv, b)
             ade, fde, cv_ade, cv_fde, count = ade + a, fde + f, cv_ade + ca, cv_fde + cf, count + n
     finally:
         model.train(was)
-    c = max(count, 1)
-    return {"nll": nll / max(len(ds), 1), "ade": ade / c, "fde": fde / c,
+    c, w = max(count, 1), max(len(ds), 1)
+    return {"nll": nll / w, "mse": mse / w, "ade": ade / c, "fde": fde / c,
             "cv_ade": cv_ade / c, "cv_fde": cv_fde / c, "humans": count}
+
+
+def training_loss(params: Tensor, b: TrainBatch, mse_weight: float) -> Tensor:
+    """The objective: masked NLL, plus ``mse_weight`` x position MSE when positive."""
+    loss = gst_nll_loss(params, b.target, b.loss_mask)
+    if mse_weight > 0:
+        loss = loss + mse_weight * gst_position_mse(params, b.target, b.loss_mask)
+    return loss
 
 
 def train_epoch(model: GST, opt: torch.optim.Optimizer, ds: WindowDataset, batch_size: int,
                 gen: torch.Generator, max_batches: int = 0, progress: bool = False,
-                desc: str = "") -> float:
-    """One pass over shuffled training windows; returns the mean batch NLL."""
+                desc: str = "", mse_weight: float = 0.0) -> float:
+    """One pass over shuffled training windows; returns the mean batch loss."""
     model.train()
     batches = bucketed_batches(torch.randperm(len(ds), generator=gen), ds.humans_seen,
                                batch_size, gen)
@@ -167,13 +197,13 @@ def train_epoch(model: GST, opt: torch.optim.Optimizer, ds: WindowDataset, batch
     for i, idx in enumerate(bar):
         b = ds.batch(idx)
         params, _ = model(b.disp, b.rel)
-        loss = gst_nll_loss(params, b.target, b.loss_mask)
+        loss = training_loss(params, b, mse_weight)
         opt.zero_grad(set_to_none=True)
         loss.backward()
         opt.step()
         total += float(loss.detach())
         if i % 20 == 0:
-            bar.set_postfix(nll=f"{total / (i + 1):.3f}")
+            bar.set_postfix(loss=f"{total / (i + 1):.3f}")
     return total / max(len(batches), 1)
 
 
@@ -236,14 +266,16 @@ def sidecar(cfg: TrainConfig, ckpt: dict[str, Any], data_info: dict[str, Any],
             "epochs": cfg.epochs, "epochs_done": ckpt["epoch"], "batch_size": cfg.batch_size,
             "optimiser": "Adam", "lr": cfg.lr, "lr_step_epochs": max(1, cfg.epochs // 4),
             "gamma": cfg.gamma, "seed": cfg.seed, "future_targets": cfg.future,
-            "goal_changes": cfg.goal_changes,
+            "goal_changes": cfg.goal_changes, "init": cfg.init or None,
+            "mse_weight": cfg.mse_weight, "selection": "best validation NLL + mse_weight x MSE",
             "max_batches": cfg.max_batches, "threads": cfg.threads,
             "train_seconds": round(sum(r["seconds"] for r in hist), 1),
             "best_epoch": ckpt["best_epoch"],
         },
         "results": {
             "best_val_nll": best["val_nll"], "final_val_nll": hist[-1]["val_nll"],
-            "final_train_nll": hist[-1]["train_nll"], "val_ade": best["val_ade"],
+            "final_train_loss": hist[-1]["train_loss"], "best_val_mse": best["val_mse"],
+            "val_ade": best["val_ade"],
             "val_fde": best["val_fde"], "val_const_vel_ade": best["val_cv_ade"],
             "val_const_vel_fde": best["val_cv_fde"], "val_humans": best["val_humans"],
         },
@@ -277,6 +309,10 @@ def train(cfg: TrainConfig) -> dict[str, Any]:
 
     torch.manual_seed(cfg.seed)
     model = GST(GSTConfig())
+    init_meta = None
+    if cfg.init:  # fine-tuning: start from saved weights (their provenance goes in the sidecar)
+        model.load_state_dict(load_gst(cfg.init).state_dict())
+        init_meta = read_gst_checkpoint(cfg.init).meta
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
     sched = torch.optim.lr_scheduler.StepLR(opt, step_size=max(1, cfg.epochs // 4),
                                             gamma=cfg.gamma)
@@ -307,17 +343,19 @@ def train(cfg: TrainConfig) -> dict[str, Any]:
         t0 = time.perf_counter()
         lr = opt.param_groups[0]["lr"]
         gen = torch.Generator().manual_seed(cfg.seed * 100_003 + epoch)
-        train_nll = train_epoch(model, opt, train_ds, cfg.batch_size, gen, cfg.max_batches,
-                                cfg.progress, desc=f"gst {cfg.humans} {epoch}/{cfg.epochs}")
+        train_loss = train_epoch(model, opt, train_ds, cfg.batch_size, gen, cfg.max_batches,
+                                 cfg.progress, desc=f"gst {cfg.humans} {epoch}/{cfg.epochs}",
+                                 mse_weight=cfg.mse_weight)
         val = evaluate_windows(model, val_ds)
         sched.step()
-        row = {"epoch": epoch, "train_nll": train_nll, "val_nll": val["nll"],
+        row = {"epoch": epoch, "train_loss": train_loss, "val_nll": val["nll"],
+               "val_mse": val["mse"], "val_loss": val["nll"] + cfg.mse_weight * val["mse"],
                "val_ade": val["ade"], "val_fde": val["fde"], "lr": float(f"{lr:.6g}"),
                "seconds": round(time.perf_counter() - t0, 2), "val_cv_ade": val["cv_ade"],
                "val_cv_fde": val["cv_fde"], "val_humans": val["humans"]}
         ckpt["history"].append(row)
-        if ckpt["best_state"] is None or val["nll"] < ckpt["history"][ckpt["best_epoch"] - 1][
-                "val_nll"]:
+        if ckpt["best_state"] is None or row["val_loss"] < ckpt["history"][
+                ckpt["best_epoch"] - 1]["val_loss"]:
             ckpt["best_epoch"] = epoch
             ckpt["best_state"] = {k: v.detach().clone() for k, v in model.state_dict().items()}
         ckpt.update(epoch=epoch, model=model.state_dict(), optimizer=opt.state_dict(),
@@ -325,7 +363,8 @@ def train(cfg: TrainConfig) -> dict[str, Any]:
         _atomic_save(ckpt, ckpt_path)
         write_log(run_dir / LOG, ckpt["history"])
         done_now += 1
-        print(f"epoch {epoch}: train {train_nll:.3f} val {val['nll']:.3f} ade {val['ade']:.4f} "
+        print(f"epoch {epoch}: train {train_loss:.3f} val nll {val['nll']:.3f} mse "
+              f"{val['mse']:.5f} ade {val['ade']:.4f} "
               f"fde {val['fde']:.4f} (const vel {val['cv_ade']:.4f}/{val['cv_fde']:.4f}) "
               f"lr {lr:.2e} {row['seconds']:.0f}s", file=sys.stderr)
 
@@ -336,6 +375,8 @@ def train(cfg: TrainConfig) -> dict[str, Any]:
     best = GST(GSTConfig())
     best.load_state_dict(ckpt["best_state"])
     info = sidecar(cfg, ckpt, data_info, command)
+    if init_meta is not None:
+        info["init_from"] = init_meta
     save_gst(best, cfg.out, meta=info)
     Path(cfg.out).with_suffix(".json").write_text(json.dumps(info, indent=2) + "\n")
     print(f"wrote {cfg.out} (best epoch {ckpt['best_epoch']}, val NLL "
