@@ -1,8 +1,9 @@
 """End-to-end PPO throughput (collection + updates) for the ``paper`` and ``small`` nets.
 
-Runs a few PPO updates of ``crowdrl.train`` and reports env-steps/s with the time split into
-simulation (env.step incl. predictor), rollout forward passes, and the PPO update (forward +
-backward over ``epochs`` x ``minibatches``). Prints one JSON document.
+Runs a few PPO updates of ``crowdrl.train`` and reports env-steps/s with the time per update
+split into simulation (env.step without the predictor), the predictor, rollout forward passes
+(actor + critic), and the PPO update's loss forward passes and backward + optimiser steps (over
+``epochs`` x ``minibatches``). Prints one JSON document.
 
     python benchmarks/train_throughput.py [--sizes paper small] [--updates 3] [--method constvel]
 """
@@ -43,9 +44,12 @@ def measure(size: str, method: str, humans: str, updates: int, device: str) -> d
             "num_envs": cfg.num_envs, "rollout_len": cfg.rollout_len, "epochs": cfg.epochs,
             "minibatches": cfg.minibatches, "updates_timed": len(rows),
             "env_steps_per_s": frames / total,
-            "seconds_per_update": {"sim": f("sim_s"),
+            "seconds_per_update": {"sim": f("sim_s") - f("predict_s"),
+                                   "predictor": f("predict_s"),
                                    "rollout_forward": f("rollout_s") - f("sim_s"),
-                                   "ppo_update": f("update_s")}}
+                                   "ppo_forward": f("update_forward_s"),
+                                   "ppo_backward": f("update_backward_s"),
+                                   "ppo_update_total": f("update_s")}}
 
 
 def main() -> None:

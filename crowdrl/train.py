@@ -401,9 +401,11 @@ def train(spec: RunSpec, cfg: TrainConfig, run_dir: str | Path, *,
             if cfg.lr_schedule == "linear":
                 for g in optim.param_groups:
                     g["lr"] = cfg.lr * (1 - update / cfg.num_updates)
+            p0 = env.predict_seconds
             batch, td, t_sim = rollout(env, ac, td, cfg, stats)
+            t_pred = env.predict_seconds - p0
             t1 = time.perf_counter()
-            losses = ppo_update(batch, ac, loss_module, optim, params, cfg)
+            losses, t_update = ppo_update(batch, ac, loss_module, optim, params, cfg)
             update += 1
             frames += cfg.frames_per_update
             stats.flush()
@@ -411,7 +413,8 @@ def train(spec: RunSpec, cfg: TrainConfig, run_dir: str | Path, *,
             if update % cfg.log_every == 0 or update == cfg.num_updates:
                 last = {"update": update, "frames": frames, "episodes": stats.total_episodes,
                         "env_steps_per_s": cfg.frames_per_update / (t2 - t0),
-                        "rollout_s": t1 - t0, "sim_s": t_sim, "update_s": t2 - t1,
+                        "rollout_s": t1 - t0, "sim_s": t_sim, "predict_s": t_pred,
+                        "update_s": t2 - t1, **t_update,
                         "lr": optim.param_groups[0]["lr"], **losses, **stats.summary()}
                 _append_csv(run_dir / "progress.csv", last)
             if cfg.eval_every and (update % cfg.eval_every == 0 or update == cfg.num_updates):
@@ -498,30 +501,39 @@ def _bulky_keys(td: TensorDictBase) -> list:
 
 
 def ppo_update(batch: TensorDictBase, ac, loss_module: ClipPPOLoss, optim, params,
-               cfg: TrainConfig) -> dict[str, float]:
-    """``epochs`` passes over ``minibatches`` groups of whole env sequences."""
+               cfg: TrainConfig) -> tuple[dict[str, float], dict[str, float]]:
+    """``epochs`` passes over ``minibatches`` groups of whole env sequences.
+
+    Returns the mean losses / statistics and the seconds spent in the loss forward passes and in
+    backward + optimiser steps (``update_forward_s``, ``update_backward_s``; host time on CUDA).
+    """
     totals: dict[str, float] = {}
     n = 0
+    t_fwd = t_bwd = 0.0
     b = batch.shape[0]
     for _ in range(cfg.epochs):
         perm = torch.randperm(b)
         for idx in perm.chunk(cfg.minibatches):
             mb = batch[idx.to(batch.device)]
+            ta = time.perf_counter()
             out = loss_module(mb)
             loss = out["loss_objective"] + out["loss_critic"]
             if "loss_entropy" in out.keys():
                 loss = loss + out["loss_entropy"]
+            tb = time.perf_counter()
             optim.zero_grad(set_to_none=True)
             loss.backward()
             gn = torch.nn.utils.clip_grad_norm_(params, cfg.max_grad_norm)
             optim.step()
+            t_fwd, t_bwd = t_fwd + tb - ta, t_bwd + time.perf_counter() - tb
             for k in ("loss_objective", "loss_critic", "loss_entropy", "entropy", "kl_approx",
                       "clip_fraction"):
                 if k in out.keys():
                     totals[k] = totals.get(k, 0.0) + float(out[k].detach().mean())
             totals["grad_norm"] = totals.get("grad_norm", 0.0) + float(gn)
             n += 1
-    return {k: v / n for k, v in totals.items()}
+    return ({k: v / n for k, v in totals.items()},
+            {"update_forward_s": t_fwd, "update_backward_s": t_bwd})
 
 
 def learning_curve_point(spec: RunSpec, cfg: TrainConfig, ac, update: int, frames: int,

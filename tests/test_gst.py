@@ -188,6 +188,33 @@ def test_grad_path_and_chunking_match_fast_path(monkeypatch):
     assert torch.allclose(fused, fast, atol=1e-6)
 
 
+@pytest.mark.parametrize("custom_att", [False, True])
+def test_packed_rows_match_dense(custom_att):
+    """Computing only the present pedestrians (the CPU default) is the dense network, outputs
+    and gradients, also with a custom attention mask and an explicit pred_mask."""
+    torch.manual_seed(5)
+    model = GST(GSTConfig(dropout=0.0)).eval()
+    pos, vis = _random_history(6, 9, p_vis=0.5, seed=11)
+    rel = build_rel_mask(vis)
+    disp = observed_displacements(pos, rel)
+    att = None
+    if custom_att:
+        g = torch.Generator().manual_seed(2)
+        att = ((torch.rand(6, 5, 9, 9, generator=g) < 0.6) & rel.unsqueeze(-1)).float()
+    pm = torch.rand(6, 9, generator=torch.Generator().manual_seed(3)) < 0.6
+    outs = {}
+    for pack in (False, True):
+        model.pack_rows = pack
+        model.zero_grad()
+        params, mask = model(disp, rel, att_mask=att, pred_mask=pm)
+        params[..., :2].square().sum().backward()
+        outs[pack] = (params.detach(), mask,
+                      torch.cat([p.grad.flatten() for p in model.parameters()]))
+    assert torch.allclose(outs[True][0], outs[False][0], atol=2e-6)
+    assert torch.equal(outs[True][1], outs[False][1])
+    assert torch.allclose(outs[True][2], outs[False][2], atol=1e-4, rtol=1e-4)
+
+
 def test_empty_scenes():
     model = GST().eval()
     with torch.no_grad():

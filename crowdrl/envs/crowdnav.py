@@ -8,6 +8,7 @@ then everyone moves, the observation is built, then goal changes and respawns ha
 
 from __future__ import annotations
 
+import time
 from typing import Any
 
 import torch
@@ -76,6 +77,7 @@ class CrowdNavEnv(EnvBase):
         super().__init__(device=device, batch_size=torch.Size([int(num_envs)]))
         self.cfg, self.num_envs, self.phase, self.dtype = cfg, int(num_envs), phase, dtype
         self.compute_intrusion, self.check_nan = compute_intrusion, check_nan
+        self.predict_seconds = 0.0  # wall time spent in the predictor (host-side on CUDA)
         if isinstance(predictor, str):
             predictor = make_predictor(predictor, dt=cfg.dt, humans=humans, device=device)
         self.predictor: Predictor | None = predictor
@@ -294,7 +296,9 @@ class CrowdNavEnv(EnvBase):
                 out["human_visible_history"] = s["vis_hist"].clone()
             if self.predictor.needs_future:
                 ptd.set("human_future", core.human_future(s, cfg, self.K))
+            t0 = time.perf_counter()
             ptd = self.predictor(ptd)
+            self.predict_seconds += time.perf_counter() - t0
             s["pred_pos"], s["pred_mask"] = ptd.get("pred_pos"), ptd.get("pred_mask") & vis
             out["pred_pos"], out["pred_mask"] = s["pred_pos"].clone(), s["pred_mask"].clone()
             out["spatial_edges"] = spatial_edges(s["robot_pos"], s["human_pos"], vis, cfg,

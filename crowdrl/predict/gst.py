@@ -113,6 +113,17 @@ def masked_attention(q: Tensor, k: Tensor, v: Tensor, adj: Tensor, p_drop: float
     return (w @ v).div_(den)
 
 
+def active_rows(mask: Tensor, pack: bool | None = None) -> Tensor:
+    """Flat indices of the rows the network computes: the True ones of ``mask`` [R] when
+    packing (default on CPU, where skipping absent pedestrians halves the work), else all rows
+    (accelerators: no data-dependent shapes, no host sync)."""
+    if pack is None:
+        pack = mask.device.type == "cpu"
+    if pack:
+        return mask.nonzero().squeeze(-1)
+    return torch.arange(mask.shape[0], device=mask.device)
+
+
 class MaskedSelfAttention(nn.Module):
     """Multi-head self-attention with packed in-projection and multiplicative 0/1 masking.
 
@@ -130,14 +141,16 @@ class MaskedSelfAttention(nn.Module):
         nn.init.xavier_uniform_(self.in_proj_weight)
         nn.init.zeros_(self.out_proj.bias)
 
-    def forward(self, x: Tensor, adj: Tensor) -> Tensor:
-        """x: [S, N, D], adj: [S, N, N] -> [S, N, D]."""
-        s, n, d = x.shape
+    def forward(self, x: Tensor, rows: Tensor, s: int, n: int, adj: Tensor) -> Tensor:
+        """x: [R, D] features of the flat rows ``rows`` of S scenes x N pedestrians, adj:
+        [S, N, N] -> [R, D]. Absent rows enter as zero keys, which ``adj`` masks anyway."""
+        d = x.shape[-1]
         hd = d // self.n_heads
-        qkv = F.linear(x, self.in_proj_weight, self.in_proj_bias).view(s, n, 3, self.n_heads, hd)
-        q, k, v = qkv.permute(2, 0, 3, 1, 4).contiguous().unbind(0)  # 3 x [S, H, N, hd]
+        qkv = x.new_zeros(s * n, 3 * d).index_copy_(
+            0, rows, F.linear(x, self.in_proj_weight, self.in_proj_bias))
+        q, k, v = qkv.view(s, n, 3, self.n_heads, hd).permute(2, 0, 3, 1, 4).unbind(0)
         out = masked_attention(q * hd**-0.5, k, v, adj, self.dropout, self.training)
-        return self.out_proj(out.transpose(1, 2).reshape(s, n, d))
+        return self.out_proj(out.transpose(1, 2).reshape(s * n, d).index_select(0, rows))
 
 
 class NodeEncoderLayer(nn.Module):
@@ -152,10 +165,12 @@ class NodeEncoderLayer(nn.Module):
         self.linear1 = nn.Linear(cfg.d_model, cfg.d_ff)
         self.linear2 = nn.Linear(cfg.d_ff, cfg.d_model)
 
-    def forward(self, x: Tensor, adj: Tensor, row_valid: Tensor) -> Tensor:
-        """x: [S, N, D]; adj: [S, N, N]; row_valid: [S, N, 1] float. Invalid rows are garbage."""
+    def forward(self, x: Tensor, rows: Tensor, s: int, n: int, adj: Tensor,
+                row_valid: Tensor) -> Tensor:
+        """x: [R, D] (rows of S x N); adj: [S, N, N]; row_valid: [R, 1] float (the row attends
+        to anyone). Rows that are not valid are garbage."""
         h = self.norm_node(x) * row_valid  # the residual starts from the normalised, masked h
-        h = h + _dropout(self.self_attn(h, adj), self.p, self.training)
+        h = h + _dropout(self.self_attn(h, rows, s, n, adj), self.p, self.training)
         f = _dropout(F.relu(self.linear1(self.norm1_node(h))), self.p, self.training)
         return h + _dropout(self.linear2(f), self.p, self.training)
 
@@ -173,17 +188,16 @@ class GumbelSocialTransformer(nn.Module):
         self.node_embedding = nn.Linear(MOTION_DIM, cfg.d_model)
         self.node_encoder_layers = nn.ModuleList(NodeEncoderLayer(cfg) for _ in range(cfg.n_layers))
 
-    def forward(self, v: Tensor, adj: Tensor, row_valid: Tensor | None = None) -> Tensor:
-        """v: [S, N, 2] displacements, adj: [S, N, N] 0/1 -> [S, N, D].
+    def forward(self, v: Tensor, rows: Tensor, s: int, n: int, adj: Tensor,
+                row_valid: Tensor) -> Tensor:
+        """v: [R, 2] displacements of the flat rows ``rows`` of S scenes x N pedestrians, adj:
+        [S, N, N] 0/1, row_valid: [R, 1] (reference: ``adj.sum(-1) > 0``) -> [R, D].
 
-        A row is valid if it attends to anyone (reference: ``adj.sum(-1) > 0``); ``row_valid``
-        [S, N, 1] may be passed precomputed.
+        Rows left out must neither be attended (``adj`` column 0) nor be needed as outputs.
         """
-        if row_valid is None:
-            row_valid = row_valid_mask(adj)
         x = self.node_embedding(v)
         for layer in self.node_encoder_layers:
-            x = layer(x, adj, row_valid)
+            x = layer(x, rows, s, n, adj, row_valid)
         return x
 
 
@@ -217,6 +231,7 @@ class GST(nn.Module):
         self.gumbel_social_transformer = GumbelSocialTransformer(cfg)
         self.lstm = nn.LSTM(cfg.d_model, cfg.lstm_hidden, num_layers=1)
         self.hidden2pos = nn.Linear(cfg.lstm_hidden, OUTPUT_DIM)
+        self.pack_rows: bool | None = None  # see active_rows (None: pack on CPU)
 
     def forward(
         self,
@@ -261,30 +276,33 @@ class GST(nn.Module):
             return disp.new_zeros(b, n, cfg.pred_len, OUTPUT_DIM), pm > 0
 
         xs = self._encode_observed(disp, relf, att_mask)  # [M, B*N, D], invalid steps 0
-        _, (h, c) = self.lstm(xs)
-        pm_col = pm.reshape(b * n, 1)
+        pm_flat = pm.reshape(b * n)
+        rows = active_rows(pm_flat > 0, self.pack_rows)  # the decoded pedestrians
+        pm_col = pm_flat.index_select(0, rows).unsqueeze(-1)  # [R, 1]
+        _, (h, c) = self.lstm(xs.index_select(1, rows))
         h, c = h[0] * pm_col, c[0] * pm_col  # only pred_mask pedestrians are decoded
 
         # recursive decoding over the predicted steps (shared spatial weights, fixed mask)
         adj_pred = pm.unsqueeze(-1) * pm.unsqueeze(-2)
-        row_pred = pm.unsqueeze(-1)
         raws = [self.hidden2pos(h)]
         for _ in range(1, cfg.pred_len):
             last = raws[-1]
             x = sample_displacement(head_to_params(last), generator) if sampling else last[:, :2]
-            x = (x * pm_col).view(b, n, MOTION_DIM)
-            e = self.gumbel_social_transformer(x, adj_pred, row_pred).view(b * n, -1)
+            e = self.gumbel_social_transformer(x * pm_col, rows, b, n, adj_pred, pm_col)
             h_new, c_new = self._lstm_step(e, h, c)
             h, c = h_new * pm_col, c_new * pm_col  # rows outside pred_mask stay 0 (no update)
             raws.append(self.hidden2pos(h))
-        raw = torch.stack(raws, dim=1).view(b, n, cfg.pred_len, OUTPUT_DIM)
-        return head_to_params(raw), pm > 0
+        # pedestrians not decoded get the head of a zero LSTM state (the output bias)
+        raw = self.hidden2pos.bias.expand(b * n, cfg.pred_len, OUTPUT_DIM).index_copy(
+            0, rows, torch.stack(raws, dim=1))
+        return head_to_params(raw.view(b, n, cfg.pred_len, OUTPUT_DIM)), pm > 0
 
     def _encode_observed(self, disp: Tensor, relf: Tensor, att_mask: Tensor | None) -> Tensor:
         """Spatial block on every observed step -> LSTM input [M, B*N, D] (0 where rel = 0).
 
-        Time-major, so the output needs no transpose. On CPU, steps are batched into calls of at
-        most ``SCORE_BUDGET`` attention scores, which keeps the [S, H, N, N] scores cache-sized.
+        Time-major, so the output needs no transpose. Only pedestrians present at a step (valid,
+        attending or attended) are computed. On CPU, steps are batched into calls of at most
+        ``SCORE_BUDGET`` attention scores, which keeps the [S, H, N, N] scores cache-sized.
         """
         b, m, n, _ = disp.shape
         rel_t = relf.transpose(0, 1).contiguous()  # [M, B, N]
@@ -298,11 +316,18 @@ class GST(nn.Module):
             r = rel_t[t0:t0 + step]
             s = r.shape[0] * b
             if att_t is None:  # att = rel_i rel_j includes i = j, so row validity = rel
-                adj, rows = r.unsqueeze(-1) * r.unsqueeze(-2), r.reshape(s, n, 1)
+                adj = (r.unsqueeze(-1) * r.unsqueeze(-2)).reshape(s, n, n)
+                valid, present = r.reshape(s * n, 1), r.reshape(s * n) > 0
             else:
-                adj, rows = att_t[t0:t0 + step], None
-            v = disp_t[t0:t0 + step].reshape(s, n, MOTION_DIM)
-            out.append(self.gumbel_social_transformer(v, adj.reshape(s, n, n), rows))
+                adj = att_t[t0:t0 + step].reshape(s, n, n)
+                valid = row_valid_mask(adj).reshape(s * n, 1)
+                present = (r.reshape(s * n) > 0) | (adj.sum(-1) > 0).reshape(s * n) | (
+                    adj.sum(-2) > 0).reshape(s * n)
+            rows = active_rows(present, self.pack_rows)
+            v = disp_t[t0:t0 + step].reshape(s * n, MOTION_DIM).index_select(0, rows)
+            feats = self.gumbel_social_transformer(v, rows, s, n, adj,
+                                                   valid.index_select(0, rows))
+            out.append(feats.new_zeros(s * n, feats.shape[-1]).index_copy_(0, rows, feats))
         xs = out[0] if len(out) == 1 else torch.cat(out)
         return xs.view(m, b * n, -1) * rel_t.view(m, b * n, 1)
 
