@@ -23,7 +23,7 @@ from crowdrl.predict.gst import (
     GST,
     GSTConfig,
     gst_nll_loss,
-    gst_position_mse,
+    gst_position_error,
     read_gst_checkpoint,
     save_gst,
 )
@@ -280,40 +280,44 @@ def test_train_gst_loss_decreases(tiny_data, tmp_path):
     assert [int(r["epoch"]) for r in rows] == [1, 2, 3]
     assert float(rows[-1]["train_loss"]) < float(rows[0]["train_loss"])
     assert float(rows[-1]["val_nll"]) < float(rows[0]["val_nll"])
-    assert set(rows[0]) == {"epoch", "train_loss", "val_nll", "val_mse", "val_ade", "val_fde",
+    assert set(rows[0]) == {"epoch", "train_loss", "val_nll", "val_pos", "val_ade", "val_fde",
                             "lr", "seconds"}
     sidecar = json.loads((tmp_path / "a.json").read_text())
     assert sidecar == info and sidecar["data"]["windows_train"] > 0
     assert read_gst_checkpoint(tmp_path / "a.pt").meta["training"]["epochs"] == 3
 
 
-def test_train_gst_fine_tunes_with_position_mse(tiny_data, tmp_path):
-    """``init=`` starts from saved weights (recorded in the sidecar) and ``mse_weight=`` adds the
-    position MSE, which then falls from the starting weights' value."""
+def test_train_gst_fine_tunes_with_position_error(tiny_data, tmp_path):
+    """``init=`` starts from saved weights (recorded in the sidecar) and ``pos_weight=`` adds the
+    position error (here squared), which then falls from the starting weights' value."""
     train_main(_train_args(tiny_data, tmp_path, "base", "epochs=2"))
     start = _log(tmp_path, "base")[-1]
-    info = train_main(_train_args(tiny_data, tmp_path, "ft", "epochs=2", "mse_weight=10",
-                                  f"init={tmp_path / 'base.pt'}", "lr=3e-4"))
+    info = train_main(_train_args(tiny_data, tmp_path, "ft", "epochs=2", "pos_weight=10",
+                                  "pos_loss=mse", f"init={tmp_path / 'base.pt'}", "lr=3e-4"))
     rows = _log(tmp_path, "ft")
-    assert float(rows[-1]["val_mse"]) < float(start["val_mse"])
-    assert info["training"]["mse_weight"] == 10 and info["training"]["init"].endswith("base.pt")
+    assert float(rows[-1]["val_pos"]) < float(start["val_pos"])
+    assert info["training"]["pos_weight"] == 10 and info["training"]["init"].endswith("base.pt")
     assert info["init_from"]["training"]["epochs"] == 2
-    with pytest.raises(ValueError, match="mse_weight"):
-        train_main(_train_args(tiny_data, tmp_path, "bad", "mse_weight=-1"))
+    with pytest.raises(ValueError, match="pos_weight"):
+        train_main(_train_args(tiny_data, tmp_path, "bad", "pos_weight=-1"))
+    with pytest.raises(ValueError, match="pos_loss"):
+        train_main(_train_args(tiny_data, tmp_path, "bad", "pos_loss=huber"))
     with pytest.raises(ValueError, match="no such weight file"):
         train_main(_train_args(tiny_data, tmp_path, "bad", "init=/nonexistent.pt"))
 
 
-def test_gst_position_mse_closed_form():
+def test_gst_position_error_closed_form():
     """Two steps of displacement error (0.1, 0) and (0.1, 0): positions off by 0.1 then 0.2."""
     params = torch.zeros(1, 1, 2, 5)
     params[..., 2:4] = 1.0
     target = torch.full((1, 1, 2, 2), 0.0)
     target[..., 0] = -0.1
     mask = torch.ones(1, 1, 2, dtype=torch.bool)
-    assert torch.allclose(gst_position_mse(params, target, mask), torch.tensor(0.025))
+    assert torch.allclose(gst_position_error(params, target, mask, squared=True),
+                          torch.tensor(0.025))
+    assert torch.allclose(gst_position_error(params, target, mask), torch.tensor(0.15))
     mask[..., 0] = False  # a position needs every displacement before it: nothing counts
-    assert gst_position_mse(params, target, mask) == 0
+    assert gst_position_error(params, target, mask) == 0
 
 
 def test_train_gst_resumes(tiny_data, tmp_path):

@@ -36,7 +36,7 @@ __all__ = [
     "build_rel_mask",
     "cumulative_stats",
     "gst_nll_loss",
-    "gst_position_mse",
+    "gst_position_error",
     "head_to_params",
     "load_gst",
     "load_npz_state_dict",
@@ -439,25 +439,29 @@ def gst_nll_loss(outputs: Tensor, target_disp: Tensor, loss_mask: Tensor) -> Ten
     return (per_scene * has_valid).sum() / has_valid.sum().clamp_min(1.0)
 
 
-def gst_position_mse(outputs: Tensor, target_disp: Tensor, loss_mask: Tensor) -> Tensor:
-    """Masked squared error (m^2) of the mean *positions* ``cumsum(mu)`` against the true ones.
+def gst_position_error(outputs: Tensor, target_disp: Tensor, loss_mask: Tensor, *,
+                       squared: bool = False) -> Tensor:
+    """Masked error of the mean *positions* ``cumsum(mu)`` against the true ones: Euclidean (m,
+    the ADE of the mean prediction) or, with ``squared``, squared (m^2; the reference's
+    ``--deterministic`` objective).
 
-    The reference's ``--deterministic`` objective. Step k counts where steps 0..k are all in
-    ``loss_mask`` (a position needs every displacement before it); scenes are averaged as in
-    :func:`gst_nll_loss`. Added to the NLL (``train_gst mse_weight=``) it pulls the mean toward
-    the ADE/FDE-optimal prediction, which the NLL alone weights by ``1 / sigma^2``.
+    Step k counts where steps 0..k are all in ``loss_mask`` (a position needs every displacement
+    before it); scenes are averaged as in :func:`gst_nll_loss`. Added to the NLL
+    (``train_gst pos_weight=``) it pulls the mean toward the prediction that ADE / FDE score: the
+    NLL alone weights each error by ``1 / sigma^2`` and targets the mean, not the median.
     """
-    mask = loss_mask.bool().to(torch.int32).cumprod(-1).bool()
-    m2 = mask.unsqueeze(-1)
+    valid = loss_mask.bool()
+    mask = valid.to(torch.int32).cumprod(-1).bool()
     zeros2 = torch.zeros_like(target_disp)
-    mu = torch.where(loss_mask.bool().unsqueeze(-1), outputs[..., :2], zeros2)
-    d = torch.where(loss_mask.bool().unsqueeze(-1), target_disp, zeros2)
-    err = torch.where(m2, mu.cumsum(-2) - d.cumsum(-2), zeros2)
+    mu = torch.where(valid.unsqueeze(-1), outputs[..., :2], zeros2)
+    d = torch.where(valid.unsqueeze(-1), target_disp, zeros2)
+    err = torch.where(mask.unsqueeze(-1), mu.cumsum(-2) - d.cumsum(-2), zeros2)
     se = (err * err).sum(-1)
-    maskf = mask.to(se.dtype)
+    e = se if squared else torch.sqrt(se + 1e-12)  # smooth at 0 error
+    maskf = mask.to(e.dtype)
     count = maskf.flatten(1).sum(1)
-    per_scene = (se * maskf).flatten(1).sum(1) / count.clamp_min(1.0)
-    has_valid = (count > 0).to(se.dtype)
+    per_scene = (e * maskf).flatten(1).sum(1) / count.clamp_min(1.0)
+    has_valid = (count > 0).to(e.dtype)
     return (per_scene * has_valid).sum() / has_valid.sum().clamp_min(1.0)
 
 

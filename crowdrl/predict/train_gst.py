@@ -3,9 +3,8 @@
     python -m crowdrl.predict.train_gst humans=orca [epochs=N] [data=PATH] [out=PATH] [seed=0]
 
 Arguments are ``key=value`` (Hydra style; keys: the fields of :class:`TrainConfig`; ``--help``
-lists them). ``init=WEIGHTS`` fine-tunes saved weights; ``mse_weight=W`` adds W x the squared
-error of the mean positions to the NLL (the shipped ORCA weights were fine-tuned that way, see
-``docs/predictors.md``). The data
+lists them). ``init=WEIGHTS`` fine-tunes saved weights; ``pos_weight=W`` adds W x the error of
+the mean positions (``pos_loss=ade``: Euclidean, ``mse``: squared) to the NLL. The data
 file is collected first if it does not exist (:mod:`crowdrl.predict.collect`). Training follows
 the CrowdNav-side GST script (``shared/reference/gst.md`` §3): masked bivariate NLL of the per-step
 displacements, Adam lr 1e-3, StepLR every 25% of the epochs with gamma 0.3, 64 scenes per batch,
@@ -45,7 +44,7 @@ from crowdrl.predict.gst import (
     GST,
     GSTConfig,
     gst_nll_loss,
-    gst_position_mse,
+    gst_position_error,
     load_gst,
     read_gst_checkpoint,
     save_gst,
@@ -54,7 +53,8 @@ from crowdrl.predict.gst_predictor import HUMAN_MODELS, gst_weights_path
 
 CHECKPOINT = "checkpoint.pt"
 LOG = "log.csv"
-LOG_FIELDS = ("epoch", "train_loss", "val_nll", "val_mse", "val_ade", "val_fde", "lr", "seconds")
+LOG_FIELDS = ("epoch", "train_loss", "val_nll", "val_pos", "val_ade", "val_fde", "lr", "seconds")
+POS_LOSSES = ("ade", "mse")
 REFERENCE_NLL = {"non_randomised": -6.80, "randomised": -3.70}  # gst.md §6, shipped CN++ GST
 # keys that do not change what is trained (excluded from the resume check; the data file's
 # contents are checked by fingerprint instead of by path)
@@ -84,15 +84,18 @@ class TrainConfig:
     progress: bool = True
     stop_after: int = 0  # stop this invocation after that many epochs (0 = run to the end)
     init: str = ""  # start from these weights (a save_gst file: fine-tuning) instead of random
-    mse_weight: float = 0.0  # loss = NLL + mse_weight * position MSE (m^2); 0 = the reference
+    pos_weight: float = 0.0  # loss = NLL + pos_weight * position error; 0 = the reference
+    pos_loss: str = "ade"  # position error: "ade" (Euclidean, m) or "mse" (squared, m^2)
 
     def resolved(self) -> TrainConfig:
         if self.humans not in HUMAN_MODELS:
             raise ValueError(f"humans={self.humans!r}; valid: {HUMAN_MODELS}")
         if self.epochs < 1 or self.batch_size < 1:
             raise ValueError("epochs and batch_size must be >= 1")
-        if self.mse_weight < 0:
-            raise ValueError(f"mse_weight must be >= 0, got {self.mse_weight}")
+        if self.pos_weight < 0:
+            raise ValueError(f"pos_weight must be >= 0, got {self.pos_weight}")
+        if self.pos_loss not in POS_LOSSES:
+            raise ValueError(f"pos_loss={self.pos_loss!r}; valid: {POS_LOSSES}")
         if self.init and not Path(self.init).is_file():
             raise ValueError(f"init={self.init!r}: no such weight file")
         c = copy.copy(self)
@@ -151,19 +154,21 @@ def ade_fde_sums(pred_disp: Tensor, b: TrainBatch) -> tuple[float, float, int]:
 
 
 @torch.no_grad()
-def evaluate_windows(model: GST, ds: WindowDataset, batch_size: int = 256) -> dict[str, float]:
-    """Validation NLL and position MSE (means over windows of each window's masked mean), ADE /
-    FDE of the mean prediction, and the constant-velocity ADE / FDE on the same humans."""
+def evaluate_windows(model: GST, ds: WindowDataset, batch_size: int = 256,
+                     pos_loss: str = "ade") -> dict[str, float]:
+    """Validation NLL and position error (means over windows of each window's masked mean),
+    ADE / FDE of the mean prediction, and the constant-velocity ADE / FDE on the same humans."""
     was = model.training
     model.eval()
-    nll = mse = ade = fde = cv_ade = cv_fde = 0.0
+    nll = pos = ade = fde = cv_ade = cv_fde = 0.0
     count = 0
     try:
         for idx in torch.argsort(ds.humans_seen, stable=True).split(batch_size):
             b = ds.batch(idx)
             params, _ = model(b.disp, b.rel)
             nll += float(gst_nll_loss(params, b.target, b.loss_mask)) * b.disp.shape[0]
-            mse += float(gst_position_mse(params, b.target, b.loss_mask)) * b.disp.shape[0]
+            pos += float(gst_position_error(params, b.target, b.loss_mask,
+                                            squared=pos_loss == "mse")) * b.disp.shape[0]
             a, f, n = ade_fde_sums(params[..., :2], b)
             cv = b.disp[:, -1, :, None].expand_as(b.target)  # last displacement, repeated
             ca, cf, _ = ade_fde_sums(cv, b)
@@ -171,21 +176,23 @@ def evaluate_windows(model: GST, ds: WindowDataset, batch_size: int = 256) -> di
     finally:
         model.train(was)
     c, w = max(count, 1), max(len(ds), 1)
-    return {"nll": nll / w, "mse": mse / w, "ade": ade / c, "fde": fde / c,
+    return {"nll": nll / w, "pos": pos / w, "ade": ade / c, "fde": fde / c,
             "cv_ade": cv_ade / c, "cv_fde": cv_fde / c, "humans": count}
 
 
-def training_loss(params: Tensor, b: TrainBatch, mse_weight: float) -> Tensor:
-    """The objective: masked NLL, plus ``mse_weight`` x position MSE when positive."""
+def training_loss(params: Tensor, b: TrainBatch, pos_weight: float = 0.0,
+                  pos_loss: str = "ade") -> Tensor:
+    """The objective: masked NLL, plus ``pos_weight`` x the position error when positive."""
     loss = gst_nll_loss(params, b.target, b.loss_mask)
-    if mse_weight > 0:
-        loss = loss + mse_weight * gst_position_mse(params, b.target, b.loss_mask)
+    if pos_weight > 0:
+        loss = loss + pos_weight * gst_position_error(params, b.target, b.loss_mask,
+                                                      squared=pos_loss == "mse")
     return loss
 
 
 def train_epoch(model: GST, opt: torch.optim.Optimizer, ds: WindowDataset, batch_size: int,
                 gen: torch.Generator, max_batches: int = 0, progress: bool = False,
-                desc: str = "", mse_weight: float = 0.0) -> float:
+                desc: str = "", pos_weight: float = 0.0, pos_loss: str = "ade") -> float:
     """One pass over shuffled training windows; returns the mean batch loss."""
     model.train()
     batches = bucketed_batches(torch.randperm(len(ds), generator=gen), ds.humans_seen,
@@ -197,7 +204,7 @@ def train_epoch(model: GST, opt: torch.optim.Optimizer, ds: WindowDataset, batch
     for i, idx in enumerate(bar):
         b = ds.batch(idx)
         params, _ = model(b.disp, b.rel)
-        loss = training_loss(params, b, mse_weight)
+        loss = training_loss(params, b, pos_weight, pos_loss)
         opt.zero_grad(set_to_none=True)
         loss.backward()
         opt.step()
@@ -267,14 +274,15 @@ def sidecar(cfg: TrainConfig, ckpt: dict[str, Any], data_info: dict[str, Any],
             "optimiser": "Adam", "lr": cfg.lr, "lr_step_epochs": max(1, cfg.epochs // 4),
             "gamma": cfg.gamma, "seed": cfg.seed, "future_targets": cfg.future,
             "goal_changes": cfg.goal_changes, "init": cfg.init or None,
-            "mse_weight": cfg.mse_weight, "selection": "best validation NLL + mse_weight x MSE",
+            "pos_weight": cfg.pos_weight, "pos_loss": cfg.pos_loss,
+            "selection": "best validation NLL + pos_weight x position error",
             "max_batches": cfg.max_batches, "threads": cfg.threads,
             "train_seconds": round(sum(r["seconds"] for r in hist), 1),
             "best_epoch": ckpt["best_epoch"],
         },
         "results": {
             "best_val_nll": best["val_nll"], "final_val_nll": hist[-1]["val_nll"],
-            "final_train_loss": hist[-1]["train_loss"], "best_val_mse": best["val_mse"],
+            "final_train_loss": hist[-1]["train_loss"], "best_val_pos": best["val_pos"],
             "val_ade": best["val_ade"],
             "val_fde": best["val_fde"], "val_const_vel_ade": best["val_cv_ade"],
             "val_const_vel_fde": best["val_cv_fde"], "val_humans": best["val_humans"],
@@ -345,11 +353,11 @@ def train(cfg: TrainConfig) -> dict[str, Any]:
         gen = torch.Generator().manual_seed(cfg.seed * 100_003 + epoch)
         train_loss = train_epoch(model, opt, train_ds, cfg.batch_size, gen, cfg.max_batches,
                                  cfg.progress, desc=f"gst {cfg.humans} {epoch}/{cfg.epochs}",
-                                 mse_weight=cfg.mse_weight)
-        val = evaluate_windows(model, val_ds)
+                                 pos_weight=cfg.pos_weight, pos_loss=cfg.pos_loss)
+        val = evaluate_windows(model, val_ds, pos_loss=cfg.pos_loss)
         sched.step()
         row = {"epoch": epoch, "train_loss": train_loss, "val_nll": val["nll"],
-               "val_mse": val["mse"], "val_loss": val["nll"] + cfg.mse_weight * val["mse"],
+               "val_pos": val["pos"], "val_loss": val["nll"] + cfg.pos_weight * val["pos"],
                "val_ade": val["ade"], "val_fde": val["fde"], "lr": float(f"{lr:.6g}"),
                "seconds": round(time.perf_counter() - t0, 2), "val_cv_ade": val["cv_ade"],
                "val_cv_fde": val["cv_fde"], "val_humans": val["humans"]}
@@ -363,8 +371,8 @@ def train(cfg: TrainConfig) -> dict[str, Any]:
         _atomic_save(ckpt, ckpt_path)
         write_log(run_dir / LOG, ckpt["history"])
         done_now += 1
-        print(f"epoch {epoch}: train {train_loss:.3f} val nll {val['nll']:.3f} mse "
-              f"{val['mse']:.5f} ade {val['ade']:.4f} "
+        print(f"epoch {epoch}: train {train_loss:.3f} val nll {val['nll']:.3f} pos "
+              f"{val['pos']:.5f} ade {val['ade']:.4f} "
               f"fde {val['fde']:.4f} (const vel {val['cv_ade']:.4f}/{val['cv_fde']:.4f}) "
               f"lr {lr:.2e} {row['seconds']:.0f}s", file=sys.stderr)
 
