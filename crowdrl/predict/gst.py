@@ -113,15 +113,21 @@ def masked_attention(q: Tensor, k: Tensor, v: Tensor, adj: Tensor, p_drop: float
     return (w @ v).div_(den)
 
 
-def active_rows(mask: Tensor, pack: bool | None = None) -> Tensor:
-    """Flat indices of the rows the network computes: the True ones of ``mask`` [R] when
-    packing (default on CPU, where skipping absent pedestrians halves the work), else all rows
-    (accelerators: no data-dependent shapes, no host sync)."""
+def active_rows(mask: Tensor, pack: bool | None = None) -> tuple[Tensor, bool]:
+    """Flat indices of the rows the network computes and whether they are packed: the True ones
+    of ``mask`` [R] when packing (default on CPU, where skipping absent pedestrians halves the
+    work), else all rows (accelerators: no data-dependent shapes, no host sync). Packed rows
+    need no masking multiplications (their mask is 1)."""
     if pack is None:
         pack = mask.device.type == "cpu"
     if pack:
-        return mask.nonzero().squeeze(-1)
-    return torch.arange(mask.shape[0], device=mask.device)
+        return mask.nonzero().squeeze(-1), True
+    return torch.arange(mask.shape[0], device=mask.device), False
+
+
+def _masked(x: Tensor, col: Tensor | None) -> Tensor:
+    """``x * col`` (a [R, 1] 0/1 row mask), or ``x`` when there is no mask to apply."""
+    return x if col is None else x * col
 
 
 class MaskedSelfAttention(nn.Module):
@@ -166,10 +172,10 @@ class NodeEncoderLayer(nn.Module):
         self.linear2 = nn.Linear(cfg.d_ff, cfg.d_model)
 
     def forward(self, x: Tensor, rows: Tensor, s: int, n: int, adj: Tensor,
-                row_valid: Tensor) -> Tensor:
+                row_valid: Tensor | None) -> Tensor:
         """x: [R, D] (rows of S x N); adj: [S, N, N]; row_valid: [R, 1] float (the row attends
-        to anyone). Rows that are not valid are garbage."""
-        h = self.norm_node(x) * row_valid  # the residual starts from the normalised, masked h
+        to anyone; None: all do). Rows that are not valid are garbage."""
+        h = _masked(self.norm_node(x), row_valid)  # the residual starts from the normalised h
         h = h + _dropout(self.self_attn(h, rows, s, n, adj), self.p, self.training)
         f = _dropout(F.relu(self.linear1(self.norm1_node(h))), self.p, self.training)
         return h + _dropout(self.linear2(f), self.p, self.training)
@@ -189,9 +195,10 @@ class GumbelSocialTransformer(nn.Module):
         self.node_encoder_layers = nn.ModuleList(NodeEncoderLayer(cfg) for _ in range(cfg.n_layers))
 
     def forward(self, v: Tensor, rows: Tensor, s: int, n: int, adj: Tensor,
-                row_valid: Tensor) -> Tensor:
+                row_valid: Tensor | None) -> Tensor:
         """v: [R, 2] displacements of the flat rows ``rows`` of S scenes x N pedestrians, adj:
-        [S, N, N] 0/1, row_valid: [R, 1] (reference: ``adj.sum(-1) > 0``) -> [R, D].
+        [S, N, N] 0/1, row_valid: [R, 1] (reference: ``adj.sum(-1) > 0``; None: all valid) ->
+        [R, D].
 
         Rows left out must neither be attended (``adj`` column 0) nor be needed as outputs.
         """
@@ -271,16 +278,16 @@ class GST(nn.Module):
             raise ValueError(f"GST expects obs_len={cfg.obs_len} observed steps, got {m}")
         dtype = disp.dtype
         relf = rel.to(dtype)
-        pm = relf[:, -1] if pred_mask is None else pred_mask.to(dtype)
+        pm = relf[:, -1] if pred_mask is None else (pred_mask > 0).to(dtype)
         if b * n == 0:
             return disp.new_zeros(b, n, cfg.pred_len, OUTPUT_DIM), pm > 0
 
         xs = self._encode_observed(disp, relf, att_mask)  # [M, B*N, D], invalid steps 0
         pm_flat = pm.reshape(b * n)
-        rows = active_rows(pm_flat > 0, self.pack_rows)  # the decoded pedestrians
-        pm_col = pm_flat.index_select(0, rows).unsqueeze(-1)  # [R, 1]
+        rows, packed = active_rows(pm_flat > 0, self.pack_rows)  # the decoded pedestrians
+        pm_col = None if packed else pm_flat.unsqueeze(-1)  # [R, 1] (packed rows: all 1)
         _, (h, c) = self.lstm(xs.index_select(1, rows))
-        h, c = h[0] * pm_col, c[0] * pm_col  # only pred_mask pedestrians are decoded
+        h, c = _masked(h[0], pm_col), _masked(c[0], pm_col)  # only pred_mask rows are decoded
 
         # recursive decoding over the predicted steps (shared spatial weights, fixed mask)
         adj_pred = pm.unsqueeze(-1) * pm.unsqueeze(-2)
@@ -288,9 +295,9 @@ class GST(nn.Module):
         for _ in range(1, cfg.pred_len):
             last = raws[-1]
             x = sample_displacement(head_to_params(last), generator) if sampling else last[:, :2]
-            e = self.gumbel_social_transformer(x * pm_col, rows, b, n, adj_pred, pm_col)
+            e = self.gumbel_social_transformer(_masked(x, pm_col), rows, b, n, adj_pred, pm_col)
             h_new, c_new = self._lstm_step(e, h, c)
-            h, c = h_new * pm_col, c_new * pm_col  # rows outside pred_mask stay 0 (no update)
+            h, c = _masked(h_new, pm_col), _masked(c_new, pm_col)  # others stay 0 (no update)
             raws.append(self.hidden2pos(h))
         # pedestrians not decoded get the head of a zero LSTM state (the output bias)
         raw = self.hidden2pos.bias.expand(b * n, cfg.pred_len, OUTPUT_DIM).index_copy(
@@ -323,10 +330,12 @@ class GST(nn.Module):
                 valid = row_valid_mask(adj).reshape(s * n, 1)
                 present = (r.reshape(s * n) > 0) | (adj.sum(-1) > 0).reshape(s * n) | (
                     adj.sum(-2) > 0).reshape(s * n)
-            rows = active_rows(present, self.pack_rows)
+            rows, packed = active_rows(present, self.pack_rows)
+            if att_t is None and packed:  # the packed rows are exactly the valid ones
+                valid = None
             v = disp_t[t0:t0 + step].reshape(s * n, MOTION_DIM).index_select(0, rows)
-            feats = self.gumbel_social_transformer(v, rows, s, n, adj,
-                                                   valid.index_select(0, rows))
+            feats = self.gumbel_social_transformer(
+                v, rows, s, n, adj, None if valid is None else valid.index_select(0, rows))
             out.append(feats.new_zeros(s * n, feats.shape[-1]).index_copy_(0, rows, feats))
         xs = out[0] if len(out) == 1 else torch.cat(out)
         return xs.view(m, b * n, -1) * rel_t.view(m, b * n, 1)
