@@ -384,8 +384,9 @@ def cumulative_stats(params: Tensor) -> Tensor:
 
 
 def predict_positions(
-    model: GST, positions: Tensor, visible: Tensor, *, mask_quirk: bool = False
-) -> tuple[Tensor, Tensor, Tensor]:
+    model: GST, positions: Tensor, visible: Tensor, *, mask_quirk: bool = False,
+    with_stats: bool = True,
+) -> tuple[Tensor, Tensor, Tensor | None]:
     """Absolute predictions of the CrowdNav++ wrapper path (mean decoding, ``sampling=False``).
 
     Args:
@@ -395,13 +396,15 @@ def predict_positions(
             ignored except under ``mask_quirk``, which reads them as the reference does).
         visible: [B, M, N] bool detections.
         mask_quirk: reproduce the reference wrapper's input-mask quirk (see ``build_rel_mask``).
+        with_stats: also return the cumulative uncertainty (the env does not need it).
 
     Returns:
         pred_pos [B, N, K, 2]: ``p_last + cumsum(mu)``; where pred_mask is False it is filled with
             the last history position ``positions[:, -1]`` (the reference writes -999 there;
             consumers must use pred_mask).
         pred_mask [B, N] bool: seen at both of the last two observed steps.
-        stats [B, N, K, 3]: cumulative (Sx, Sy, R), unmasked as in the reference.
+        stats [B, N, K, 3]: cumulative (Sx, Sy, R), unmasked as in the reference (None without
+            ``with_stats``).
     """
     if positions.dim() != 4 or positions.shape[-1] != 2 or visible.shape != positions.shape[:-1]:
         raise ValueError(
@@ -415,7 +418,7 @@ def predict_positions(
     last = positions[:, -1].unsqueeze(2)  # [B, N, 1, 2]
     pred = last + params[..., :2].to(positions.dtype).cumsum(dim=2)
     pred = torch.where(pred_mask[:, :, None, None], pred, last.expand_as(pred))
-    return pred, pred_mask, cumulative_stats(params)
+    return pred, pred_mask, cumulative_stats(params) if with_stats else None
 
 
 # --------------------------------------------------------------------------------------------
@@ -609,7 +612,7 @@ class GSTPredictor(TensorDictModuleBase):
             with torch.no_grad():
                 pred, mask, _ = predict_positions(
                     self.model, pos.reshape(-1, m, n, 2), vis.reshape(-1, m, n),
-                    mask_quirk=self.mask_quirk,
+                    mask_quirk=self.mask_quirk, with_stats=False,
                 )
         finally:
             self.model.train(was_training)
