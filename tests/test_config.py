@@ -4,6 +4,7 @@ from dataclasses import asdict
 from pathlib import Path
 
 import pytest
+import yaml
 from hydra import compose, initialize_config_dir
 from hydra.errors import ConfigCompositionException
 from omegaconf import OmegaConf
@@ -89,3 +90,23 @@ def test_resolve_builds_run_spec_and_dir(tmp_path):
     assert run.spec.reward_overrides["r_col"] == -20.0
     assert run.run_dir == tmp_path / "t1" / "nopred-liu-sf-s4"
     assert run_name(run.record) == "nopred-liu-sf-s4"
+
+
+@pytest.mark.parametrize("grid,runs", [("table1", 30), ("table2", 24), ("fig8", 12),
+                                       ("table1_cpu", 12), ("smoke", 4)])
+def test_sweep_grids_compose(grid, runs):
+    """Every ready grid in sweeps/ composes with the package's config (schema-checked) and
+    spans the documented number of runs."""
+    import math
+    import subprocess
+    import sys
+
+    root = Path(__file__).resolve().parents[1]
+    cmd = [sys.executable, "-m", "crowdrl.run", "--config-dir", str(root / "sweeps"),
+           "--config-name", grid, "--cfg", "all"]
+    out = subprocess.run(cmd, capture_output=True, text=True, cwd=root, timeout=120)
+    assert out.returncode == 0, out.stderr
+    cfg = yaml.safe_load(out.stdout)
+    params = cfg["hydra"]["sweeper"]["params"]
+    assert math.prod(len(str(v).split(",")) for v in params.values()) == runs
+    assert cfg["sweep"] == grid and cfg["train"]["name"] in ("cpu", "smoke")

@@ -1,0 +1,23 @@
+# The reduced-budget sweep of docs/results.md: the user's grid (GST, Truth, Const vel x {TGRF, liu})
+# x ORCA x 2 seeds, CPU profile cut to 7e5 env-steps per run (7% of the paper's 1e7), one thread
+# per run. ~12 CPU-hours on this 2-core machine; run two at a time with hydra/launcher=joblib.
+#   python -m crowdrl.run -m --config-dir sweeps --config-name table1_cpu
+defaults:
+  - config
+  - override /train: cpu
+  - override /eval: default
+  - _self_
+
+sweep: table1_cpu
+
+train:
+  total_env_steps: 700000
+  threads: 1
+
+hydra:
+  sweeper:
+    params:
+      method: gst,truth,constvel
+      reward: tgrf,liu
+      humans: orca
+      seed: 0,1
