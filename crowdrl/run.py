@@ -57,11 +57,19 @@ def _diff(a: Any, b: Any, prefix: str = "") -> list[str]:
 
 
 def _git_commit() -> str | None:
+    """HEAD of the checkout holding this package, ``+dirty`` if tracked files differ from it."""
+    cwd = Path(__file__).parent
     try:
-        return subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True,
-                              check=True, cwd=Path(__file__).parent).stdout.strip()
+        head = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True,
+                              check=True, cwd=cwd).stdout.strip()
+        dirty = subprocess.run(["git", "diff", "--quiet", "HEAD", "--"], cwd=cwd).returncode
     except (OSError, subprocess.CalledProcessError):
         return None
+    return head + ("+dirty" if dirty else "")
+
+
+# the code this process runs: taken at import, since a long sweep may outlive later commits
+CODE_COMMIT = _git_commit()
 
 
 def prepare_run_dir(run: ResolvedRun) -> str:
@@ -117,7 +125,7 @@ def execute(run: ResolvedRun) -> dict[str, Any]:
               "wall_s": time.time() - t0, "train_wall_s": result.wall_s,
               "frames": result.frames, "updates": result.updates,
               "episodes": result.episodes, "torch": torch.__version__,
-              "python": platform.python_version(), "commit": _git_commit(),
+              "python": platform.python_version(), "commit": CODE_COMMIT,
               "summary": {k: ev.summary[k] for k in ("SR", "CR", "TR", "NT", "PL", "ITR")
                           if k in ev.summary}}
     _atomic_write(run.run_dir / COMPLETE, json.dumps(marker, indent=2))
