@@ -137,9 +137,12 @@ def execute(run: ResolvedRun) -> dict[str, Any]:
 
 
 class ReportCallback(Callback):
-    """After a multirun, rebuild the sweep's report (failures are reported, not raised)."""
+    """After a multirun, rebuild the sweep's report unless ``report=false`` (failures are
+    reported, not raised)."""
 
     def on_multirun_end(self, config: DictConfig, **kwargs: Any) -> None:
+        if not config.get("report", True):
+            return
         sweep_dir = Path(config.results_dir) / config.sweep
         try:
             from crowdrl.report.cli import build_report
