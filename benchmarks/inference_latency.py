@@ -17,7 +17,7 @@ import time
 import torch
 
 from crowdrl.methods import get_method
-from crowdrl.train import RunSpec, carry_recurrent_state, make_actor_critic, make_env
+from crowdrl.train import RunSpec, make_actor_critic, make_env, with_recurrent_state
 
 
 def main() -> None:
@@ -34,7 +34,7 @@ def main() -> None:
         from crowdrl.policy import load
 
         pol = load(args.run)
-        env, act = pol.make_env(1), pol.step
+        env, act, ac = pol.make_env(1), pol.step, pol.ac
     else:
         spec = RunSpec(method=args.method, humans=args.humans)
         env = make_env(spec, 1, phase="test")
@@ -44,6 +44,7 @@ def main() -> None:
             with torch.no_grad():
                 return ac.act(td, deterministic=True)
     predictor = env.predictor
+    env = with_recurrent_state(env, ac)  # carries the GRU state between steps
     td = env.reset()
     policy_ms, predictor_ms = [], []
     for _ in range(args.steps):
@@ -56,8 +57,7 @@ def main() -> None:
                 predictor(td.select("human_pos_history", "human_visible_history",
                                     "visible_masks").clone())
             predictor_ms.append((time.perf_counter() - t1) * 1e3)
-        stepped, td = env.step_and_maybe_reset(td)
-        carry_recurrent_state(stepped, td)
+        _, td = env.step_and_maybe_reset(td)
     med = statistics.median
     out = {"benchmark": "inference_latency", "method": args.method, "size": args.size,
            "run": args.run, "batch": 1, "policy_ms_median": med(policy_ms[10:]),

@@ -24,6 +24,7 @@ from typing import Any
 
 import torch
 from tensordict import TensorDict, TensorDictBase
+from torchrl.envs import TransformedEnv
 from torchrl.objectives import ClipPPOLoss
 from torchrl.objectives.value.functional import generalized_advantage_estimate
 
@@ -161,6 +162,17 @@ def make_actor_critic(method: Method, env: CrowdNavEnv, net_size: str, device: s
 
     return build_actor_critic(method.policy, size=net_size, num_humans=env.cfg.num_humans,
                               edge_dim=env.edge_dim, device=device)
+
+
+def with_recurrent_state(env: CrowdNavEnv, ac) -> TransformedEnv:
+    """``env`` with the policy's hidden state declared in its specs (a ``TensorDictPrimer``).
+
+    TorchRL's ``step_mdp`` (inside ``step_and_maybe_reset``) keeps only spec'd keys, so this is
+    what carries ``("next", "recurrent_state")`` to the next step; the primer zero-fills it at
+    reset (the policy also resets it where ``is_init``). Without it the rollout would be
+    memoryless and inconsistent with the sequence-mode PPO update.
+    """
+    return TransformedEnv(env, ac.make_primer())
 
 
 def make_loss(ac, cfg: TrainConfig) -> ClipPPOLoss:
@@ -353,6 +365,7 @@ def train(spec: RunSpec, cfg: TrainConfig, run_dir: str | Path, *,
 
     env = make_env(spec, cfg.num_envs)
     ac = make_actor_critic(method, env, cfg.net_size, spec.device)
+    collect_env = with_recurrent_state(env, ac)
     loss_module = make_loss(ac, cfg)
     params = list(ac.parameters())
     optim = torch.optim.Adam(params, lr=cfg.lr, eps=cfg.adam_eps)
@@ -375,7 +388,7 @@ def train(spec: RunSpec, cfg: TrainConfig, run_dir: str | Path, *,
     else:
         run_dir.mkdir(parents=True, exist_ok=True)
         env.set_seed(spec.seed)
-        td = env.reset()
+        td = collect_env.reset()
 
     def checkpoint() -> None:
         _atomic_save({
@@ -402,7 +415,7 @@ def train(spec: RunSpec, cfg: TrainConfig, run_dir: str | Path, *,
                 for g in optim.param_groups:
                     g["lr"] = cfg.lr * (1 - update / cfg.num_updates)
             p0 = env.predict_seconds
-            batch, td, t_sim = rollout(env, ac, td, cfg, stats)
+            batch, td, t_sim = rollout(collect_env, ac, td, cfg, stats)
             t_pred = env.predict_seconds - p0
             t1 = time.perf_counter()
             losses, t_update = ppo_update(batch, ac, loss_module, optim, params, cfg)
@@ -442,21 +455,19 @@ def train(spec: RunSpec, cfg: TrainConfig, run_dir: str | Path, *,
                        wall0 + time.perf_counter() - t_start, interrupted, last)
 
 
-def rollout(env: CrowdNavEnv, ac, td: TensorDictBase, cfg: TrainConfig,
+def rollout(env: TransformedEnv, ac, td: TensorDictBase, cfg: TrainConfig,
             stats: EpisodeStats) -> tuple[TensorDictBase, TensorDictBase, float]:
-    """Collect ``rollout_len`` steps from every env; returns the ``[B, T]`` batch with
-    ``advantage`` and ``value_target``, the next root TensorDict and the simulator time."""
+    """Collect ``rollout_len`` steps from every env of ``env`` (see `with_recurrent_state`);
+    returns the ``[B, T]`` batch with ``advantage`` and ``value_target``, the next root
+    TensorDict and the simulator time."""
     steps, boot = [], []
     t_sim = 0.0
-    if "recurrent_state" not in td.keys():  # first rollout: zero hidden state
-        td.update(ac.initial_state(td.batch_size, td.device))
     with torch.no_grad():
         for _ in range(cfg.rollout_len):
             td = ac.critic(ac.actor(td))
             ts = time.perf_counter()
             stepped, nxt = env.step_and_maybe_reset(td)
             t_sim += time.perf_counter() - ts
-            carry_recurrent_state(stepped, nxt)
             stats.update(stepped, stepped["next"])
             if cfg.timeout == "bootstrap":
                 boot.append(ac.critic(stepped["next"].clone())["state_value"])
@@ -481,17 +492,6 @@ def rollout(env: CrowdNavEnv, ac, td: TensorDictBase, cfg: TrainConfig,
         batch.set("advantage", adv)
         batch.set("value_target", target)
     return batch, td, t_sim
-
-
-def carry_recurrent_state(stepped: TensorDictBase, nxt: TensorDictBase) -> None:
-    """Carry the policy's ``("next", "recurrent_state")`` into the next root TensorDict.
-
-    ``step_mdp`` keeps only the keys of the env's specs, so without this the hidden state would
-    be dropped between steps (a memoryless rollout, inconsistent with the sequence-mode update).
-    Envs that were reset have ``is_init`` set, which makes the policy start from zeros.
-    """
-    if "recurrent_state" in stepped["next"].keys():
-        nxt.set("recurrent_state", stepped["next", "recurrent_state"])
 
 
 def _bulky_keys(td: TensorDictBase) -> list:

@@ -115,14 +115,21 @@ def test_rollout_carries_the_recurrent_state():
     """The hidden state fed at step t is the one the policy produced at t-1 (zeros only at
     episode starts), so the rollout and the sequence-mode update see the same network."""
     from crowdrl.methods import get_method
-    from crowdrl.train import EpisodeStats, make_actor_critic, make_env, rollout
+    from crowdrl.train import (
+        EpisodeStats,
+        make_actor_critic,
+        make_env,
+        rollout,
+        with_recurrent_state,
+    )
 
     spec, cfg = _spec(), _cfg(rollout_len=5)
     env = make_env(spec, cfg.num_envs)
     ac = make_actor_critic(get_method(spec.method), env, "small", "cpu")
     stats = EpisodeStats(cfg.num_envs, env.reward_fn.term_names, torch.device("cpu"))
-    td = env.reset()
-    batch, _, _ = rollout(env, ac, td, cfg, stats)
+    collect_env = with_recurrent_state(env, ac)
+    td = collect_env.reset()
+    batch, _, _ = rollout(collect_env, ac, td, cfg, stats)
     h = batch["recurrent_state", "h_node"]  # [B, T, H]: the state fed at each step
     assert torch.all(h[:, 0] == 0)
     later = ~batch["is_init"][:, 1:, 0]
