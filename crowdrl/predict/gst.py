@@ -424,6 +424,16 @@ def predict_positions(
 # --------------------------------------------------------------------------------------------
 # loss (gst.md §3)
 # --------------------------------------------------------------------------------------------
+def _scene_mean(values: Tensor, mask: Tensor) -> Tensor:
+    """Loss reduction shared by the GST objectives: each scene's mean of ``values`` over its
+    ``mask`` [B, ...], then the mean over scenes with at least one valid entry (0 if none)."""
+    maskf = mask.to(values.dtype)
+    count = maskf.flatten(1).sum(1)
+    per_scene = (values * maskf).flatten(1).sum(1) / count.clamp_min(1.0)
+    has_valid = (count > 0).to(values.dtype)
+    return (per_scene * has_valid).sum() / has_valid.sum().clamp_min(1.0)
+
+
 def gst_nll_loss(outputs: Tensor, target_disp: Tensor, loss_mask: Tensor) -> Tensor:
     """Masked bivariate Gaussian NLL of per-step displacements (ln 2*pi omitted).
 
@@ -444,11 +454,7 @@ def gst_nll_loss(outputs: Tensor, target_disp: Tensor, loss_mask: Tensor) -> Ten
     one_m_r2 = 1.0 - rho * rho
     nll = (sigma.log().sum(-1) + 0.5 * one_m_r2.log()
            + (zx * zx - 2.0 * rho * zx * zy + zy * zy) / (2.0 * one_m_r2))
-    maskf = mask.to(nll.dtype)
-    per_scene_count = maskf.flatten(1).sum(1)
-    per_scene = (nll * maskf).flatten(1).sum(1) / per_scene_count.clamp_min(1.0)
-    has_valid = (per_scene_count > 0).to(nll.dtype)
-    return (per_scene * has_valid).sum() / has_valid.sum().clamp_min(1.0)
+    return _scene_mean(nll, mask)
 
 
 def gst_position_error(outputs: Tensor, target_disp: Tensor, loss_mask: Tensor, *,
@@ -470,11 +476,7 @@ def gst_position_error(outputs: Tensor, target_disp: Tensor, loss_mask: Tensor, 
     err = torch.where(mask.unsqueeze(-1), mu.cumsum(-2) - d.cumsum(-2), zeros2)
     se = (err * err).sum(-1)
     e = se if squared else torch.sqrt(se + 1e-12)  # smooth at 0 error
-    maskf = mask.to(e.dtype)
-    count = maskf.flatten(1).sum(1)
-    per_scene = (e * maskf).flatten(1).sum(1) / count.clamp_min(1.0)
-    has_valid = (count > 0).to(e.dtype)
-    return (per_scene * has_valid).sum() / has_valid.sum().clamp_min(1.0)
+    return _scene_mean(e, mask)
 
 
 # --------------------------------------------------------------------------------------------
