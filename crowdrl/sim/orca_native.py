@@ -14,14 +14,12 @@ build fails, :func:`native_available` is False and :data:`native_error` says why
 
 from __future__ import annotations
 
-import logging
-import os
-import threading
 from pathlib import Path
 
 import torch
 from torch import Tensor
 
+from crowdrl._native import NativeExtension
 from crowdrl.sim.orca import _flatten_inputs
 
 __all__ = ["native_available", "native_error", "orca_velocities_native"]
@@ -31,52 +29,31 @@ _SOURCE = Path(__file__).resolve().parent / "csrc" / "orca.cpp"
 # -fopenmp: at::parallel_for is inline and uses OpenMP (torch's own libgomp at run time).
 _CFLAGS = ["-O3", "-fopenmp", "-ffp-contract=off"]
 
-native_error: str | None = None
-"""Why the native backend is unavailable (None while it is, or before the first attempt)."""
+_EXT = NativeExtension(
+    "orca", [_SOURCE], lambda: torch.ops.crowdrl.orca_velocities,
+    extra_cflags=_CFLAGS, extra_ldflags=["-fopenmp"], what="native ORCA backend",
+)
 
-_op = None
-_tried = False
-_lock = threading.Lock()
-_log = logging.getLogger(__name__)
+
+native_error: str | None
+"""Why the native backend is unavailable (None while it is, or before the first attempt); read
+from the shared loader on every access (module ``__getattr__``)."""
+
+
+def __getattr__(name: str):
+    if name == "native_error":
+        return _EXT.error
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 def _load():
     """The compiled op, building it on the first call; None if that failed."""
-    global _op, _tried, native_error
-    if _tried:
-        return _op
-    with _lock:
-        if _tried:
-            return _op
-        if os.environ.get("CROWDRL_ORCA_NATIVE", "1") == "0":
-            native_error = "disabled by CROWDRL_ORCA_NATIVE=0"
-        else:
-            try:
-                from torch.utils import cpp_extension
-
-                _log.info("loading the native ORCA extension (first build: up to a minute)")
-                cpp_extension.load(
-                    name="crowdrl_orca_native",
-                    sources=[str(_SOURCE)],
-                    extra_cflags=_CFLAGS,
-                    extra_ldflags=["-fopenmp"],
-                    is_python_module=False,
-                    verbose=False,
-                )
-                _op = torch.ops.crowdrl.orca_velocities
-            except Exception as exc:  # no compiler, no ninja, build error, ...
-                msg = str(exc).strip()
-                if len(msg) > 2000:
-                    msg = "..." + msg[-2000:]
-                native_error = f"{type(exc).__name__}: {msg}"
-                _log.warning("native ORCA backend unavailable, using torch: %s", native_error)
-        _tried = True
-    return _op
+    return _EXT.load()
 
 
 def native_available() -> bool:
     """Whether the native backend can be used (builds it on the first call; never raises)."""
-    return _load() is not None
+    return _EXT.available()
 
 
 def orca_velocities_native(
@@ -101,9 +78,7 @@ def orca_velocities_native(
         raise ValueError(f"the native ORCA backend is CPU only (got {pos.device})")
     if pos.dtype not in (torch.float32, torch.float64):
         raise TypeError(f"the native ORCA backend needs float32 or float64 (got {pos.dtype})")
-    op = _load()
-    if op is None:
-        raise RuntimeError(f"native ORCA backend unavailable: {native_error}")
+    op = _EXT.require()
     x = _flatten_inputs(
         pos, vel, pref_vel, radius, max_speed, neighbor_dist, max_neighbors, time_horizon, dt,
         mask,

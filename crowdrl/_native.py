@@ -1,0 +1,99 @@
+"""Shared lazy loader of crowdrl's native (C++) extensions.
+
+Each extension (``crowdrl/sim/csrc/orca.cpp``, ``crowdrl/predict/csrc/gst.cpp``) is compiled on
+first use with ``torch.utils.cpp_extension.load`` (needs a C++ compiler and ``ninja``; tens of
+seconds once, then cached in torch's extensions directory, ``$TORCH_EXTENSIONS_DIR`` or
+``~/.cache/torch_extensions``). Nothing is built at import. The build runs once per process under
+a lock; if it fails, :meth:`NativeExtension.available` is False and :attr:`NativeExtension.error`
+keeps the reason (a warning is logged). ``CROWDRL_<NAME>_NATIVE=0`` disables an extension.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import threading
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+__all__ = ["NativeExtension"]
+
+_log = logging.getLogger(__name__)
+_MAX_ERROR = 2000  # characters of a build error kept
+
+
+class NativeExtension:
+    """One native extension: built on the first :meth:`load`, thread-safe, never raises there.
+
+    Args:
+        name: short name (``"orca"``); the env switch is ``CROWDRL_<NAME>_NATIVE`` and the
+            built library ``crowdrl_<name>_native``.
+        sources: the C++ files.
+        resolve: returns the op (e.g. ``lambda: torch.ops.crowdrl.orca_velocities``) once the
+            library is loaded; it registers its ops with ``TORCH_LIBRARY``.
+        extra_cflags, extra_ldflags: compiler / linker flags.
+        what: human-readable name for the log and error messages.
+    """
+
+    def __init__(self, name: str, sources: Sequence[str | Path], resolve: Callable[[], Any], *,
+                 extra_cflags: Sequence[str] = (), extra_ldflags: Sequence[str] = (),
+                 what: str | None = None) -> None:
+        self.name = name
+        self.sources = [str(s) for s in sources]
+        self.resolve = resolve
+        self.extra_cflags = list(extra_cflags)
+        self.extra_ldflags = list(extra_ldflags)
+        self.what = what or f"native {name} extension"
+        self.env_var = f"CROWDRL_{name.upper()}_NATIVE"
+        self.op: Any = None
+        self.error: str | None = None  # why it is unavailable (None while it is / untried)
+        self.tried = False
+        self._lock = threading.Lock()
+
+    def load(self) -> Any:
+        """The compiled op, building it on the first call; None if that failed or is disabled."""
+        if self.tried:
+            return self.op
+        with self._lock:
+            if self.tried:
+                return self.op
+            if os.environ.get(self.env_var, "1") == "0":
+                self.error = f"disabled by {self.env_var}=0"
+            else:
+                try:
+                    from torch.utils import cpp_extension
+
+                    _log.info("loading the %s (first build: up to a minute)", self.what)
+                    cpp_extension.load(
+                        name=f"crowdrl_{self.name}_native",
+                        sources=self.sources,
+                        extra_cflags=self.extra_cflags,
+                        extra_ldflags=self.extra_ldflags,
+                        is_python_module=False,
+                        verbose=False,
+                    )
+                    self.op = self.resolve()
+                except Exception as exc:  # no compiler, no ninja, build error, ...
+                    msg = str(exc).strip()
+                    if len(msg) > _MAX_ERROR:
+                        msg = "..." + msg[-_MAX_ERROR:]
+                    self.op = None
+                    self.error = f"{type(exc).__name__}: {msg}"
+                    _log.warning("%s unavailable, using torch: %s", self.what, self.error)
+            self.tried = True
+        return self.op
+
+    def available(self) -> bool:
+        """Whether the extension can be used (builds it on the first call; never raises)."""
+        try:
+            return self.load() is not None
+        except Exception:  # pragma: no cover - load() already catches build errors
+            return False
+
+    def require(self) -> Any:
+        """The op, or RuntimeError with the build error."""
+        op = self.load()
+        if op is None:
+            raise RuntimeError(f"{self.what} unavailable: {self.error}")
+        return op
