@@ -7,6 +7,22 @@ import torch
 from crowdrl.sim.geometry import clip_norm
 
 
+def _native_ok(*tensors: torch.Tensor) -> bool:
+    """The native kernel applies: CPU float32/float64, one shape, no autograd, and it builds."""
+    pos = tensors[0]
+    if pos.device.type != "cpu" or pos.dtype not in (torch.float32, torch.float64):
+        return False
+    if any(t.dtype != pos.dtype or t.shape[:-1] != pos.shape[:-1] for t in tensors[1:3]):
+        return False
+    if any(t.dtype != pos.dtype or t.shape != pos.shape[:-1] for t in tensors[3:]):
+        return False
+    if torch.is_grad_enabled() and any(t.requires_grad for t in tensors):
+        return False
+    from crowdrl.sim.social_force_native import native_available
+
+    return native_available()
+
+
 def social_force_velocities(
     pos: torch.Tensor,
     vel: torch.Tensor,
@@ -20,6 +36,7 @@ def social_force_velocities(
     dt: float = 0.25,
     mask: torch.Tensor | None = None,
     active: torch.Tensor | None = None,
+    backend: str = "auto",
 ) -> torch.Tensor:
     """New velocities ``[..., N, 2]`` of agents driven by the social force.
 
@@ -27,8 +44,17 @@ def social_force_velocities(
     ``v_pref``; ``v_des`` is the unit vector to the goal times ``v_pref``. ``mask`` marks real
     agents (others neither feel nor exert forces and get zero velocity); ``active`` marks the
     agents whose velocity is computed (others, e.g. a visible robot, only exert forces and keep
-    their velocity).
+    their velocity). ``backend``: "auto" (the C++ kernel of
+    :mod:`crowdrl.sim.social_force_native` for CPU float tensors when it builds, else torch),
+    "torch" or "native".
     """
+    if backend not in ("auto", "torch", "native"):
+        raise ValueError(f"backend must be 'auto', 'torch' or 'native', got {backend!r}")
+    if backend == "native" or (backend == "auto" and _native_ok(pos, vel, goal, radius, v_pref)):
+        from crowdrl.sim.social_force_native import social_force_velocities_native
+
+        return social_force_velocities_native(pos, vel, goal, radius, v_pref, A=A, B=B, KI=KI,
+                                              dt=dt, mask=mask, active=active)
     to_goal = goal - pos
     dist_goal = torch.linalg.vector_norm(to_goal, dim=-1, keepdim=True)
     v_des = to_goal / dist_goal.clamp_min(1e-12) * v_pref.unsqueeze(-1)

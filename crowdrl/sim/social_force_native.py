@@ -1,0 +1,48 @@
+"""Native CPU backend of :func:`crowdrl.sim.social_force.social_force_velocities` (C++).
+
+``csrc/social_force.cpp`` evaluates the same formula in one pass over the agent pairs (each
+pair once, the repulsion being symmetric), parallel over batch elements with
+``at::parallel_for``; ~4x faster than the ~25 torch kernels over ``[B, N, N]`` temporaries at
+B = 1024. It agrees with the torch function to rounding (the sums run in another order), not bit
+for bit; the torch function stays the reference and the CUDA path. Built on first use (see
+:mod:`crowdrl._native`); ``CROWDRL_SF_NATIVE=0`` disables it.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import torch
+from torch import Tensor
+
+from crowdrl._native import NativeExtension
+
+__all__ = ["EXTENSION", "native_available", "social_force_velocities_native"]
+
+EXTENSION = NativeExtension(
+    "sf", [Path(__file__).resolve().parent / "csrc" / "social_force.cpp"],
+    lambda: torch.ops.crowdrl_sf.social_force_velocities,
+    extra_cflags=["-O3", "-fopenmp"], extra_ldflags=["-fopenmp"],
+    what="native social-force extension")
+
+
+def native_available() -> bool:
+    """Whether the native backend can be used (builds it on the first call; never raises)."""
+    return EXTENSION.available()
+
+
+def social_force_velocities_native(
+    pos: Tensor, vel: Tensor, goal: Tensor, radius: Tensor, v_pref: Tensor, *, A: float,
+    B: float, KI: float, dt: float, mask: Tensor | None = None, active: Tensor | None = None,
+) -> Tensor:
+    """The social-force update of the C++ extension; same arguments and result as the torch
+    function (``[..., N, 2]`` CPU float32 / float64 tensors, float parameters)."""
+    op = EXTENSION.require()
+    lead, n = pos.shape[:-2], pos.shape[-2]
+    flat = lambda x, *tail: x.reshape(-1, n, *tail).contiguous()  # noqa: E731
+    ones = torch.ones(pos.shape[:-1], dtype=torch.bool, device=pos.device)
+    out = op(flat(pos, 2), flat(vel, 2), flat(goal, 2), flat(radius), flat(v_pref),
+             flat(ones if mask is None else mask.expand_as(ones)),
+             flat(ones if active is None else active.expand_as(ones)),
+             float(A), float(B), float(KI), float(dt))
+    return out.reshape(*lead, n, 2)
