@@ -11,7 +11,13 @@ from __future__ import annotations
 
 import torch
 
+from crowdrl.sim import scenario_native
+
 _MASK32 = 0xFFFFFFFF
+
+
+def _native_ok(key: torch.Tensor, dtype: torch.dtype) -> bool:
+    return key.device.type == "cpu" and scenario_native.usable(key.device, dtype)
 
 
 def mix32(x: torch.Tensor) -> torch.Tensor:
@@ -82,8 +88,24 @@ class BatchRNG:
         """Elements ``elem [R, K]`` (int64, broadcastable) of the streams of envs ``idx [R]``.
 
         ``uniform(idx, shape, slot)`` is ``uniform_at`` with ``elem = arange(prod(shape))``; asking
-        for chosen elements only gives the same numbers without drawing the rest.
+        for chosen elements only gives the same numbers without drawing the rest. On CPU in
+        float32 / float64 the native backend (:mod:`crowdrl.sim.scenario_native`) computes the
+        same bits in one pass instead of ~15 int64 kernels.
         """
+        if _native_ok(self.key, dtype):
+            out = scenario_native.uniform_at(self.key, self.counter, idx, elem, slot, dtype)
+            if out is not None:
+                return out
+        return self._uniform_at_torch(idx, elem, slot, dtype)
+
+    def _uniform_at_torch(
+        self,
+        idx: torch.Tensor | None,
+        elem: torch.Tensor,
+        slot: int,
+        dtype: torch.dtype = torch.float32,
+    ) -> torch.Tensor:
+        """:meth:`uniform_at` in torch ops (the CUDA path, and the reference of the native one)."""
         key = self.key if idx is None else self.key[idx]
         ctr = self.counter if idx is None else self.counter[idx]
         base = mix32(key ^ mix32(ctr * 0x632BE5AB + slot * 0x85EBCA6B + 0x27D4EB2F))

@@ -6,6 +6,11 @@ humans cross between the left and right halves of a square). All draws come from
 per-environment :class:`~crowdrl.sim.rng.BatchRNG`, with fixed ``slot`` numbers per call site, so
 an episode depends only on its own key. Rejection sampling draws ``CANDIDATES`` proposals per
 round and keeps the first that passes, as the reference's ``while True`` loops do.
+
+On CPU (float32 / float64) :func:`sample_attributes`, :func:`sample_robot` and
+:func:`place_humans` run the C++ port of this code (:mod:`crowdrl.sim.scenario_native`: the same
+draws and decisions, differing from the torch code here only by the last ulp of sin / cos); the
+torch code is the CUDA path and runs everywhere with ``CROWDRL_SCENARIO_NATIVE=0``.
 """
 
 from __future__ import annotations
@@ -14,6 +19,7 @@ import math
 
 import torch
 
+from crowdrl.sim import scenario_native
 from crowdrl.sim.config import SimConfig
 from crowdrl.sim.rng import BatchRNG
 
@@ -29,6 +35,12 @@ SLOT_GOAL_CHANCE = 40_000
 SLOT_GOAL = 50_000
 SLOT_RESPAWN = 60_000
 SLOT_NEIGHBOR = 70_000
+
+
+def _native(rng: BatchRNG, t: torch.Tensor, dtype: torch.dtype) -> bool:
+    """Whether this call goes to the native backend (CPU tensors and streams, float32/64)."""
+    return (t.device.type == "cpu" and rng.key.device.type == "cpu"
+            and scenario_native.usable(t.device, dtype))
 
 
 def _first_valid(cands: torch.Tensor, valid: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -48,6 +60,10 @@ def sample_attributes(
     if not cfg.randomize_attributes:
         full = torch.ones(idx.shape[0], n, dtype=dtype, device=idx.device)
         return full * cfg.human_radius, full * cfg.human_v_pref
+    if _native(rng, idx, dtype):
+        return scenario_native.sample_attributes(rng.key, rng.counter, idx, n, slot,
+                                                 cfg.human_radius_range, cfg.human_v_pref_range,
+                                                 dtype)
     u = rng.uniform(idx, (n, 2), slot, dtype)
     (r0, r1), (v0, v1) = cfg.human_radius_range, cfg.human_v_pref_range
     return r0 + (r1 - r0) * u[..., 0], v0 + (v1 - v0) * u[..., 1]
@@ -62,6 +78,19 @@ def sample_robot(
     heading pi/2. Unicycle: start on the arena circle, goal in the square at least
     ``unicycle_goal_min_dist`` away, heading uniform.
     """
+    if _native(rng, idx, dtype):
+        uni = cfg.kinematics == "unicycle"
+        return scenario_native.sample_robot(
+            rng.key, rng.counter, idx, unicycle=uni, arena=cfg.arena_size,
+            min_dist=cfg.unicycle_goal_min_dist if uni else cfg.robot_goal_min_dist,
+            slot=SLOT_ROBOT, candidates=CANDIDATES, max_rounds=MAX_ROUNDS, dtype=dtype)
+    return _sample_robot_torch(rng, idx, cfg, dtype)
+
+
+def _sample_robot_torch(
+    rng: BatchRNG, idx: torch.Tensor, cfg: SimConfig, dtype: torch.dtype
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """:func:`sample_robot` in torch ops (the CUDA path, and the reference of the native one)."""
     b, a = idx.shape[0], cfg.arena_size
     pos = torch.zeros(b, 2, dtype=dtype, device=idx.device)
     goal = torch.zeros_like(pos)
@@ -162,10 +191,29 @@ def place_humans(
     Returns the new ``(pos, goal)`` ``[b, N, 2]`` (unchanged where ``todo`` is False).
     Envs are independent, so large batches are placed ``PLACE_CHUNK_ENVS`` envs at a time (the
     ``[P, C, N]`` temporaries of 4096 fresh envs would take ~0.3 GB at once).
+    On CPU the native backend places every env in one pass (same draws, same decisions).
     """
+    if _native(rng, pos, pos.dtype):
+        return scenario_native.place_humans(
+            rng.key, rng.counter, idx, todo, pos, goal, radius, v_pref, robot_pos, robot_goal,
+            slot=slot, circle=cfg.scenario == "circle_crossing", goal_mode=mode == "goal",
+            centered=mode == "goal" or cfg.start_noise == "centered",
+            unicycle=cfg.kinematics == "unicycle", circle_radius=cfg.circle_radius,
+            square_width=cfg.square_width, robot_radius=cfg.robot_radius,
+            spawn_clearance=cfg.spawn_clearance, candidates=CANDIDATES, max_rounds=MAX_ROUNDS)
+    return _place_humans_torch(rng, idx, cfg, slot, todo, pos, goal, radius, v_pref, robot_pos,
+                               robot_goal, mode=mode)
+
+
+def _place_humans_torch(
+    rng: BatchRNG, idx: torch.Tensor, cfg: SimConfig, slot: int, todo: torch.Tensor,
+    pos: torch.Tensor, goal: torch.Tensor, radius: torch.Tensor, v_pref: torch.Tensor,
+    robot_pos: torch.Tensor, robot_goal: torch.Tensor, *, mode: str,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """:func:`place_humans` in torch ops (the CUDA path, and the reference of the native one)."""
     b, n = todo.shape
     if b > PLACE_CHUNK_ENVS:
-        parts = [place_humans(rng, idx[c], cfg, slot, todo[c], pos[c], goal[c], radius[c],
+        parts = [_place_humans_torch(rng, idx[c], cfg, slot, todo[c], pos[c], goal[c], radius[c],
                               v_pref[c], robot_pos[c], robot_goal[c], mode=mode)
                  for c in (slice(s, s + PLACE_CHUNK_ENVS) for s in range(0, b, PLACE_CHUNK_ENVS))]
         return torch.cat([p for p, _ in parts]), torch.cat([g for _, g in parts])
