@@ -258,7 +258,8 @@ def test_sampling_and_float64():
         model.float()
         pred32, mask32, _ = predict_positions(model, pos, vis)
     assert torch.equal(s1, s2)
-    assert torch.equal(s1[:, :, 0], mean[:, :, 0])  # step 1 comes before any feedback
+    # step 1 comes before any feedback (the mean may come from the native kernel: ~1e-7 apart)
+    torch.testing.assert_close(s1[:, :, 0], mean[:, :, 0], atol=1e-5, rtol=0)
     assert not torch.allclose(s1[:, :, 1:], mean[:, :, 1:])
     assert pred64.dtype == torch.float64 and torch.equal(mask64, mask32)
     assert torch.allclose(pred64.float(), pred32, atol=1e-4)

@@ -55,6 +55,7 @@ MOTION_DIM = 2
 OUTPUT_DIM = 5  # mu_x, mu_y, sigma_x, sigma_y, rho
 SCORE_BUDGET = 1 << 22  # attention scores per spatial call (CPU cache); only affects speed
 LSTM_FUSED_MIN_ROWS = 1024  # from here nn.LSTM's fused kernel beats lstm_cell (CPU timing)
+BACKENDS = ("auto", "torch", "native")  # GST.backend
 
 
 @dataclass(frozen=True)
@@ -239,6 +240,10 @@ class GST(nn.Module):
         self.lstm = nn.LSTM(cfg.d_model, cfg.lstm_hidden, num_layers=1)
         self.hidden2pos = nn.Linear(cfg.lstm_hidden, OUTPUT_DIM)
         self.pack_rows: bool | None = None  # see active_rows (None: pack on CPU)
+        # "auto": the native C++ kernel (crowdrl.predict.gst_native) for the calls it supports
+        # (CPU float32/float64, eval mode, grad disabled, sampling=False, att_mask=None) when it
+        # builds, else torch; "torch": always torch; "native": the kernel or an error.
+        self.backend = "auto"
 
     def forward(
         self,
@@ -270,12 +275,20 @@ class GST(nn.Module):
             params [B, N, K, 5] = (mu_x, mu_y, sigma_x, sigma_y, rho) of each step's displacement
             (pedestrians outside ``pred_mask`` get the head of a zero LSTM state), and
             pred_mask [B, N] bool.
+
+        Inference calls go to the native kernel as ``self.backend`` says (see ``__init__``).
         """
         del tau, hard  # edge_heads == 0: no Gumbel edge sampling
         cfg = self.config
         b, m, n, _ = disp.shape
         if m != cfg.obs_len:
             raise ValueError(f"GST expects obs_len={cfg.obs_len} observed steps, got {m}")
+        if self._use_native(disp, sampling, att_mask):
+            from crowdrl.predict.gst_native import native_params
+
+            relb = rel.bool()
+            pmb = relb[:, -1] if pred_mask is None else pred_mask > 0
+            return native_params(self, disp, relb, pmb), pmb
         dtype = disp.dtype
         relf = rel.to(dtype)
         pm = relf[:, -1] if pred_mask is None else (pred_mask > 0).to(dtype)
@@ -303,6 +316,24 @@ class GST(nn.Module):
         raw = self.hidden2pos.bias.expand(b * n, cfg.pred_len, OUTPUT_DIM).index_copy(
             0, rows, torch.stack(raws, dim=1))
         return head_to_params(raw.view(b, n, cfg.pred_len, OUTPUT_DIM)), pm > 0
+
+    def _use_native(self, disp: Tensor, sampling: bool, att_mask: Tensor | None) -> bool:
+        """Whether this forward call runs on the native kernel (``self.backend``)."""
+        backend = getattr(self, "backend", "auto")
+        if backend == "torch":
+            return False
+        if backend not in BACKENDS:
+            raise ValueError(f"unknown GST backend {backend!r}; expected one of {BACKENDS}")
+        from crowdrl.predict import gst_native  # lazy: builds the extension on first use
+
+        reason = gst_native.unsupported_reason(self, disp, sampling=sampling, att_mask=att_mask)
+        if reason is None and gst_native.native_available():
+            return True
+        if backend == "native":
+            raise RuntimeError(
+                f"GST backend='native': {reason or ''}"
+                f"{'' if reason else 'extension unavailable: ' + str(gst_native.native_error)}")
+        return False
 
     def _encode_observed(self, disp: Tensor, relf: Tensor, att_mask: Tensor | None) -> Tensor:
         """Spatial block on every observed step -> LSTM input [M, B*N, D] (0 where rel = 0).
