@@ -350,6 +350,42 @@ def _project(lines: _Lines, line: Tensor, cols: int, active: Tensor) -> _Lines:
     )
 
 
+class _WorkingSet:
+    """The agents still iterating in a sweep over their lines (LP2 / LP3), compacted as they
+    finish: while fewer than ``_COMPACT_BELOW`` of the rows have work left, the working tensors
+    shrink to those rows and the finished rows' results are written to the full-size outputs."""
+
+    def __init__(self, outputs: tuple[Tensor, ...]) -> None:
+        self.outputs = outputs
+        self.ids: Tensor | None = None  # rows of the working set in the outputs (None: all)
+        self.sparse = False
+
+    def busy(self, has: Tensor) -> bool:
+        """Whether any row has work left (``has`` [M] bool); sets :attr:`sparse`."""
+        count = int(has.sum())
+        self.sparse = count < _COMPACT_BELOW * has.shape[0]
+        return count > 0
+
+    def finish(self, current: tuple[Tensor, ...]) -> tuple[Tensor, ...]:
+        """The full-size outputs with the working rows' ``current`` values written in."""
+        if self.ids is None:
+            self.outputs = current
+        else:
+            self.outputs = tuple(o.index_copy(0, self.ids, c)
+                                 for o, c in zip(self.outputs, current, strict=True))
+        return self.outputs
+
+    def compact(self, has: Tensor, lines: _Lines, current: tuple[Tensor, ...],
+                others: tuple[Tensor, ...]) -> tuple[_Lines, list[Tensor], list[Tensor]]:
+        """Keep the rows with work left: the lines, the outputs' ``current`` values and
+        ``others`` (per-row tensors), all restricted to them."""
+        self.finish(current)
+        sel = has.nonzero().squeeze(1)
+        self.ids = sel if self.ids is None else self.ids.index_select(0, sel)
+        return (lines.take(sel), [t.index_select(0, sel) for t in current],
+                [t.index_select(0, sel) for t in others])
+
+
 def _lp2(
     lines: _Lines,
     radius: Tensor,
@@ -376,35 +412,19 @@ def _lp2(
     fail = torch.full((m,), k, dtype=torch.long, device=radius.device)
     if m == 0 or k == 0:
         return rx, ry, fail
-    out_x, out_y, out_fail = rx, ry, fail
-    ids: Tensor | None = None  # rows of the working set in the outputs (None: all, in order)
+    work = _WorkingSet((rx, ry, fail))
     start = torch.zeros(m, dtype=torch.long, device=radius.device)
     live = torch.ones(m, dtype=torch.bool, device=radius.device)
     zero = torch.zeros((), dtype=radius.dtype, device=radius.device)
 
-    def flush() -> None:
-        nonlocal out_x, out_y, out_fail
-        if ids is None:
-            out_x, out_y, out_fail = rx, ry, fail
-        else:
-            out_x = out_x.index_copy(0, ids, rx)
-            out_y = out_y.index_copy(0, ids, ry)
-            out_fail = out_fail.index_copy(0, ids, fail)
-
     while True:
         has, first = _first_violated(lines, rx, ry, start, zero.expand(rx.shape))
         has &= live
-        count = int(has.sum())
-        if count == 0:
+        if not work.busy(has):
             break
-        if count < _COMPACT_BELOW * has.shape[0]:
-            flush()
-            sel = has.nonzero().squeeze(1)
-            ids = sel if ids is None else ids.index_select(0, sel)
-            lines = lines.take(sel)
-            radius, opt_x, opt_y, rx, ry, fail, first, has = (
-                t.index_select(0, sel) for t in (radius, opt_x, opt_y, rx, ry, fail, first, has)
-            )
+        if work.sparse:
+            lines, (rx, ry, fail), (radius, opt_x, opt_y, first, has) = work.compact(
+                has, lines, (rx, ry, fail), (radius, opt_x, opt_y, first, has))
         first = first * has
         ok, nx, ny = _lp1(lines, first, radius, opt_x, opt_y, direction_opt, prefix_valid)
         upd = has & ok
@@ -413,8 +433,7 @@ def _lp2(
         fail = torch.where(has & ~ok, first, fail)
         live = upd
         start = first + 1
-    flush()
-    return out_x, out_y, out_fail
+    return work.finish((rx, ry, fail))
 
 
 def _lp3(
@@ -428,34 +447,19 @@ def _lp3(
     ``distance = det(direction_i, point_i - result)``.
     """
     m, k = lines.px.shape
-    out_x, out_y = rx, ry
-    ids: Tensor | None = None
+    work = _WorkingSet((rx, ry))
     distance = torch.zeros_like(rx)
     start = begin
     live = torch.ones(m, dtype=torch.bool, device=rx.device)
 
-    def flush() -> None:
-        nonlocal out_x, out_y
-        if ids is None:
-            out_x, out_y = rx, ry
-        else:
-            out_x = out_x.index_copy(0, ids, rx)
-            out_y = out_y.index_copy(0, ids, ry)
-
     while True:
         has, first = _first_violated(lines, rx, ry, start, distance)
         has &= live
-        count = int(has.sum())
-        if count == 0:
+        if not work.busy(has):
             break
-        if count < _COMPACT_BELOW * has.shape[0]:
-            flush()
-            sel = has.nonzero().squeeze(1)
-            ids = sel if ids is None else ids.index_select(0, sel)
-            lines = lines.take(sel)
-            radius, rx, ry, distance, first, has = (
-                t.index_select(0, sel) for t in (radius, rx, ry, distance, first, has)
-            )
+        if work.sparse:
+            lines, (rx, ry), (radius, distance, first, has) = work.compact(
+                has, lines, (rx, ry), (radius, distance, first, has))
         first = first * has
         cols = int(first.max())
         proj = _project(lines, first, cols, has)
@@ -468,8 +472,7 @@ def _lp3(
         distance = torch.where(has, _det(dix, diy, pix - rx, piy - ry), distance)
         live = has
         start = first + 1
-    flush()
-    return out_x, out_y
+    return work.finish((rx, ry))
 
 
 class _Inputs(NamedTuple):
