@@ -368,7 +368,10 @@ def train(spec: RunSpec, cfg: TrainConfig, run_dir: str | Path, *,
     collect_env = with_recurrent_state(env, ac)
     loss_module = make_loss(ac, cfg)
     params = list(ac.parameters())
-    optim = torch.optim.Adam(params, lr=cfg.lr, eps=cfg.adam_eps)
+    # foreach: ~2x faster than the per-tensor loop CPU Adam runs by default. Not fused: the fused
+    # kernel does not bump the parameters' version counters, which the policies' weight caches
+    # (HH Attn fused_weights) use to notice an update (caught by the resume test)
+    optim = torch.optim.Adam(params, lr=cfg.lr, eps=cfg.adam_eps, foreach=True)
     stats = EpisodeStats(cfg.num_envs, env.reward_fn.term_names, device)
     if env.reward_fn.pred_zeroed:
         print(f"[crowdrl] method {spec.method!r} has no predictions: r_pred of reward "
