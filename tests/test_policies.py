@@ -120,28 +120,6 @@ def test_hh_attn_pack_and_fuse_are_exact() -> None:
     torch.testing.assert_close(with_grad.detach(), run(dense, small)["loc"], atol=1e-5, rtol=1e-4)
 
 
-@pytest.mark.parametrize("positions,groups", [(37, 4), (3, 4), (16, 1)])
-def test_prefix_attention_equals_one_masked_call(positions: int, groups: int) -> None:
-    """Grouped-by-count attention == one masked SDPA call, values and gradients (valid rows)."""
-    from crowdrl.policies.hh_attn import prefix_attention
-
-    g = torch.Generator().manual_seed(positions)
-    heads, dh = 4, 8
-    counts = torch.randint(1, N + 1, (positions,), generator=g)
-    qkv = torch.randn(positions, N, 3 * heads * dh, generator=g, requires_grad=True)
-    valid = torch.arange(N) < counts[:, None]
-    z = prefix_attention(qkv, counts, heads, groups)
-    q, k, v = qkv.view(positions, N, 3, heads, dh).permute(2, 0, 3, 1, 4)
-    ref = torch.nn.functional.scaled_dot_product_attention(q, k, v,
-                                                           attn_mask=valid[:, None, None, :])
-    ref = ref.transpose(1, 2).reshape(positions, N, heads * dh)
-    torch.testing.assert_close(z[valid], ref[valid], atol=1e-6, rtol=1e-5)
-    w = torch.randn(ref[valid].shape, generator=g)
-    (gz,) = torch.autograd.grad((z[valid] * w).sum(), qkv)
-    (gr,) = torch.autograd.grad((ref[valid] * w).sum(), qkv)
-    torch.testing.assert_close(gz, gr, atol=1e-5, rtol=1e-4)
-
-
 def test_hh_self_attention_matches_multihead_attention() -> None:
     torch.manual_seed(0)
     ac = build_actor_critic("hh_attn", size="small", num_humans=N, pack_detected=False)

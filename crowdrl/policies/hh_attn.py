@@ -133,39 +133,6 @@ class SpatialEdgeSelfAttn(nn.Module):
         return torch.cat([F.linear(x[:, i], w_in[i], b_in[i]) for i in range(3)], -1)
 
 
-ATTN_GROUPS = 4  # CPU: positions attend in this many groups of similar detected counts
-
-
-def prefix_attention(qkv: Tensor, counts: Tensor, heads: int, groups: int = ATTN_GROUPS) -> Tensor:
-    """Multi-head self-attention over the first ``counts[p]`` rows of each position.
-
-    qkv: [P, N, 3A] (q, k, v, heads inside each); counts: [P] >= 1 -> [P, N, A]; rows at or
-    beyond ``counts[p]`` are not meaningful (the caller drops them). The same function as one masked ``[P, h, N, dh]`` call (masked
-    keys get weight exactly 0), but the positions are sorted by count and attend in ``groups``
-    groups, each on its own widest prefix: the cost grows with N, and about half the humans are
-    seen, so this does ~half the work (the rows are prefixes because detected humans come first).
-    """
-    P, N, A3 = qkv.shape
-    A = A3 // 3
-    dh = A // heads
-    order = torch.argsort(counts, stable=True)
-    sorted_counts = counts.index_select(0, order)
-    bounds = [(P * g) // groups for g in range(groups + 1)]
-    bounds = [b for i, b in enumerate(bounds) if i == 0 or b > bounds[i - 1]]
-    caps = sorted_counts[torch.tensor(bounds[1:], device=counts.device) - 1].tolist()
-    parts = []
-    for c0, c1, cap in zip(bounds[:-1], bounds[1:], caps, strict=True):
-        sub = qkv.index_select(0, order[c0:c1])[:, :cap]
-        q, k, v = sub.reshape(c1 - c0, cap, 3, heads, dh).permute(2, 0, 3, 1, 4)
-        mask = torch.arange(cap, device=qkv.device) < sorted_counts[c0:c1, None]
-        z = F.scaled_dot_product_attention(q, k, v, attn_mask=mask[:, None, None, :])
-        z = z.transpose(1, 2).reshape(c1 - c0, cap, A)
-        parts.append(F.pad(z, (0, 0, 0, N - cap)))
-    inverse = torch.empty_like(order)
-    inverse[order] = torch.arange(P, device=order.device)
-    return torch.cat(parts).index_select(0, inverse)
-
-
 class HHAttnNet(TrunkBase):
     """The HH Attn trunk (see the module docstring); features = EndRNN output."""
 
@@ -251,12 +218,9 @@ class HHAttnNet(TrunkBase):
         qkv = sa.qkv(sa.embedding_layer(x), (w[0], w[1]) if fuse else None)
         if pack:
             qkv = qkv.new_zeros(P * N, 3 * A).index_copy(0, idx, qkv)
-        if pack:
-            z = prefix_attention(qkv.view(P, N, 3 * A), valid.sum(-1), h).reshape(P * N, A)
-        else:
-            q, k, v = qkv.view(P, N, 3, h, A // h).permute(2, 0, 3, 1, 4)  # [P, h, N, dh] each
-            z = F.scaled_dot_product_attention(q, k, v, attn_mask=valid[:, None, None, :])
-            z = z.transpose(1, 2).reshape(P * N, A)
+        q, k, v = qkv.view(P, N, 3, h, A // h).permute(2, 0, 3, 1, 4)  # [P, h, N, dh] each
+        z = F.scaled_dot_product_attention(q, k, v, attn_mask=valid[:, None, None, :])
+        z = z.transpose(1, 2).reshape(P * N, A)
         if pack:
             z = z.index_select(0, idx)
         feat = self._spatial_out(z, (w[2], w[3]) if fuse else None)
