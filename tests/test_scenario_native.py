@@ -91,6 +91,7 @@ CONFIGS = [
     SimConfig(scenario="square_crossing"),
     SimConfig(scenario="square_crossing", kinematics="unicycle"),
     SimConfig(start_noise="centered", num_humans=12),
+    SimConfig(randomize_attributes=False, num_humans=8),
 ]
 
 
@@ -217,3 +218,16 @@ def test_sample_attributes_and_robot_match_torch():
                     assert torch.equal(g, t)
                 else:
                     assert (g - t).abs().max().item() <= TOL
+
+
+def test_derive_key_bitwise_equal():
+    from crowdrl.sim import rng as R
+
+    cases = [(0,), (123, 2, torch.arange(-5, 300)), (torch.tensor([[1], [2]]), torch.arange(3)),
+             (1 << 40, torch.tensor(7))]
+    for parts in cases:
+        got = R.derive_key(*parts)
+        with torch_only(), pytest.MonkeyPatch.context() as mp:
+            mp.setattr(sn, "native_available", lambda: False)
+            want = R.derive_key(*parts)
+        assert got.dtype == torch.int64 and torch.equal(got, want)

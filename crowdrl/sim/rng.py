@@ -33,6 +33,9 @@ def mix32(x: torch.Tensor) -> torch.Tensor:
 
 def derive_key(*parts: int | torch.Tensor, device: torch.device | str = "cpu") -> torch.Tensor:
     """Hash integers (or int64 tensors, broadcast) into a 32-bit key tensor."""
+    if parts and torch.device(device).type == "cpu" and scenario_native.native_available():
+        return scenario_native.derive_key(
+            [torch.as_tensor(p, dtype=torch.int64, device=device) for p in parts])
     h = torch.zeros((), dtype=torch.int64, device=device)
     for p in parts:
         p = torch.as_tensor(p, dtype=torch.int64, device=device)
@@ -74,8 +77,11 @@ class BatchRNG:
         n = 1
         for s in shape:
             n *= s
-        elem = torch.arange(n, dtype=torch.int64, device=self.key.device)[None, :]
         rows = self.key.shape[0] if idx is None else idx.shape[0]
+        if _native_ok(self.key, dtype) and (idx is None or idx.dim() == 1):
+            out = scenario_native.uniform(self.key, self.counter, idx, n, slot, dtype)
+            return out.reshape((out.shape[0], *shape))
+        elem = torch.arange(n, dtype=torch.int64, device=self.key.device)[None, :]
         return self.uniform_at(idx, elem, slot, dtype).reshape((rows, *shape))
 
     def uniform_at(

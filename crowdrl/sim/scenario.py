@@ -303,6 +303,19 @@ def resample_humans(
     clearance check); ``"respawn"`` replaces the human by a fresh one (new attributes, new start on
     the circle, velocity 0), keeping its index, as CN++ does when a human reaches its goal.
     """
+    native = _native(rng, state["human_pos"], state["human_pos"].dtype)
+    if native and scenario_native.resample_humans(
+            rng.key, rng.counter, which, state, respawn=mode == "respawn",
+            randomize=cfg.randomize_attributes, attr_slot=SLOT_RESPAWN - 1,
+            radius_range=cfg.human_radius_range, v_pref_range=cfg.human_v_pref_range,
+            radius_const=cfg.human_radius, v_pref_const=cfg.human_v_pref,
+            slot=SLOT_GOAL if mode == "goal" else SLOT_RESPAWN,
+            circle=cfg.scenario == "circle_crossing",
+            centered=mode == "goal" or cfg.start_noise == "centered",
+            unicycle=cfg.kinematics == "unicycle", circle_radius=cfg.circle_radius,
+            square_width=cfg.square_width, robot_radius=cfg.robot_radius,
+            spawn_clearance=cfg.spawn_clearance, candidates=CANDIDATES, max_rounds=MAX_ROUNDS):
+        return  # one native call, in place (the same draws and decisions)
     env_idx = torch.nonzero(which.any(-1)).squeeze(-1)
     if env_idx.numel() == 0:
         return

@@ -31,8 +31,8 @@ from torch import Tensor
 
 from crowdrl._native import NativeExtension
 
-__all__ = ["native_available", "native_error", "usable", "uniform_at", "sample_attributes",
-           "sample_robot", "place_humans"]
+__all__ = ["native_available", "native_error", "usable", "uniform", "uniform_at", "derive_key",
+           "sample_attributes", "sample_robot", "place_humans", "resample_humans"]
 
 _SOURCE = Path(__file__).resolve().parent / "csrc" / "scenario.cpp"
 # No -ffast-math and no FMA contraction: either changes the rounding (and so the decisions).
@@ -88,6 +88,20 @@ def uniform_at(key: Tensor, counter: Tensor, idx: Tensor | None, elem: Tensor, s
                                      dtype == torch.float64)
 
 
+def uniform(key: Tensor, counter: Tensor, idx: Tensor | None, n: int, slot: int,
+            dtype: torch.dtype) -> Tensor:
+    """:meth:`BatchRNG.uniform` natively, as ``[R, n]`` (elements ``0 .. n-1``)."""
+    if idx is not None:
+        idx = _idx(idx, key.shape[0])
+    return _EXT.require().uniform_rows(key, counter, idx, n, slot, dtype == torch.float64)
+
+
+def derive_key(parts: list[Tensor]) -> Tensor:
+    """:func:`crowdrl.sim.rng.derive_key` of int64 CPU tensors (broadcast here)."""
+    parts = [p.contiguous() for p in torch.broadcast_tensors(*parts)]
+    return _EXT.require().derive_key(parts)
+
+
 def sample_attributes(key: Tensor, counter: Tensor, idx: Tensor, n: int, slot: int,
                       radius_range: tuple[float, float], v_pref_range: tuple[float, float],
                       dtype: torch.dtype) -> tuple[Tensor, Tensor]:
@@ -121,3 +135,28 @@ def place_humans(key: Tensor, counter: Tensor, idx: Tensor, todo: Tensor, pos: T
         c(goal), c(radius), c(v_pref), c(robot_pos), c(robot_goal), slot, circle, goal_mode,
         centered, unicycle, float(circle_radius), float(square_width), float(robot_radius),
         float(spawn_clearance), candidates, max_rounds)
+
+
+def resample_humans(key: Tensor, counter: Tensor, which: Tensor, state: dict[str, Tensor], *,
+                    respawn: bool, randomize: bool, attr_slot: int,
+                    radius_range: tuple[float, float], v_pref_range: tuple[float, float],
+                    radius_const: float, v_pref_const: float, slot: int, circle: bool,
+                    centered: bool, unicycle: bool, circle_radius: float, square_width: float,
+                    robot_radius: float, spawn_clearance: float, candidates: int,
+                    max_rounds: int) -> bool:
+    """:func:`crowdrl.sim.scenario.resample_humans` in place in one native call; False (nothing
+    done) where the state tensors are not contiguous float32/64 of one dtype."""
+    keys = ("human_pos", "human_goal", "human_vel", "human_radius", "human_v_pref", "robot_pos",
+            "robot_goal")
+    dt = state["human_pos"].dtype
+    if any(not state[k].is_contiguous() or state[k].dtype != dt for k in keys):
+        return False
+    (r0, r1), (v0, v1) = radius_range, v_pref_range
+    if not randomize:
+        r0, r1, v0, v1 = radius_const, radius_const, v_pref_const, v_pref_const
+    _EXT.require().resample_humans(
+        key, counter, which.to(torch.bool).contiguous(), *(state[k] for k in keys), respawn,
+        randomize, attr_slot, float(r0), float(r1), float(v0), float(v1), slot, circle, centered,
+        unicycle, float(circle_radius), float(square_width), float(robot_radius),
+        float(spawn_clearance), candidates, max_rounds)
+    return True

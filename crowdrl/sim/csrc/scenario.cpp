@@ -13,6 +13,7 @@
 // Ops (namespace crowdrl_scenario; all tensors contiguous CPU unless said otherwise):
 //   uniform_at(key [E] i64, counter [E] i64, idx [R] i64, elem [R,K] i64 (any strides),
 //              slot, double) -> [R,K] float32/float64
+//   uniform_rows(key, counter, idx [R] or None, n, slot, double) -> [R,n] (BatchRNG.uniform)
 //   sample_attributes(key, counter, idx [R], n, slot, r0, r1, v0, v1, double)
 //              -> (radius [R,n], v_pref [R,n])
 //   sample_robot(key, counter, idx [R], unicycle, arena, min_dist, slot, candidates, max_rounds,
@@ -21,6 +22,8 @@
 //              radius [b,N], v_pref [b,N], robot_pos [b,2], robot_goal [b,2], slot, circle,
 //              goal_mode, centered, unicycle, circle_radius, square_width, robot_radius,
 //              spawn_clearance, candidates, max_rounds) -> (pos, goal)
+//   resample_humans(...): scenario.resample_humans in place on the whole batch
+//   derive_key(parts [...] i64, one shape) -> [...] i64
 
 #include <ATen/Parallel.h>
 #include <ATen/core/Tensor.h>
@@ -71,6 +74,7 @@ struct Streams {
   const int64_t* idx;
   int64_t envs;
   uint32_t base(int64_t row, int64_t slot) const {
+    if (idx == nullptr) return streamBase(key[row], counter[row], slot);
     int64_t e = idx[row];
     if (e < 0) e += envs;  // negative indices count from the end, as in torch indexing
     return streamBase(key[e], counter[e], slot);
@@ -145,6 +149,55 @@ at::Tensor uniformAt(const at::Tensor& key, const at::Tensor& counter, const at:
     uniformKernel<double>(s, elem, slot, out);
   } else {
     uniformKernel<float>(s, elem, slot, out);
+  }
+  return out;
+}
+
+// BatchRNG.uniform: elements 0..n-1 of the streams of envs idx (None = all), [R, n].
+at::Tensor uniformRows(const at::Tensor& key, const at::Tensor& counter,
+                       const c10::optional<at::Tensor>& idx, int64_t n, int64_t slot, bool dbl) {
+  const at::Tensor none = at::empty({0}, key.options());
+  Streams s = makeStreams(key, counter, idx.has_value() ? *idx : none);
+  const int64_t rows = idx.has_value() ? idx->size(0) : key.size(0);
+  if (!idx.has_value()) s.idx = nullptr;
+  at::Tensor out = at::empty({rows, n}, key.options().dtype(floatType(dbl)));
+  auto run = [&](auto zero) {
+    using T = decltype(zero);
+    T* op = out.mutable_data_ptr<T>();
+    const int64_t per = std::max<int64_t>(n, 1);
+    forRows(rows, std::max<int64_t>(1, 8192 / per), std::max<int64_t>(1, 65536 / per),
+            [&](int64_t r0, int64_t r1) {
+              for (int64_t r = r0; r < r1; ++r) {
+                const uint32_t b = s.base(r, slot);
+                for (int64_t j = 0; j < n; ++j) op[r * n + j] = uniformOf<T>(b, j);
+              }
+            });
+  };
+  if (dbl) {
+    run(0.0);
+  } else {
+    run(0.0f);
+  }
+  return out;
+}
+
+// rng.py's derive_key over parts already broadcast to one shape: h = mix32(h ^ mix32(p + C)).
+at::Tensor deriveKey(at::TensorList parts) {
+  TORCH_CHECK(!parts.empty(), "derive_key needs at least one part");
+  for (const auto& p : parts) {
+    TORCH_CHECK(p.device().is_cpu() && p.is_contiguous() && p.scalar_type() == at::kLong &&
+                    p.sizes() == parts[0].sizes(),
+                "derive_key parts must be contiguous CPU int64 tensors of one shape");
+  }
+  at::Tensor out = at::empty(parts[0].sizes(), parts[0].options());
+  int64_t* op = out.mutable_data_ptr<int64_t>();
+  const int64_t numel = out.numel();
+  for (int64_t k = 0; k < numel; ++k) {
+    uint32_t h = 0;
+    for (const auto& p : parts) {
+      h = mix32(h ^ mix32(static_cast<uint32_t>(p.const_data_ptr<int64_t>()[k]) + 0x9E3779B9u));
+    }
+    op[k] = static_cast<int64_t>(h);
   }
   return out;
 }
@@ -485,9 +538,106 @@ std::tuple<at::Tensor, at::Tensor> placeHumans(
   return {out_pos, out_goal};
 }
 
+// resample_humans, in place on the whole batch: envs without a selected human are skipped (the
+// streams are per env, so this equals the torch code's gather / place / scatter). Respawn: fresh
+// attributes of the selected humans (as sample_attributes at `attr_slot`), a spawn placement and
+// velocity 0; otherwise a goal placement.
+void resampleHumans(const at::Tensor& key, const at::Tensor& counter, const at::Tensor& which,
+                    const at::Tensor& pos, const at::Tensor& goal, const at::Tensor& vel,
+                    const at::Tensor& radius, const at::Tensor& v_pref,
+                    const at::Tensor& robot_pos, const at::Tensor& robot_goal, bool respawn,
+                    bool randomize, int64_t attr_slot, double r0, double r1, double v0,
+                    double v1, int64_t slot, bool circle, bool centered, bool unicycle,
+                    double circle_radius, double square_width, double robot_radius,
+                    double spawn_clearance, int64_t candidates, int64_t max_rounds) {
+  TORCH_CHECK(pos.dim() == 3 && pos.size(2) == 2, "human_pos must be [B, N, 2]");
+  const int64_t b = pos.size(0), n = pos.size(1);
+  const at::Tensor none = at::empty({0}, key.options());
+  Streams s = makeStreams(key, counter, none);
+  s.idx = nullptr;
+  TORCH_CHECK(key.size(0) == b, "one stream per env required");
+  const auto dtype = pos.scalar_type();
+  TORCH_CHECK(dtype == at::kFloat || dtype == at::kDouble, "float32 or float64 required");
+  auto check = [&](const at::Tensor& t, const char* name, at::IntArrayRef shape,
+                   at::ScalarType type) {
+    TORCH_CHECK(t.device().is_cpu() && t.is_contiguous(), name, " must be contiguous on CPU");
+    TORCH_CHECK(t.sizes() == shape, name, " has shape ", t.sizes(), ", expected ", shape);
+    TORCH_CHECK(t.scalar_type() == type, name, " has dtype ", t.scalar_type(), ", expected ",
+                type);
+  };
+  check(which, "which", {b, n}, at::kBool);
+  check(goal, "human_goal", {b, n, 2}, dtype);
+  check(vel, "human_vel", {b, n, 2}, dtype);
+  check(radius, "human_radius", {b, n}, dtype);
+  check(v_pref, "human_v_pref", {b, n}, dtype);
+  check(robot_pos, "robot_pos", {b, 2}, dtype);
+  check(robot_goal, "robot_goal", {b, 2}, dtype);
+  const PlaceParams q{n, slot, candidates, max_rounds, circle, !respawn, centered, unicycle,
+                      circle_radius, square_width, robot_radius, spawn_clearance};
+  const bool* wp = which.const_data_ptr<bool>();
+  int64_t total = 0;
+  for (int64_t k = 0; k < b * n; ++k) total += wp[k] ? 1 : 0;
+  if (total == 0) return;
+  const int64_t perEnv = std::max<int64_t>(1, (total * std::max<int64_t>(n, 1)) / b);
+  const int64_t chunk = std::max<int64_t>(1, 32768 / perEnv);
+  auto run = [&](auto zero) {
+    using T = decltype(zero);
+    T* rad = radius.mutable_data_ptr<T>();
+    T* vpr = v_pref.mutable_data_ptr<T>();
+    T* vl = vel.mutable_data_ptr<T>();
+    const PlaceData<T> d{&s, wp, rad, vpr, robot_pos.const_data_ptr<T>(),
+                         robot_goal.const_data_ptr<T>(), pos.mutable_data_ptr<T>(),
+                         goal.mutable_data_ptr<T>()};
+    // sample_attributes' expressions; constants when not randomised (ones * value)
+    const T ra = static_cast<T>(r0), rd = static_cast<T>(r1 - r0);
+    const T va = static_cast<T>(v0), vd = static_cast<T>(v1 - v0);
+    forRows(b, chunk, 4 * chunk, [&](int64_t e0, int64_t e1) {
+      Scratch<T> w(n);
+      for (int64_t row = e0; row < e1; ++row) {
+        const bool* wr = wp + row * n;
+        bool any = false;
+        for (int64_t i = 0; i < n && !any; ++i) any = wr[i];
+        if (!any) continue;
+        if (respawn) {
+          const uint32_t base = randomize ? s.base(row, attr_slot) : 0u;
+          for (int64_t i = 0; i < n; ++i) {
+            if (!wr[i]) continue;
+            if (randomize) {
+              rad[row * n + i] = ra + rd * uniformOf<T>(base, 2 * i);
+              vpr[row * n + i] = va + vd * uniformOf<T>(base, 2 * i + 1);
+            } else {
+              rad[row * n + i] = ra, vpr[row * n + i] = va;
+            }
+          }
+        }
+        placeEnv<T>(q, d, row, w);
+        if (respawn) {
+          for (int64_t i = 0; i < n; ++i) {
+            if (wr[i]) vl[2 * (row * n + i)] = T(0), vl[2 * (row * n + i) + 1] = T(0);
+          }
+        }
+      }
+    });
+  };
+  if (dtype == at::kDouble) {
+    run(0.0);
+  } else {
+    run(0.0f);
+  }
+}
+
 }  // namespace
 
 TORCH_LIBRARY(crowdrl_scenario, m) {
+  m.def("derive_key(Tensor[] parts) -> Tensor");
+  m.def("uniform_rows(Tensor key, Tensor counter, Tensor? idx, int n, int slot, bool dbl) "
+        "-> Tensor");
+  m.def("resample_humans(Tensor key, Tensor counter, Tensor which, Tensor(a!) pos, "
+        "Tensor(b!) goal, Tensor(c!) vel, Tensor(d!) radius, Tensor(e!) v_pref, "
+        "Tensor robot_pos, Tensor robot_goal, bool respawn, bool randomize, int attr_slot, "
+        "float r0, float r1, float v0, float v1, int slot, bool circle, bool centered, "
+        "bool unicycle, float circle_radius, float square_width, float robot_radius, "
+        "float spawn_clearance, int candidates, int max_rounds) -> ()");
   m.def("uniform_at(Tensor key, Tensor counter, Tensor idx, Tensor elem, int slot, bool dbl) "
         "-> Tensor");
   m.def("sample_attributes(Tensor key, Tensor counter, Tensor idx, int n, int slot, float r0, "
@@ -507,4 +657,7 @@ TORCH_LIBRARY_IMPL(crowdrl_scenario, CPU, m) {
   m.impl("sample_attributes", &sampleAttributes);
   m.impl("sample_robot", &sampleRobot);
   m.impl("place_humans", &placeHumans);
+  m.impl("derive_key", &deriveKey);
+  m.impl("uniform_rows", &uniformRows);
+  m.impl("resample_humans", &resampleHumans);
 }
