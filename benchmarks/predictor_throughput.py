@@ -1,9 +1,11 @@
 """GST inference throughput: time of one ``predict_positions`` call for B envs x N humans.
 
 Mean decoding (``sampling=False``) in eval mode under ``torch.inference_mode``, the env path.
+``--backend`` picks ``GST.backend`` (auto | torch | native; several are timed in one run).
 Prints one JSON document (versions, machine, per-B timings); ``--out`` also writes it to a file.
 
-    python benchmarks/predictor_throughput.py --batch-sizes 1 64 1024 --threads 2
+    python benchmarks/predictor_throughput.py --batch-sizes 1 64 1024 --threads 2 \
+        --backend torch native
 """
 
 from __future__ import annotations
@@ -89,18 +91,28 @@ def run(args: argparse.Namespace) -> dict:
     model = model.to(dtype)
     cfg = model.config
     rows = []
+    native = None
+    if any(be != "torch" for be in args.backend):
+        from crowdrl.predict import gst_native
+
+        native = gst_native.native_available()
+        if "native" in args.backend and not native:
+            raise SystemExit(f"native GST backend unavailable: {gst_native.native_error}")
     for b in args.batch_sizes:
         pos, vis = make_history(b, args.humans, cfg.obs_len, args.visible_fraction, device, dtype)
-        t = time_call(model, pos, vis, args.repeats, args.warmup, args.max_seconds)
-        med = statistics.median(t)
-        rows.append({
-            "batch": b, "humans": args.humans, "calls": len(t),
-            "min_ms": 1e3 * min(t), "median_ms": 1e3 * med, "mean_ms": 1e3 * statistics.fmean(t),
-            "predictions_per_s": b * args.humans / med,  # one K-step trajectory per human
-            "env_steps_per_s": b / med,
-        })
-        print(f"B={b:5d}: median {1e3 * med:9.3f} ms, min {1e3 * min(t):9.3f} ms, "
-              f"{b * args.humans / med:12.0f} predictions/s", file=sys.stderr)
+        for backend in args.backend:
+            model.backend = backend
+            t = time_call(model, pos, vis, args.repeats, args.warmup, args.max_seconds)
+            med = statistics.median(t)
+            rows.append({
+                "backend": backend, "batch": b, "humans": args.humans, "calls": len(t),
+                "min_ms": 1e3 * min(t), "median_ms": 1e3 * med,
+                "mean_ms": 1e3 * statistics.fmean(t),
+                "predictions_per_s": b * args.humans / med,  # one K-step trajectory per human
+                "env_steps_per_s": b / med,
+            })
+            print(f"{backend:>6s} B={b:5d}: median {1e3 * med:9.3f} ms, min {1e3 * min(t):9.3f} "
+                  f"ms, {b * args.humans / med:12.0f} predictions/s", file=sys.stderr)
     machine = {"platform": platform.platform(), "cpu": _cpu_name(), "threads": args.threads,
                "device": str(device)}
     if device.type == "cuda":
@@ -109,7 +121,8 @@ def run(args: argparse.Namespace) -> dict:
         "benchmark": "gst_predict_positions", "versions": versions(), "machine": machine,
         "config": {"dtype": args.dtype, "visible_fraction": args.visible_fraction,
                    "obs_len": cfg.obs_len, "pred_len": cfg.pred_len,
-                   "weights": str(args.weights) if args.weights else "random-init"},
+                   "weights": str(args.weights) if args.weights else "random-init",
+                   "backend": args.backend, "native_available": native},
         "results": rows,
     }
 
@@ -126,6 +139,8 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--repeats", type=int, default=50)
     p.add_argument("--warmup", type=int, default=3)
     p.add_argument("--max-seconds", type=float, default=10.0, help="time budget per batch size")
+    p.add_argument("--backend", nargs="+", default=["auto"], choices=["auto", "torch", "native"],
+                   help="GST.backend; several are timed one after the other for each B")
     p.add_argument("--weights", type=Path, default=None, help="a save_gst checkpoint (optional)")
     p.add_argument("--out", type=Path, default=None, help="also write the JSON here")
     args = p.parse_args(argv)
