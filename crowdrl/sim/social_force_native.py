@@ -22,7 +22,7 @@ __all__ = ["EXTENSION", "native_available", "social_force_velocities_native"]
 EXTENSION = NativeExtension(
     "sf", [Path(__file__).resolve().parent / "csrc" / "social_force.cpp"],
     lambda: torch.ops.crowdrl_sf.social_force_velocities,
-    extra_cflags=["-O3", "-fopenmp"], extra_ldflags=["-fopenmp"],
+    extra_cflags=["-O3", "-fno-math-errno", "-fno-trapping-math", "-fopenmp"], extra_ldflags=["-fopenmp"],
     what="native social-force extension")
 
 
