@@ -217,7 +217,7 @@ class HHAttnNet(TrunkBase):
         A, h = sa.attn_size, sa.heads
         qkv = sa.qkv(sa.embedding_layer(x), (w[0], w[1]) if fuse else None)
         if pack:
-            qkv = qkv.new_zeros(P * N, 3 * A).index_copy(0, idx, qkv)
+            qkv = qkv.new_zeros(P * N, 3 * A).index_copy_(0, idx, qkv)
         q, k, v = qkv.view(P, N, 3, h, A // h).permute(2, 0, 3, 1, 4)  # [P, h, N, dh] each
         z = F.scaled_dot_product_attention(q, k, v, attn_mask=valid[:, None, None, :])
         z = z.transpose(1, 2).reshape(P * N, A)
@@ -226,8 +226,8 @@ class HHAttnNet(TrunkBase):
         feat = self._spatial_out(z, (w[2], w[3]) if fuse else None)
         key = self.attn.spatial_edge_layer(feat)
         if pack:
-            feat = feat.new_zeros(P * N, feat.shape[-1]).index_copy(0, idx, feat)
-            key = key.new_zeros(P * N, key.shape[-1]).index_copy(0, idx, key)
+            feat = feat.new_zeros(P * N, feat.shape[-1]).index_copy_(0, idx, feat)
+            key = key.new_zeros(P * N, key.shape[-1]).index_copy_(0, idx, key)
         return feat.view(P, N, -1), key.view(P, N, -1)
 
     def forward(
