@@ -113,6 +113,11 @@ def test_hh_attn_pack_and_fuse_are_exact() -> None:
         )
         base.spatial_attn.q_linear.weight.add_(0.1)
         assert base.fused_weights() is not fused  # a parameter changed: recomposed
+        again = base.fused_weights()
+        base.spatial_attn.q_linear.weight.data.add_(0.1)  # no version bump: still cached
+        assert base.fused_weights() is again
+        base.clear_cache()
+        assert base.fused_weights() is not again
     # few rows with grad on: the two-matmul form; no grad: the composed form
     small = make_obs((2,), seed=4)
     with_grad = dense.actor(small.clone())["loc"]

@@ -174,6 +174,11 @@ class HHAttnNet(TrunkBase):
         mods = (sa.q_linear, sa.k_linear, sa.v_linear, sa.multihead_attn, self.spatial_linear)
         return [p for m in mods for p in m.parameters()]
 
+    def clear_cache(self) -> None:
+        """Forget the cached composed weights. Needed only after parameter writes that do not
+        bump version counters (``param.data`` writes, ``fused=True`` optimisers)."""
+        self._fused_cache = None
+
     def fused_weights(self) -> tuple[Tensor, Tensor, Tensor, Tensor]:
         """Composed (qkv weight, qkv bias, out weight, out bias).
 
