@@ -1,5 +1,8 @@
 """End-to-end PPO throughput (collection + updates) for the ``paper`` and ``small`` nets.
 
+``paper``: the paper preset (paper net, 16 envs x 30 steps); ``small``: the ``cpu`` preset (small
+net and its batch).
+
 Runs a few PPO updates of ``crowdrl.train`` and reports env-steps/s with the time per update
 split into simulation (env.step without the predictor), the predictor, rollout forward passes
 (actor + critic), and the PPO update's loss forward passes and backward + optimiser steps (over
@@ -22,11 +25,12 @@ import torchrl
 
 from crowdrl.train import RunSpec, preset, train
 
+_BATCH = ("num_envs", "rollout_len", "epochs", "minibatches", "lr", "net_size")
 CONFIGS = {
     # the reference's batch (16 envs x 30 steps, 5 epochs, 2 minibatches)
-    "paper": dict(num_envs=16, rollout_len=30, net_size="paper"),
-    # the CPU profile's batch
-    "small": dict(num_envs=64, rollout_len=30, net_size="small", minibatches=4),
+    "paper": {k: getattr(preset("paper"), k) for k in _BATCH},
+    # the CPU profile (train=cpu), whose batch and net this follows
+    "small": {k: getattr(preset("cpu"), k) for k in _BATCH},
 }
 
 

@@ -1,7 +1,7 @@
 # Generated from crowdrl.train.TRAIN_PRESETS['cpu']; tests/test_config.py checks they agree.
 name: cpu
-total_env_steps: 3000000
-num_envs: 64
+total_env_steps: 4000000
+num_envs: 128
 rollout_len: 30
 lr: 0.0003
 adam_eps: 1.0e-05
