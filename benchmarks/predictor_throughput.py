@@ -22,6 +22,7 @@ import numpy as np
 import torch
 
 import crowdrl
+from crowdrl._native import native_status
 from crowdrl.predict.gst import GST, GSTConfig, load_gst, predict_positions
 
 
@@ -119,6 +120,7 @@ def run(args: argparse.Namespace) -> dict:
         machine["gpu"] = torch.cuda.get_device_name(device)
     return {
         "benchmark": "gst_predict_positions", "versions": versions(), "machine": machine,
+        "native": native_status(),
         "config": {"dtype": args.dtype, "visible_fraction": args.visible_fraction,
                    "obs_len": cfg.obs_len, "pred_len": cfg.pred_len,
                    "weights": str(args.weights) if args.weights else "random-init",

@@ -25,6 +25,7 @@ import tensordict
 import torch
 import torchrl
 
+from crowdrl._native import native_status
 from crowdrl.envs import CrowdNavEnv
 from crowdrl.sim.heuristics import goal_seeking_action
 
@@ -110,7 +111,7 @@ def main() -> None:
         "memory": memory,
         "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
         "baseline_rss_mb": rss0 / 1024,
-        "torch": torch.__version__, "torchrl": torchrl.__version__,
+        "torch": torch.__version__, "torchrl": torchrl.__version__, "native": native_status(),
         "tensordict": tensordict.__version__, "python": platform.python_version(),
         "threads": torch.get_num_threads(), "cpu": platform.processor() or platform.machine(),
         "cuda": torch.cuda.get_device_name() if torch.cuda.is_available() else None,

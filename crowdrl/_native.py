@@ -17,7 +17,12 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
-__all__ = ["NativeExtension"]
+__all__ = ["NativeExtension", "native_status"]
+
+# where each extension is declared (importing the module registers it)
+_MODULES = {"orca": "crowdrl.sim.orca_native", "sf": "crowdrl.sim.social_force_native",
+            "scenario": "crowdrl.sim.scenario_native", "gst": "crowdrl.predict.gst_native"}
+_REGISTRY: dict[str, NativeExtension] = {}
 
 _log = logging.getLogger(__name__)
 _MAX_ERROR = 2000  # characters of a build error kept
@@ -50,6 +55,7 @@ class NativeExtension:
         self.error: str | None = None  # why it is unavailable (None while it is / untried)
         self.tried = False
         self._lock = threading.Lock()
+        _REGISTRY[name] = self
 
     def load(self) -> Any:
         """The compiled op, building it on the first call; None if that failed or is disabled."""
@@ -97,3 +103,24 @@ class NativeExtension:
         if op is None:
             raise RuntimeError(f"{self.what} unavailable: {self.error}")
         return op
+
+
+def native_status(build: bool = True) -> dict[str, bool | str]:
+    """Which native backends this process uses: ``{name: True | reason it is not}``.
+
+    For benchmark records and bug reports. ``build=True`` builds the missing ones first (the
+    first time only); with ``build=False`` an extension not tried yet reads ``"not loaded yet"``.
+    """
+    import importlib
+
+    for module in _MODULES.values():
+        importlib.import_module(module)
+    out: dict[str, bool | str] = {}
+    for name, ext in sorted(_REGISTRY.items()):
+        if build:
+            ext.available()
+        if ext.op is not None:
+            out[name] = True
+        else:
+            out[name] = ext.error or "not loaded yet"
+    return out
