@@ -319,3 +319,48 @@ def evaluate(
     if out_dir is not None:
         result.write(out_dir)
     return result
+
+
+def main(argv: list[str] | None = None) -> dict[str, Any]:
+    """``python -m crowdrl.evaluate RUN [--cases 500] [--out DIR]``: evaluate a trained policy.
+
+    RUN is a run directory (its ``model.pt``, else ``checkpoints/last.pt``) or a model /
+    checkpoint file. Prints the summary as JSON; ``--out`` also writes ``eval.json`` and
+    ``episodes.csv`` there (refusing to replace an existing ``eval.json`` without
+    ``--overwrite``).
+    """
+    import argparse
+
+    from crowdrl.policy import load
+
+    ap = argparse.ArgumentParser(prog="python -m crowdrl.evaluate",
+                                 description="Evaluate a trained policy on the fixed test cases.")
+    ap.add_argument("run", type=Path, help="run directory or model / checkpoint file")
+    ap.add_argument("--cases", type=int, default=500, help="number of test cases (500)")
+    ap.add_argument("--case-offset", type=int, default=0, help="first test case (0)")
+    ap.add_argument("--batch", type=int, default=100, help="envs run at once (100)")
+    ap.add_argument("--device", default="cpu")
+    ap.add_argument("--threads", type=int, default=0, help="torch threads (0: torch default)")
+    ap.add_argument("--out", type=Path, default=None, help="write eval.json / episodes.csv here")
+    ap.add_argument("--overwrite", action="store_true", help="replace an existing eval.json")
+    ap.add_argument("--no-progress", action="store_true")
+    args = ap.parse_args(argv)
+    if args.cases < 1 or args.batch < 1 or args.case_offset < 0:
+        ap.error("--cases and --batch must be >= 1 and --case-offset >= 0")
+    if not args.run.exists():
+        ap.error(f"{args.run} does not exist (expected a run directory or a checkpoint file)")
+    if args.out is not None and (args.out / "eval.json").exists() and not args.overwrite:
+        ap.error(f"{args.out / 'eval.json'} exists; pass --overwrite to replace it")
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    pol = load(args.run, device=args.device)
+    res = evaluate(pol.step, lambda n: pol.make_env(n), num_cases=args.cases,
+                   batch_size=args.batch, case_offset=args.case_offset, device=args.device,
+                   progress=not args.no_progress, out_dir=args.out)
+    keys = ("num_cases", "SR", "CR", "TR", "NT", "PL", "ITR", "SD")
+    print(json.dumps({k: res.summary[k] for k in keys if k in res.summary}, indent=2))
+    return res.summary
+
+
+if __name__ == "__main__":
+    main()

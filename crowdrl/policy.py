@@ -57,13 +57,23 @@ def _spec_from(record: dict[str, Any], device: str | None) -> tuple[RunSpec, Tra
 
 
 def load(run_dir: str | Path, *, device: str | None = None) -> LoadedPolicy:
-    """Load ``run_dir/model.pt`` (or the last checkpoint of an unfinished run)."""
+    """Load ``run_dir/model.pt`` (or the last checkpoint of an unfinished run), or a model /
+    checkpoint file itself (e.g. a kept copy of ``checkpoints/last.pt``)."""
     run_dir = Path(run_dir)
-    path = run_dir / "model.pt"
-    if not path.exists():
-        path = run_dir / "checkpoints" / "last.pt"
-    if not path.exists():
-        raise FileNotFoundError(f"no model.pt or checkpoints/last.pt in {run_dir}")
-    saved = torch.load(path, map_location=device or "cpu", weights_only=True)
+    if run_dir.is_file():
+        path = run_dir
+    else:
+        path = run_dir / "model.pt"
+        if not path.exists():
+            path = run_dir / "checkpoints" / "last.pt"
+        if not path.exists():
+            raise FileNotFoundError(f"no model.pt or checkpoints/last.pt in {run_dir}")
+    try:
+        saved = torch.load(path, map_location=device or "cpu", weights_only=True)
+    except Exception as exc:  # truncated, not a torch file, unsafe pickle, ...
+        raise ValueError(f"{path} is not a readable crowdrl model or checkpoint: "
+                         f"{type(exc).__name__}: {exc}") from exc
+    if not isinstance(saved, dict) or "config" not in saved or "model" not in saved:
+        raise ValueError(f"{path} is not a crowdrl model or checkpoint (no 'config' / 'model')")
     spec, cfg = _spec_from(saved["config"], device)
     return LoadedPolicy(spec, cfg, saved["model"])

@@ -154,3 +154,32 @@ def test_progress_csv_stays_aligned_when_columns_appear(tmp_path):
     assert all(None not in r for r in rows)
     _truncate_csv(path, 2)
     assert [r["update"] for r in _rows(path)] == ["1", "2"]
+
+
+def test_evaluate_cli_on_a_run_and_a_checkpoint_file(tmp_path, capsys):
+    """``python -m crowdrl.evaluate``: a run dir and a kept checkpoint file give the same
+    deterministic result; it writes eval.json and refuses to replace it silently."""
+    import json
+    import math
+
+    from crowdrl.evaluate import main
+
+    train(_spec(), _cfg(total_env_steps=4 * 6 * 2), tmp_path / "run")
+    ckpt = tmp_path / "kept.pt"
+    ckpt.write_bytes((tmp_path / "run" / "checkpoints" / "last.pt").read_bytes())
+    out = tmp_path / "ev"
+    a = main([str(tmp_path / "run"), "--cases", "6", "--batch", "3", "--out", str(out),
+              "--no-progress"])
+    assert json.loads((out / "eval.json").read_text())["num_cases"] == 6
+    assert len((out / "episodes.csv").read_text().splitlines()) == 7  # header + 6 cases
+    b = main([str(ckpt), "--cases", "6", "--batch", "3", "--no-progress"])
+    for k in ("SR", "CR", "TR", "NT", "PL", "ITR"):
+        assert a[k] == b[k] or (math.isnan(a[k]) and math.isnan(b[k]))
+    with pytest.raises(SystemExit):  # eval.json exists
+        main([str(tmp_path / "run"), "--cases", "6", "--out", str(out), "--no-progress"])
+    assert "--overwrite" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main([str(tmp_path / "missing"), "--no-progress"])
+    (tmp_path / "junk.pt").write_bytes(b"")
+    with pytest.raises(ValueError, match="not a readable crowdrl model"):
+        main([str(tmp_path / "junk.pt"), "--no-progress"])
