@@ -57,3 +57,12 @@ def test_bad_backend_is_rejected():
     pos, vel, goal, radius, v_pref, _, _ = _case(1, 2, torch.float32)
     with pytest.raises(ValueError, match="backend"):
         social_force_velocities(pos, vel, goal, radius, v_pref, backend="cuda")
+
+
+def test_native_op_names_a_bad_argument():
+    pos, vel, goal, radius, v_pref, mask, active = _case(2, 3, torch.float32)
+    op = EXTENSION.require()
+    with pytest.raises(RuntimeError, match="radius has dtype"):
+        op(pos, vel, goal, radius.double(), v_pref, mask, active, 2.0, 1.0, 1.0, 0.25)
+    with pytest.raises(RuntimeError, match="mask has shape"):
+        op(pos, vel, goal, radius, v_pref, mask[:, :2].contiguous(), active, 2.0, 1.0, 1.0, 0.25)

@@ -27,6 +27,8 @@
 #include <ATen/ops/empty.h>
 #include <torch/library.h>
 
+#include "../../csrc/tensor_checks.h"
+
 #include <algorithm>
 #include <atomic>
 #include <cmath>
@@ -581,13 +583,7 @@ at::Tensor gstForward(const at::Tensor& disp, const at::Tensor& rel, const at::T
   TORCH_CHECK(nHeads >= 1 && nLayers >= 1 && predLen >= 1, "bad GST configuration");
   TORCH_CHECK(static_cast<int64_t>(weights.size()) == 2 + 12 * nLayers + 5,
               "expected ", 2 + 12 * nLayers + 5, " weight tensors, got ", weights.size());
-  auto check = [&](const at::Tensor& t, const char* name, at::IntArrayRef shape,
-                   at::ScalarType type) {
-    TORCH_CHECK(t.device().is_cpu() && t.is_contiguous(), name, " must be contiguous on CPU");
-    TORCH_CHECK(t.sizes() == shape, name, " has shape ", t.sizes(), ", expected ", shape);
-    TORCH_CHECK(t.scalar_type() == type, name, " has dtype ", t.scalar_type(), ", expected ",
-                type);
-  };
+  const auto check = &crowdrl::checkTensor;
   check(disp, "disp", {B, M, N, 2}, dtype);
   check(rel, "rel", {B, M, N}, at::kBool);
   check(pm, "pred_mask", {B, N}, at::kBool);

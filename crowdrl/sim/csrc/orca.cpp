@@ -17,6 +17,8 @@
 #include <ATen/ops/empty_like.h>
 #include <torch/library.h>
 
+#include "../../csrc/tensor_checks.h"
+
 #include <algorithm>
 #include <atomic>
 #include <cmath>
@@ -428,13 +430,7 @@ at::Tensor orcaVelocities(const at::Tensor& pos, const at::Tensor& vel, const at
   const int64_t s = pos.size(0), n = pos.size(1);
   const auto dtype = pos.scalar_type();
   TORCH_CHECK(dtype == at::kFloat || dtype == at::kDouble, "float32 or float64 required");
-  auto check = [&](const at::Tensor& t, const char* name, at::IntArrayRef shape,
-                   at::ScalarType type) {
-    TORCH_CHECK(t.device().is_cpu() && t.is_contiguous(), name, " must be contiguous on CPU");
-    TORCH_CHECK(t.sizes() == shape, name, " has shape ", t.sizes(), ", expected ", shape);
-    TORCH_CHECK(t.scalar_type() == type, name, " has dtype ", t.scalar_type(), ", expected ",
-                type);
-  };
+  const auto check = &crowdrl::checkTensor;
   check(pos, "pos", {s, n, 2}, dtype);
   check(vel, "vel", {s, n, 2}, dtype);
   check(pref, "pref_vel", {s, n, 2}, dtype);

@@ -30,6 +30,8 @@
 #include <ATen/ops/empty.h>
 #include <torch/library.h>
 
+#include "../../csrc/tensor_checks.h"
+
 #include <algorithm>
 #include <atomic>
 #include <cmath>
@@ -491,13 +493,7 @@ std::tuple<at::Tensor, at::Tensor> placeHumans(
   TORCH_CHECK(idx.size(0) == b, "idx must have one env per row of pos");
   const auto dtype = pos.scalar_type();
   TORCH_CHECK(dtype == at::kFloat || dtype == at::kDouble, "float32 or float64 required");
-  auto check = [&](const at::Tensor& t, const char* name, at::IntArrayRef shape,
-                   at::ScalarType type) {
-    TORCH_CHECK(t.device().is_cpu() && t.is_contiguous(), name, " must be contiguous on CPU");
-    TORCH_CHECK(t.sizes() == shape, name, " has shape ", t.sizes(), ", expected ", shape);
-    TORCH_CHECK(t.scalar_type() == type, name, " has dtype ", t.scalar_type(), ", expected ",
-                type);
-  };
+  const auto check = &crowdrl::checkTensor;
   check(todo, "todo", {b, n}, at::kBool);
   check(pos, "pos", {b, n, 2}, dtype);
   check(goal, "goal", {b, n, 2}, dtype);
@@ -558,13 +554,7 @@ void resampleHumans(const at::Tensor& key, const at::Tensor& counter, const at::
   TORCH_CHECK(key.size(0) == b, "one stream per env required");
   const auto dtype = pos.scalar_type();
   TORCH_CHECK(dtype == at::kFloat || dtype == at::kDouble, "float32 or float64 required");
-  auto check = [&](const at::Tensor& t, const char* name, at::IntArrayRef shape,
-                   at::ScalarType type) {
-    TORCH_CHECK(t.device().is_cpu() && t.is_contiguous(), name, " must be contiguous on CPU");
-    TORCH_CHECK(t.sizes() == shape, name, " has shape ", t.sizes(), ", expected ", shape);
-    TORCH_CHECK(t.scalar_type() == type, name, " has dtype ", t.scalar_type(), ", expected ",
-                type);
-  };
+  const auto check = &crowdrl::checkTensor;
   check(which, "which", {b, n}, at::kBool);
   check(goal, "human_goal", {b, n, 2}, dtype);
   check(vel, "human_vel", {b, n, 2}, dtype);

@@ -18,6 +18,8 @@
 #include <ATen/ops/empty_like.h>
 #include <torch/library.h>
 
+#include "../../csrc/tensor_checks.h"
+
 #include <algorithm>
 #include <cmath>
 #include <cstdint>
@@ -168,27 +170,25 @@ at::Tensor socialForceVelocities(const at::Tensor& pos, const at::Tensor& vel,
                                  const at::Tensor& active, double A, double B, double KI,
                                  double dt) {
   TORCH_CHECK(pos.dim() == 3 && pos.size(2) == 2, "pos must be [S, N, 2]");
-  TORCH_CHECK(pos.is_contiguous() && vel.is_contiguous() && goal.is_contiguous() &&
-                  radius.is_contiguous() && v_pref.is_contiguous() && mask.is_contiguous() &&
-                  active.is_contiguous(),
-              "inputs must be contiguous");
-  TORCH_CHECK(mask.scalar_type() == at::kBool && active.scalar_type() == at::kBool,
-              "mask and active must be bool");
   const int64_t S = pos.size(0), n = pos.size(1);
-  for (const at::Tensor* t : {&vel, &goal}) TORCH_CHECK(t->sizes() == pos.sizes(), "shape mismatch");
-  for (const at::Tensor* t : {&radius, &v_pref, &mask, &active})
-    TORCH_CHECK(t->dim() == 2 && t->size(0) == S && t->size(1) == n, "shape mismatch");
+  const auto dtype = pos.scalar_type();
+  TORCH_CHECK(dtype == at::kFloat || dtype == at::kDouble, "float32 or float64 required");
+  const auto check = &crowdrl::checkTensor;
+  check(pos, "pos", {S, n, 2}, dtype);
+  check(vel, "vel", {S, n, 2}, dtype);
+  check(goal, "goal", {S, n, 2}, dtype);
+  check(radius, "radius", {S, n}, dtype);
+  check(v_pref, "v_pref", {S, n}, dtype);
+  check(mask, "mask", {S, n}, at::kBool);
+  check(active, "active", {S, n}, at::kBool);
   at::Tensor out = at::empty_like(pos);
   const int64_t grain = std::max<int64_t>(1, 4096 / std::max<int64_t>(1, n * n));
-  AT_DISPATCH_FLOATING_TYPES(pos.scalar_type(), "social_force_velocities", [&] {
-    for (const at::Tensor* t : {&vel, &goal, &radius, &v_pref})
-      TORCH_CHECK(t->scalar_type() == pos.scalar_type(), "all float inputs need one dtype");
+  AT_DISPATCH_FLOATING_TYPES(dtype, "social_force_velocities", [&] {
     at::parallel_for(0, S, grain, [&](int64_t s0, int64_t s1) {
-      solve(pos.data_ptr<scalar_t>(), vel.data_ptr<scalar_t>(),
-                      goal.data_ptr<scalar_t>(), radius.data_ptr<scalar_t>(),
-                      v_pref.data_ptr<scalar_t>(), mask.data_ptr<bool>(), active.data_ptr<bool>(),
-                      scalar_t(A), scalar_t(B), scalar_t(KI), scalar_t(dt),
-                      out.data_ptr<scalar_t>(), s0, s1, n);
+      solve(pos.data_ptr<scalar_t>(), vel.data_ptr<scalar_t>(), goal.data_ptr<scalar_t>(),
+            radius.data_ptr<scalar_t>(), v_pref.data_ptr<scalar_t>(), mask.data_ptr<bool>(),
+            active.data_ptr<bool>(), scalar_t(A), scalar_t(B), scalar_t(KI), scalar_t(dt),
+            out.data_ptr<scalar_t>(), s0, s1, n);
     });
   });
   return out;
