@@ -22,8 +22,8 @@ __all__ = ["EXTENSION", "native_available", "social_force_velocities_native"]
 EXTENSION = NativeExtension(
     "sf", [Path(__file__).resolve().parent / "csrc" / "social_force.cpp"],
     lambda: torch.ops.crowdrl_sf.social_force_velocities,
-    # no -ffast-math: -fno-math-errno / -fno-trapping-math only let sqrt and the float-int
-    # conversions of the polynomial exp vectorise; they do not change any result
+    # no -ffast-math: -fno-math-errno / -fno-trapping-math only let the sqrt and the selects of
+    # the pair loop vectorise; they do not change any result
     extra_cflags=["-O3", "-fno-math-errno", "-fno-trapping-math", "-fopenmp"],
     extra_ldflags=["-fopenmp"],
     what="native social-force extension")

@@ -19,11 +19,11 @@
 #include <torch/library.h>
 
 #include "../../csrc/tensor_checks.h"
+#include "../../csrc/vec_math.h"
 
 #include <algorithm>
 #include <cmath>
 #include <cstdint>
-#include <bit>
 #include <vector>
 
 #if defined(__GNUC__) && !defined(__clang__) && defined(__x86_64__)
@@ -34,58 +34,26 @@
 
 namespace {
 
-// exp(x) without a libm call, so the pair loop vectorises: x = k ln2 + r (Cody-Waite), a
-// Taylor polynomial for e^r on |r| <= ln2 / 2, then the exponent bits. Within ~2 ulp of std::exp
-// for the arguments met here (x <= 1: the exponent (r_i + r_j - d) / B is at most ~1 / B).
-inline float expApprox(float x) {
-  x = x < -87.0f ? -87.0f : (x > 88.0f ? 88.0f : x);
-  const float kf = (x * 1.44269504088896341f + 12582912.0f) - 12582912.0f;  // round to nearest
-  const float r = (x - kf * 0.693145751953125f) - kf * 1.428606765330187e-06f;
-  float p = 1.0f / 5040.0f;
-  p = p * r + 1.0f / 720.0f;
-  p = p * r + 1.0f / 120.0f;
-  p = p * r + 1.0f / 24.0f;
-  p = p * r + 1.0f / 6.0f;
-  p = p * r + 0.5f;
-  p = p * r + 1.0f;
-  p = p * r + 1.0f;
-  return p * std::bit_cast<float>(static_cast<uint32_t>(static_cast<int32_t>(kf) + 127) << 23);
-}
-
-inline double expApprox(double x) {
-  x = x < -708.0 ? -708.0 : (x > 709.0 ? 709.0 : x);
-  const double kf = (x * 1.4426950408889634 + 6755399441055744.0) - 6755399441055744.0;
-  const double r = (x - kf * 0.6931471803691238) - kf * 1.9082149292705877e-10;
-  double p = 1.0 / 6227020800.0;  // 1/13!, then Horner down to 1/0!
-  p = p * r + 1.0 / 479001600.0;
-  p = p * r + 1.0 / 39916800.0;
-  p = p * r + 1.0 / 3628800.0;
-  p = p * r + 1.0 / 362880.0;
-  p = p * r + 1.0 / 40320.0;
-  p = p * r + 1.0 / 5040.0;
-  p = p * r + 1.0 / 720.0;
-  p = p * r + 1.0 / 120.0;
-  p = p * r + 1.0 / 24.0;
-  p = p * r + 1.0 / 6.0;
-  p = p * r + 0.5;
-  p = p * r + 1.0;
-  p = p * r + 1.0;
-  return p * std::bit_cast<double>(static_cast<uint64_t>(static_cast<int64_t>(kf) + 1023) << 52);
-}
+using namespace crowdrl::vec;  // VT, vload, vstore, vexp
 
 // w_j = A exp((ra + r_j - d_j) / B) / max(d_j, 1e-12) and the offsets (dx_j, dy_j) for m
-// partners: no branches and no calls, so the loop vectorises (the masks enter as 0/1 weights).
+// partners: branch-free loops (the masks enter as 0/1 weights) and the shared vector exp
+// (crowdrl/csrc/vec_math.h), so all of it vectorises. `w` and `scale` hold m rounded up to
+// whole vectors (the lanes past m are computed and ignored).
 template <typename T>
 inline void pairWeights(T px, T py, T ra, const T* pos, const T* radius, const T* keep, int64_t m,
-                        T A, T B, T* w, T* dxs, T* dys) {
+                        T A, T B, T* w, T* scale, T* dxs, T* dys) {
   for (int64_t j = 0; j < m; ++j) {
     const T dx = px - pos[2 * j], dy = py - pos[2 * j + 1];
     const T d = std::sqrt(dx * dx + dy * dy);
     const T dc = d > T(1e-12) ? d : T(1e-12);
-    w[j] = keep[j] * (expApprox((ra + radius[j] - d) / B) * (A / dc));
+    w[j] = (ra + radius[j] - d) / B;
+    scale[j] = keep[j] * (A / dc);
     dxs[j] = dx;
     dys[j] = dy;
   }
+  for (int64_t j = 0; j < m; j += VT<T>::W) vstore(w + j, vexp(vload(w + j)));
+  for (int64_t j = 0; j < m; ++j) w[j] *= scale[j];
 }
 
 template <typename T>
@@ -93,7 +61,8 @@ inline void solveImpl(const T* pos, const T* vel, const T* goal, const T* radius
                       const T* v_pref, const bool* mask, const bool* active, T A, T B, T KI,
                       T dt, T* out, int64_t s0, int64_t s1, int64_t n) {
   const T tiny = T(1e-12);
-  std::vector<T> fx(n), fy(n), keep(n), w(n), dxs(n), dys(n);
+  std::vector<T> fx(n), fy(n), keep(n), dxs(n), dys(n);
+  std::vector<T> w(n + VT<T>::W), scale(n + VT<T>::W);  // whole vectors for vexp
   for (int64_t s = s0; s < s1; ++s) {
     const int64_t o = s * n;
     for (int64_t i = 0; i < n; ++i) {
@@ -107,7 +76,7 @@ inline void solveImpl(const T* pos, const T* vel, const T* goal, const T* radius
       if (!mask[a]) continue;
       const int64_t m = n - i - 1;
       pairWeights(pos[2 * a], pos[2 * a + 1], radius[a], pos + 2 * (a + 1), radius + a + 1,
-                  keep.data() + i + 1, m, A, B, w.data(), dxs.data(), dys.data());
+                  keep.data() + i + 1, m, A, B, w.data(), scale.data(), dxs.data(), dys.data());
       T sx = T(0), sy = T(0);
       for (int64_t j = 0; j < m; ++j) {
         const T wx = w[j] * dxs[j], wy = w[j] * dys[j];
