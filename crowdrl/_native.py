@@ -90,6 +90,17 @@ class NativeExtension:
             self.tried = True
         return self.op
 
+    def module_getattr(self, module: str) -> Callable[[str], Any]:
+        """A module-level ``__getattr__`` serving ``native_error``: this extension's
+        :attr:`error`, read on every access (it is set by the first build attempt)."""
+
+        def __getattr__(name: str) -> Any:
+            if name == "native_error":
+                return self.error
+            raise AttributeError(f"module {module!r} has no attribute {name!r}")
+
+        return __getattr__
+
     def available(self) -> bool:
         """Whether the extension can be used (builds it on the first call; never raises)."""
         try:

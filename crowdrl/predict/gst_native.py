@@ -46,15 +46,10 @@ native_error: str | None
 """Why the native backend is unavailable (None while it is, or before the first attempt)."""
 
 
-def __getattr__(name: str):
-    if name == "native_error":
-        return _EXT.error
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+__getattr__ = _EXT.module_getattr(__name__)
 
 
-def native_available() -> bool:
-    """Whether the native GST backend can be used (builds it on the first call; never raises)."""
-    return _EXT.available()
+native_available = _EXT.available  # builds on the first call; never raises
 
 
 def _raw_params(model: nn.Module) -> list[Tensor]:

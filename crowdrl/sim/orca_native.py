@@ -40,10 +40,7 @@ native_error: str | None
 from the shared loader on every access (module ``__getattr__``)."""
 
 
-def __getattr__(name: str):
-    if name == "native_error":
-        return _EXT.error
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+__getattr__ = _EXT.module_getattr(__name__)
 
 
 def _load():
@@ -51,9 +48,7 @@ def _load():
     return _EXT.load()
 
 
-def native_available() -> bool:
-    """Whether the native backend can be used (builds it on the first call; never raises)."""
-    return _EXT.available()
+native_available = _EXT.available  # builds on the first call; never raises
 
 
 def orca_velocities_native(

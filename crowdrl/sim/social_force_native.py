@@ -17,7 +17,7 @@ from torch import Tensor
 
 from crowdrl._native import NativeExtension
 
-__all__ = ["EXTENSION", "native_available", "social_force_velocities_native"]
+__all__ = ["EXTENSION", "native_available", "native_error", "social_force_velocities_native"]
 
 EXTENSION = NativeExtension(
     "sf", [Path(__file__).resolve().parent / "csrc" / "social_force.cpp"],
@@ -29,9 +29,10 @@ EXTENSION = NativeExtension(
     what="native social-force extension")
 
 
-def native_available() -> bool:
-    """Whether the native backend can be used (builds it on the first call; never raises)."""
-    return EXTENSION.available()
+native_error: str | None
+"""Why the native backend is unavailable (None while it is, or before the first attempt)."""
+__getattr__ = EXTENSION.module_getattr(__name__)
+native_available = EXTENSION.available  # builds on the first call; never raises
 
 
 def social_force_velocities_native(
