@@ -24,7 +24,7 @@ hydra:
     dir: .  # crowdrl.run creates and checks the run directory itself (nothing else is written)
   sweep:
     dir: ${results_dir}/${sweep}
-    subdir: ${method.name}-${reward.name}-${humans.model}-s${seed}
+    subdir: ${crowdrl_run_name:}  # = crowdrl.config.run_name
   job:
     chdir: false
   callbacks:

@@ -23,9 +23,16 @@ from crowdrl.train import TrainConfig
 
 @dataclass
 class MethodConf:
-    """A navigation method (see crowdrl.methods.METHODS)."""
+    """A navigation method (see crowdrl.methods.METHODS) and its predictor's options.
+
+    Defaults are the reference's behaviour; a non-default option makes a variant with its own
+    run name and report row (crowdrl.methods.variant_key).
+    """
 
     name: str = MISSING
+    velocity: str = "previous"  # const_vel: "previous" (reference, t-2 -> t-1) | "latest"
+    gst_weights: str = "orca"  # gst: "orca" (the reference's, for every human model) | "sf"
+    budget_factor: float | None = None  # x train.total_env_steps; None = the method's (DS-RNN 2)
 
 
 @dataclass
@@ -60,6 +67,7 @@ class EnvConf:
     random_goal_changing: bool = True
     goal_change_chance: float = 0.5
     start_noise: str = "reference"
+    spawn_clearance: float = -1.0  # < 0: the reward's d_disc (reference discomfort_dist), or m
 
 
 @dataclass
@@ -97,15 +105,44 @@ class Config:
 def register_configs() -> None:
     cs = ConfigStore.instance()
     cs.store(name="config_schema", node=Config)
+    if not OmegaConf.has_resolver("crowdrl_run_name"):
+        OmegaConf.register_new_resolver("crowdrl_run_name", _run_name_resolver)
 
 
 ENV_FIELDS = tuple(f.name for f in fields(EnvConf) if f.name not in ("name", "kinematics"))
 
 
 def run_name(cfg: DictConfig | dict) -> str:
-    """``<method>-<reward>-<humans>-s<seed>`` (the run directory's name)."""
-    method, reward, humans = cfg["method"]["name"], cfg["reward"]["name"], cfg["humans"]["model"]
+    """``<method>[+<variant>]-<reward>-<humans>-s<seed>`` (the run directory's name)."""
+    from crowdrl.methods import variant_key
+
+    method = variant_key(dict(cfg["method"]))
+    reward, humans = cfg["reward"]["name"], cfg["humans"]["model"]
     return f"{method}-{reward}-{humans}-s{cfg['seed']}"
+
+
+def _run_name_resolver(*, _root_: DictConfig) -> str:
+    """``${crowdrl_run_name:}`` in conf/config.yaml (Hydra's sweep subdir = the run's name)."""
+    return run_name(_root_)
+
+
+def check_method_options(method: dict[str, Any]) -> None:
+    """Raise ``ValueError`` naming ``method.<key>`` for a bad option (an option of another
+    predictor is ignored with a note, so one override can serve a grid of methods)."""
+    from crowdrl.methods import GST_WEIGHTS, VELOCITY_RULES, get_method
+
+    m = get_method(method["name"])
+    for key, allowed, predictor in (("velocity", VELOCITY_RULES, "const_vel"),
+                                    ("gst_weights", GST_WEIGHTS, "gst")):
+        value = method.get(key, allowed[0])
+        if value not in allowed:
+            raise ValueError(f"method.{key}={value!r} is not one of {allowed}")
+        if value != allowed[0] and m.predictor != predictor:  # e.g. one override for a grid
+            print(f"[crowdrl] method.{key}={value!r} applies to {predictor} methods only: "
+                  f"ignored for method {m.name}")
+    bf = method.get("budget_factor")
+    if bf is not None and not bf > 0:
+        raise ValueError(f"method.budget_factor must be > 0, got {bf}")
 
 
 @dataclass
@@ -129,6 +166,9 @@ def resolve(cfg: DictConfig) -> ResolvedRun:
 
     data = OmegaConf.to_container(cfg, resolve=True)
     method = get_method(data["method"]["name"])
+    check_method_options(data["method"])
+    if data["method"].get("budget_factor") is None:
+        data["method"]["budget_factor"] = method.budget_factor
     if method.predictor not in PREDICTOR_NAMES:
         raise ValueError(f"method {method.name} uses unknown predictor {method.predictor}")
     humans = data["humans"]["model"]
@@ -138,6 +178,9 @@ def resolve(cfg: DictConfig) -> ResolvedRun:
     reward = {k: v for k, v in data["reward"].items() if k != "name"}
     RewardConfig(**reward).validate()
     train = TrainConfig(**{k: v for k, v in data["train"].items() if k != "name"}).validate()
+    # the method's budget (paper §IV-A: DS-RNN 2e7, the others 1e7); the checkpoint series
+    # spacing follows the scaled budget
+    train.total_env_steps = round(train.total_env_steps * data["method"]["budget_factor"])
     if data["eval"]["num_cases"] < 1 or data["eval"]["batch_size"] < 1:
         raise ValueError("eval.num_cases and eval.batch_size must be >= 1")
     if method.policy == "dsrnn" and data["reward"].get("use_pred"):
@@ -145,19 +188,21 @@ def resolve(cfg: DictConfig) -> ResolvedRun:
     if method.predictor == "gst":
         from crowdrl.predict.gst_predictor import gst_weights_path
 
-        path = gst_weights_path(humans)
+        path = gst_weights_path(data["method"]["gst_weights"])
         if not path.exists():
-            raise ValueError(f"method gst needs GST weights for humans={humans}: {path} is "
+            raise ValueError(f"method.gst_weights={data['method']['gst_weights']}: {path} is "
                              "missing (train them with python -m crowdrl.predict.train_gst)")
     if data["device"].startswith("cuda"):
         import torch
 
         if not torch.cuda.is_available():
             raise ValueError(f"device={data['device']} but CUDA is not available")
+    from crowdrl.methods import method_options
+
     spec = RunSpec(method=method.name, humans=humans, reward=data["reward"]["name"],
                    seed=int(data["seed"]), device=data["device"],
                    kinematics=data["env"]["kinematics"], env_overrides=env_over,
-                   reward_overrides=reward)
+                   reward_overrides=reward, method_options=method_options(data["method"]))
     run_dir = Path(data["results_dir"]) / data["sweep"] / run_name(data)
     return ResolvedRun(spec, train, int(data["eval"]["num_cases"]),
                        int(data["eval"]["batch_size"]), run_dir, data)

@@ -48,6 +48,9 @@ EPISODE_COLUMNS: dict[str, str] = {
     "steps": "number of env steps of the episode",
     "nav_time": "info.time of the terminal step (s, assessed state's clock)",
     "path_length": "sum of robot displacements (m), terminal move included",
+    "path_length_ref": "path_length with the terminal move replaced by the jump from the "
+                       "pre-final position to the start of test case case_id + 1 (m; the "
+                       "reference's PL, read from the auto-reset observation)",
     "start_goal_dist": "straight-line start-goal distance (m)",
     "intrusion_steps": "number of steps with info.intrusion",
     "intrusion_dist_sum": "sum of info.intrusion_dist over intrusion steps (m)",
@@ -80,6 +83,8 @@ class _Accumulators:
         self.last_dir = torch.zeros(b, 2, **f)
         self.has_dir = torch.zeros(b, dtype=torch.bool, device=device)
         self.hist = torch.zeros(b, 3, 2, **f)  # last three positions, newest last
+        self.last_seg = torch.zeros(b, **f)  # the latest move and where it started (PL_ref)
+        self.last_pos = torch.zeros(b, 2, **f)
         self.n_pos = torch.zeros(b, dtype=torch.int64, device=device)
 
     def start(self, mask: torch.Tensor, obs: TensorDictBase) -> None:
@@ -106,6 +111,7 @@ class _Accumulators:
         disp = npos - pos
         seg = torch.linalg.vector_norm(disp, dim=-1)
         s["path_length"] = s["path_length"] + seg
+        self.last_seg, self.last_pos = seg, pos
         moving = seg > MOVE_EPS
         turn = heading_change(self.last_dir, disp)
         s["turn"] = s["turn"] + torch.where(moving & self.has_dir, turn, 0.0)
@@ -153,6 +159,9 @@ class _Accumulators:
             "steps": self.steps[idx],
             "nav_time": info.get("time").double().reshape(-1)[idx],
             "path_length": pl,
+            "_last_seg": self.last_seg[idx],
+            "_pre_final_x": self.last_pos[idx, 0],
+            "_pre_final_y": self.last_pos[idx, 1],
             "start_goal_dist": ell,
             "intrusion_steps": n_intr.long(),
             "intrusion_dist_sum": s["intrusion_dist_sum"][idx],
@@ -225,6 +234,30 @@ def make_summary(episodes: pd.DataFrame, *, env_info: dict[str, Any], term_names
     return {"schema_version": SCHEMA_VERSION, "num_cases": len(episodes),
             "case_offset": int(case_offset), **metrics, "env": env_info,
             "metrics": dict(METRIC_DOCS), "episode_columns": dict(EPISODE_COLUMNS)}
+
+
+def case_starts(env: Any, case_ids: torch.Tensor) -> torch.Tensor:
+    """Robot start positions ``[n, 2]`` of the given cases of ``env``'s phase, without touching
+    ``env`` (the first draws of each case's counter stream, as ``CrowdNavEnv._reset_envs``)."""
+    from crowdrl.envs.crowdnav import PHASES, TEST_CASE_SEED
+    from crowdrl.sim.rng import BatchRNG, derive_key
+    from crowdrl.sim.scenario import sample_robot
+
+    dev = env.device
+    ids = case_ids.to(dev, torch.int64)
+    seed = TEST_CASE_SEED if env.phase == "test" else env._seed
+    rng = BatchRNG(ids.numel(), dev)
+    idx = torch.arange(ids.numel(), device=dev)
+    rng.seed(idx, derive_key(seed, PHASES[env.phase], ids, device=dev))
+    return sample_robot(rng, idx, env.cfg, env.dtype)[0]
+
+
+def reference_path_length(df: pd.DataFrame, next_starts: torch.Tensor) -> pd.Series:
+    """The reference's per-episode PL: the terminal move is replaced by the jump from the
+    pre-final position to the next episode's start (its auto-reset observation, evaluation.py)."""
+    pre = torch.tensor(df[["_pre_final_x", "_pre_final_y"]].to_numpy())
+    jump = torch.linalg.vector_norm(next_starts.double().cpu() - pre, dim=-1).numpy()
+    return df["path_length"] - df["_last_seg"] + jump
 
 
 # ---------------------------------------------------------------------------- protocol
@@ -310,6 +343,10 @@ def evaluate(
     expected = list(range(case_offset, case_offset + num_cases))
     if df["case_id"].tolist() != expected:
         raise RuntimeError("evaluation bookkeeping error: case ids are not each run once")
+    nxt_starts = case_starts(env, torch.as_tensor(df["case_id"].to_numpy() + 1))
+    df.insert(df.columns.get_loc("path_length") + 1, "path_length_ref",
+              reference_path_length(df, nxt_starts))
+    df = df.drop(columns=["_last_seg", "_pre_final_x", "_pre_final_y"])
     summary = make_summary(df, env_info=_env_info(env), term_names=terms,
                            case_offset=case_offset)
     counts = summary["counts"]

@@ -13,6 +13,7 @@ class Method:
     label: str  # as printed in the paper's tables
     policy: str  # "hh_attn" | "dsrnn"
     predictor: str  # "none" | "const_vel" | "truth" | "gst"
+    budget_factor: float = 1.0  # x the training preset's env-steps (paper §IV-A: DS-RNN 2e7)
 
     @property
     def has_predictions(self) -> bool:
@@ -22,7 +23,7 @@ class Method:
 METHODS: dict[str, Method] = {
     m.name: m
     for m in (
-        Method("dsrnn", "DS-RNN", "dsrnn", "none"),
+        Method("dsrnn", "DS-RNN", "dsrnn", "none", budget_factor=2.0),
         Method("nopred", "No pred + HH Attn", "hh_attn", "none"),
         Method("constvel", "Const vel + HH Attn", "hh_attn", "const_vel"),
         Method("truth", "Truth + HH Attn", "hh_attn", "truth"),
@@ -36,3 +37,36 @@ def get_method(name: str) -> Method:
     if name not in METHODS:
         raise ValueError(f"unknown method {name!r}; valid: {sorted(METHODS)}")
     return METHODS[name]
+
+
+# method options (``method.<key>`` in the Hydra config): allowed values, the reference's choice
+# first (the default); a run with a non-default option is a variant with its own name and label
+VELOCITY_RULES = ("previous", "latest")  # const_vel: reference (t-2 -> t-1) | latest displacement
+GST_WEIGHTS = ("orca", "sf")  # which shipped GST: the reference ran the ORCA-trained one everywhere
+OPTION_TAGS = {("velocity", "latest"): ("latest", "latest-displacement const vel"),
+               ("gst_weights", "sf"): ("sfgst", "SF-trained GST")}
+
+
+def method_options(method: dict) -> dict[str, str]:
+    """The options of a method record (``config.yaml``'s ``method``) that apply to its predictor,
+    with defaults filled in (records written before the option existed have the default)."""
+    predictor = get_method(method["name"]).predictor
+    out = {}
+    if predictor == "const_vel":
+        out["velocity"] = method.get("velocity", VELOCITY_RULES[0])
+    if predictor == "gst":
+        out["gst_weights"] = method.get("gst_weights", GST_WEIGHTS[0])
+    return out
+
+
+def variant_key(method: dict) -> str:
+    """``name`` or ``name+tag`` for a non-default option (run names, report rows)."""
+    tags = [OPTION_TAGS[kv][0] for kv in method_options(method).items() if kv in OPTION_TAGS]
+    return "+".join([method["name"], *tags])
+
+
+def variant_label(method: dict) -> str:
+    """The paper's label, with the non-default options in brackets."""
+    tags = [OPTION_TAGS[kv][1] for kv in method_options(method).items() if kv in OPTION_TAGS]
+    label = get_method(method["name"]).label
+    return f"{label} ({', '.join(tags)})" if tags else label

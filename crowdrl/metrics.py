@@ -233,6 +233,9 @@ METRIC_DOCS: dict[str, str] = {
            "steps excluded)",
     "SD": "reference (m): mean info.intrusion_dist over every intrusion step of all episodes; "
           "null if none",
+    "PL_ref": "reference code (m): PL with each episode's terminal move replaced by the jump "
+              "to the next test case's start, as the reference's evaluation reads it from the "
+              "auto-reset observation (~+6 m; what Table I's PL contains); null if not recorded",
     "PL_success": "extra (m): mean path length over successful episodes (the paper's wording "
                   "of PL); null if none",
     "min_dist": "extra (m): mean over episodes of the episode's smallest robot-human surface "
@@ -277,6 +280,7 @@ def summarize(episodes: Mapping[str, ArrayLike], *, time_limit: float,
         "PL": _mean(pl),
         "ITR": intrusion_time_ratio(e["intrusion_steps"], e["steps"]),
         "SD": social_distance(e["intrusion_dist_sum"], e["intrusion_steps"]),
+        "PL_ref": _mean(e["path_length_ref"]) if "path_length_ref" in e else math.nan,
         "PL_success": _mean(pl[ok]),
         "min_dist": _mean(e["min_dist"]),
         "personal_space": _mean(e["personal_space"]),

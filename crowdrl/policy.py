@@ -50,6 +50,8 @@ class LoadedPolicy:
 
 def _spec_from(record: dict[str, Any], device: str | None) -> tuple[RunSpec, TrainConfig]:
     spec_d = dict(record["spec"])
+    if "method_options" not in spec_d:  # saved before the options existed: what ran then
+        spec_d["method_options"] = {"velocity": "latest", "gst_weights": spec_d["humans"]}
     spec = RunSpec(**spec_d, device=device or "cpu")
     known = {f.name for f in fields(TrainConfig)}
     cfg = TrainConfig(**{k: v for k, v in record["train"].items() if k in known})

@@ -2,10 +2,11 @@
 
 With ``-m`` Hydra runs a grid, e.g. ``python -m crowdrl.run -m method=gst,truth,constvel
 reward=tgrf,liu``. Each run writes ``results_dir/<sweep>/<method>-<reward>-<humans>-s<seed>/``:
-``config.yaml`` (resolved), ``progress.csv``, ``curve.csv``, ``checkpoints/``, ``model.pt``,
-``eval.json``, ``episodes.csv`` and, last, the completion marker ``COMPLETE``. Re-running a sweep
-skips finished runs and resumes interrupted ones; a run directory made by a different config is
-never overwritten (a clear error instead).
+``config.yaml`` (resolved), ``progress.csv``, ``curve.csv``, ``checkpoints/`` (with the kept
+series ``u<update>.pt``), ``model.pt``, ``eval.json``, ``episodes.csv``, ``checkpoint_evals.csv``
+(the series on the same test cases) and, last, the completion marker ``COMPLETE``. Re-running a
+sweep skips finished runs and resumes interrupted ones; a run directory made by a different
+config is never overwritten (a clear error instead).
 """
 
 from __future__ import annotations
@@ -28,7 +29,11 @@ from crowdrl.config import ResolvedRun, register_configs, resolve
 COMPLETE = "COMPLETE"
 # fields of a run's config that may change between a run and its resumption
 BUDGET_FIELDS = {"total_env_steps", "checkpoint_every", "log_every", "eval_every", "progress",
-                 "threads", "eval_cases", "eval_batch"}
+                 "threads", "eval_cases", "eval_batch", "checkpoint_series",
+                 "checkpoint_series_every", "eval_case_offset"}
+SERIES_CSV = "checkpoint_evals.csv"
+SERIES_COLUMNS = ("update", "frames", "cases", "SR", "CR", "TR", "NT", "PL", "PL_ref", "ITR",
+                  "SD")
 
 
 def _atomic_write(path: Path, text: str) -> None:
@@ -102,6 +107,7 @@ def execute(run: ResolvedRun) -> dict[str, Any]:
     """Train, evaluate and mark a run complete (skipping it when it is already complete)."""
     import torch
 
+    from crowdrl._native import native_status
     from crowdrl.evaluate import evaluate
     from crowdrl.policy import load
     from crowdrl.train import train
@@ -121,11 +127,16 @@ def execute(run: ResolvedRun) -> dict[str, Any]:
                   num_cases=run.eval_cases, batch_size=min(run.eval_batch, run.eval_cases),
                   device=run.spec.device, progress=run.train.progress)
     ev.write(run.run_dir)
+    t_series = time.time()
+    evaluate_series(run, ev.summary)
+    t_series = time.time() - t_series
     marker = {"run": run.run_dir.name, "finished": time.strftime("%Y-%m-%dT%H:%M:%S"),
               "wall_s": time.time() - t0, "train_wall_s": result.wall_s,
+              "series_eval_wall_s": t_series,
               "frames": result.frames, "updates": result.updates,
               "episodes": result.episodes, "torch": torch.__version__,
               "python": platform.python_version(), "commit": CODE_COMMIT,
+              "native": native_status(),
               "summary": {k: ev.summary[k] for k in ("SR", "CR", "TR", "NT", "PL", "ITR")
                           if k in ev.summary}}
     _atomic_write(run.run_dir / COMPLETE, json.dumps(marker, indent=2))
@@ -134,6 +145,63 @@ def execute(run: ResolvedRun) -> dict[str, Any]:
           f"NT {s.get('NT', float('nan')):.2f} PL {s.get('PL', float('nan')):.2f} "
           f"ITR {s.get('ITR', float('nan')):.2f}")
     return marker
+
+
+def _series_row(update: int, frames: int, summary: dict[str, Any]) -> dict[str, Any]:
+    return {"update": update, "frames": frames, "cases": summary["num_cases"],
+            **{k: summary.get(k) for k in SERIES_COLUMNS[3:]}}
+
+
+def evaluate_series(run: ResolvedRun, final: dict[str, Any]) -> list[dict[str, Any]]:
+    """Evaluate every kept checkpoint ``checkpoints/u<update>.pt`` on the run's test cases into
+    ``checkpoint_evals.csv`` (one row per checkpoint, sorted; rows already there are kept, so an
+    interrupted evaluation resumes). The final update's row is ``final`` (the final model's
+    ``eval.json``, the same weights) instead of a second evaluation."""
+    from crowdrl.evaluate import evaluate
+    from crowdrl.policy import load
+    from crowdrl.train import series_path
+
+    cfg = run.train
+    updates = cfg.series_updates
+    path = run.run_dir / SERIES_CSV
+    rows: dict[int, dict[str, Any]] = {}
+    if path.exists():
+        import pandas as pd
+
+        rows = {int(r["update"]): r for r in pd.read_csv(path).to_dict("records")}
+    for u in updates:
+        if u in rows:
+            continue
+        frames = min(u * cfg.frames_per_update, cfg.num_updates * cfg.frames_per_update)
+        if u == cfg.num_updates:
+            rows[u] = _series_row(u, frames, final)
+        else:
+            ckpt = series_path(run.run_dir, u)
+            if not ckpt.exists():
+                print(f"[crowdrl] {run.run_dir.name}: {ckpt.name} is missing, not evaluated")
+                continue
+            pol = load(ckpt, device=run.spec.device)
+            ev = evaluate(pol.step, lambda n, p=pol: p.make_env(n, phase="test"),
+                          num_cases=run.eval_cases,
+                          batch_size=min(run.eval_batch, run.eval_cases),
+                          device=run.spec.device, progress=False)
+            rows[u] = _series_row(u, frames, ev.summary)
+            print(f"[crowdrl] {run.run_dir.name}: checkpoint u{u}: SR {ev.summary['SR']:.3f}")
+        _write_series(path, rows)
+    return [rows[u] for u in sorted(rows)]
+
+
+def _write_series(path: Path, rows: dict[int, dict[str, Any]]) -> None:
+    import csv
+    import io
+
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, fieldnames=list(SERIES_COLUMNS), extrasaction="ignore")
+    w.writeheader()
+    for u in sorted(rows):
+        w.writerow({k: ("" if rows[u].get(k) is None else rows[u].get(k))
+                    for k in SERIES_COLUMNS})
+    _atomic_write(path, buf.getvalue())
 
 
 class ReportCallback(Callback):

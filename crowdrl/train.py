@@ -16,6 +16,7 @@ from __future__ import annotations
 import csv
 import math
 import os
+import shutil
 import time
 from collections import deque
 from dataclasses import asdict, dataclass, fields, replace
@@ -58,10 +59,18 @@ class TrainConfig:
     timeout: str = "terminal"  # "terminal" (reference, no bootstrap) | "bootstrap"
     net_size: str = "paper"  # "paper" | "small"
     checkpoint_every: int = 200  # updates
+    # kept copies checkpoints/u<update>.pt (each evaluated on the test cases after training,
+    # checkpoint_evals.csv; the paper's Table statistic): N evenly spaced over the budget, or one
+    # every K updates; either way the last is the final model (0 = off)
+    checkpoint_series: int = 0
+    checkpoint_series_every: int = 0
     log_every: int = 20  # updates
     eval_every: int = 0  # updates between learning-curve evaluations (0 = off)
     eval_cases: int = 100
     eval_batch: int = 100
+    # first case of the learning-curve evaluations: 0 = the test cases; a range far above them
+    # (e.g. 100000) = validation cases for choosing hyperparameters without touching the tests
+    eval_case_offset: int = 0
     threads: int = 0  # torch intra-op threads (0 = leave torch's default)
     progress: bool = True
 
@@ -88,8 +97,14 @@ class TrainConfig:
         for name, allowed in choices.items():
             if getattr(self, name) not in allowed:
                 raise ValueError(f"{name}={getattr(self, name)!r} is not one of {allowed}")
-        if self.eval_every < 0:
-            raise ValueError(f"eval_every must be >= 0, got {self.eval_every}")
+        for name in ("eval_every", "checkpoint_series", "checkpoint_series_every",
+                     "eval_case_offset"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
+        if self.checkpoint_series and self.checkpoint_series_every:
+            raise ValueError("set checkpoint_series (N evenly spaced) or checkpoint_series_every "
+                             f"(every K updates), not both (got {self.checkpoint_series} and "
+                             f"{self.checkpoint_series_every})")
         return self
 
     @property
@@ -100,20 +115,41 @@ class TrainConfig:
     def num_updates(self) -> int:
         return max(1, math.ceil(self.total_env_steps / self.frames_per_update))
 
+    @property
+    def series_updates(self) -> tuple[int, ...]:
+        """The updates whose checkpoints are kept (sorted; the last is the final update)."""
+        return series_updates(self.num_updates, self.checkpoint_series,
+                              self.checkpoint_series_every)
+
+
+def series_updates(num_updates: int, n: int = 0, every: int = 0) -> tuple[int, ...]:
+    """``n`` evenly spaced updates ending at ``num_updates`` (``round(i U / n)``, i = 1..n), or
+    every ``every`` updates plus ``num_updates``; ``()`` when both are 0."""
+    if every:
+        kept = set(range(every, num_updates + 1, every)) | {num_updates}
+    elif n:
+        kept = {max(1, round(i * num_updates / n)) for i in range(1, n + 1)}
+    else:
+        return ()
+    return tuple(sorted(kept))
+
 
 TRAIN_PRESETS: dict[str, TrainConfig] = {
-    "paper": TrainConfig(),
+    # the reference's PPO and network; a checkpoint kept every 2000 updates (= the paper's "every
+    # 2000 episodes", Fig. 8 / Table statistic: 10 + the final one over 1e7 env-steps)
+    "paper": TrainConfig(checkpoint_series_every=2000),
     # The CPU profile: small net, many envs (the simulator is batched; 128 x 30 steps, 4
     # minibatches of 32 sequences: the larger matmuls make an env-step ~1.4x cheaper than with
     # 64 envs), a larger learning rate for the larger batch. See docs/training.md for the run
     # that reached SR >= 0.8 with it.
     "cpu": TrainConfig(total_env_steps=4_000_000, num_envs=128, rollout_len=30, lr=3e-4,
                        net_size="small", epochs=5, minibatches=4, checkpoint_every=50,
-                       log_every=5, eval_every=100, eval_cases=100),
+                       log_every=5, eval_every=0, checkpoint_series=11),
     # The README's main job: a few minutes end to end on a 2-core CPU (learns little).
     "demo": TrainConfig(total_env_steps=96_000, num_envs=32, rollout_len=30, lr=3e-4,
                         net_size="small", epochs=5, minibatches=2, checkpoint_every=20,
-                        log_every=5, eval_every=50, eval_cases=50, eval_batch=50),
+                        log_every=5, eval_every=50, eval_cases=50, eval_batch=50,
+                        checkpoint_series=3),
     "smoke": TrainConfig(total_env_steps=8 * 10 * 3, num_envs=8, rollout_len=10, lr=3e-4,
                          net_size="small", epochs=2, minibatches=2, checkpoint_every=1,
                          log_every=1, eval_every=2, eval_cases=4, eval_batch=4,
@@ -122,7 +158,8 @@ TRAIN_PRESETS: dict[str, TrainConfig] = {
 
 # fields that may differ between a checkpoint and a resumed run (bookkeeping / budget only)
 RESUME_FREE_FIELDS = {"total_env_steps", "checkpoint_every", "log_every", "eval_every",
-                      "eval_cases", "eval_batch", "progress", "threads"}
+                      "eval_cases", "eval_batch", "progress", "threads", "checkpoint_series",
+                      "checkpoint_series_every", "eval_case_offset"}
 
 
 @dataclass
@@ -137,6 +174,7 @@ class RunSpec:
     kinematics: str = "holonomic"
     env_overrides: dict[str, Any] | None = None
     reward_overrides: dict[str, Any] | None = None
+    method_options: dict[str, Any] | None = None  # crowdrl.methods.method_options (None: defaults)
 
     def identity(self) -> dict[str, Any]:
         d = asdict(self)
@@ -155,8 +193,23 @@ def make_env(spec: RunSpec, num_envs: int, *, phase: str = "train",
     return CrowdNavEnv(
         num_envs, humans=spec.humans, kinematics=spec.kinematics, device=spec.device,
         seed=spec.seed, predictor=predictor if predictor is not None else method.predictor,
+        predictor_options=(predictor_options(method, spec.method_options or {})
+                           if predictor is None else None),
         reward=reward, phase=phase, compute_intrusion=compute_intrusion,
         **(spec.env_overrides or {}))
+
+
+def predictor_options(method: Method, options: dict[str, Any]) -> dict[str, Any]:
+    """``make_predictor`` keyword arguments of a method's options (reference defaults)."""
+    from crowdrl.methods import GST_WEIGHTS, VELOCITY_RULES
+
+    if method.predictor == "const_vel":
+        return {"velocity": options.get("velocity", VELOCITY_RULES[0])}
+    if method.predictor == "gst":
+        from crowdrl.predict.gst_predictor import gst_weights_path
+
+        return {"weights": str(gst_weights_path(options.get("gst_weights", GST_WEIGHTS[0])))}
+    return {}
 
 
 def make_actor_critic(method: Method, env: CrowdNavEnv, net_size: str, device: str):
@@ -269,6 +322,18 @@ def _atomic_save(obj: Any, path: Path) -> None:
     tmp = path.with_name(path.name + ".tmp")
     torch.save(obj, tmp)
     os.replace(tmp, path)
+
+
+def series_path(run_dir: Path, update: int) -> Path:
+    """Where the checkpoint series keeps the copy of update ``update``."""
+    return Path(run_dir) / "checkpoints" / f"u{update:06d}.pt"
+
+
+def keep_copy(src: Path, dst: Path) -> None:
+    """Copy ``src`` to ``dst`` atomically (a partial copy never has the final name)."""
+    tmp = dst.with_name(dst.name + ".tmp")
+    shutil.copyfile(src, tmp)
+    os.replace(tmp, dst)
 
 
 def _append_csv(path: Path, row: dict[str, Any]) -> None:
@@ -404,6 +469,7 @@ def train(spec: RunSpec, cfg: TrainConfig, run_dir: str | Path, *,
             "wall_s": wall0 + time.perf_counter() - t_start,
         }, ckpt_path)
 
+    series = set(cfg.series_updates)
     pbar = None
     if cfg.progress:
         from tqdm import tqdm
@@ -437,9 +503,14 @@ def train(spec: RunSpec, cfg: TrainConfig, run_dir: str | Path, *,
                 _append_csv(run_dir / "progress.csv", last)
             if cfg.eval_every and (update % cfg.eval_every == 0 or update == cfg.num_updates):
                 row = learning_curve_point(spec, cfg, ac, update, frames, stats.total_episodes)
+                # training wall time so far, this and earlier evaluations included
+                row["wall_s"] = wall0 + time.perf_counter() - t_start
                 _append_csv(run_dir / "curve.csv", row)
-            if update % cfg.checkpoint_every == 0 or update == cfg.num_updates:
+            if (update % cfg.checkpoint_every == 0 or update == cfg.num_updates
+                    or update in series):
                 checkpoint()
+            if update in series:
+                keep_copy(ckpt_path, series_path(run_dir, update))
             if pbar is not None:
                 pbar.update(1)
                 s = stats.summary()
@@ -543,7 +614,8 @@ def ppo_update(batch: TensorDictBase, ac, loss_module: ClipPPOLoss, optim, param
 
 def learning_curve_point(spec: RunSpec, cfg: TrainConfig, ac, update: int, frames: int,
                          episodes: int) -> dict[str, Any]:
-    """Evaluate the current policy (mean actions) on the first ``eval_cases`` test cases."""
+    """Evaluate the current policy (mean actions) on ``eval_cases`` test cases from
+    ``eval_case_offset`` on."""
     from crowdrl.evaluate import evaluate
 
     def policy(td: TensorDictBase) -> TensorDictBase:
@@ -555,7 +627,7 @@ def learning_curve_point(spec: RunSpec, cfg: TrainConfig, ac, update: int, frame
     rng = torch.get_rng_state()
     res = evaluate(policy, lambda n: make_env(spec, n, phase="test", compute_intrusion=True),
                    num_cases=cfg.eval_cases, batch_size=min(cfg.eval_batch, cfg.eval_cases),
-                   device=spec.device, progress=False)
+                   case_offset=cfg.eval_case_offset, device=spec.device, progress=False)
     torch.set_rng_state(rng)
     ac.train(was_training)
     s = res.summary

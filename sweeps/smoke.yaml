@@ -10,6 +10,8 @@ sweep: smoke
 eval:
   num_cases: 8
   batch_size: 8
+train:
+  checkpoint_series: 3  # 3 kept checkpoints, each evaluated: the report's paper statistic
 
 hydra:
   sweeper:

@@ -4,7 +4,10 @@
 #   python -m crowdrl.run -m --config-dir sweeps --config-name table1_cpu
 # The documented runs predate the native scenario and GST kernels: with CROWDRL_SCENARIO_NATIVE=0
 # CROWDRL_GST_NATIVE=0 they are reproduced exactly (with the kernels on: the same statistics,
-# other individual episodes; see "Native CPU backends" in docs/design.md).
+# other individual episodes; see "Native CPU backends" in docs/design.md). They also predate the
+# reference defaults of the reproduction protocol: to rerun them as they were, add
+# method.velocity=latest reward.r_pred_timing=pre_move env.spawn_clearance=0.25 (the const vel
+# runs are then named constvel+latest-...).
 defaults:
   - config
   - override /train: cpu

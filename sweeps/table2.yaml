@@ -1,4 +1,6 @@
-# Table II of the paper: DS-RNN, No pred, Const vel, GST x {TGRF, liu} x social-force humans x seeds.
+# Table II of the paper: DS-RNN, No pred, Const vel, GST x {TGRF, liu} x social-force humans x 3
+# seeds. GST runs with the ORCA-trained weights, as the reference (it ships no SF-trained GST);
+# crowdrl's own SF GST is the labelled extra row of table2_sfgst.
 #   python -m crowdrl.run -m --config-dir sweeps --config-name table2 [train=paper hydra/launcher=submitit_slurm]
 defaults:
   - config
@@ -7,6 +9,7 @@ defaults:
   - _self_
 
 sweep: table2
+results_dir: results/paper_${train.name}
 
 hydra:
   sweeper:

@@ -5,9 +5,9 @@ import numpy as np
 import pytest
 import torch
 
-_DEFAULT_SHARED = Path(__file__).resolve().parents[1] / ".." / "shared"
-SHARED = Path(os.environ.get("CROWDRL_SHARED", _DEFAULT_SHARED))
-FIXTURES = SHARED / "fixtures"
+# the reference fixtures (RVO2's ORCA outputs, the original GST's weights and outputs) live in
+# the repository, so a clean clone runs every equivalence test; CROWDRL_FIXTURES points elsewhere
+FIXTURES = Path(os.environ.get("CROWDRL_FIXTURES", Path(__file__).resolve().parent / "data"))
 
 
 def pytest_addoption(parser):
@@ -26,7 +26,7 @@ def pytest_collection_modifyitems(config, items):
 @pytest.fixture(scope="session")
 def fixtures_dir() -> Path:
     if not FIXTURES.exists():
-        pytest.skip(f"shared fixtures not found at {FIXTURES}")
+        pytest.fail(f"reference fixtures not found at {FIXTURES}")
     return FIXTURES
 
 
@@ -44,6 +44,6 @@ def rvo2(fixtures_dir) -> dict[str, np.ndarray]:
     """RVO2's own ORCA outputs (``orca_rvo2_cases.npz``, format in the fixtures' README)."""
     path = fixtures_dir / "orca_rvo2_cases.npz"
     if not path.exists():
-        pytest.skip(f"missing fixture {path}")
+        pytest.fail(f"missing fixture {path}")
     with np.load(path) as data:
         return {k: data[k] for k in data.files}

@@ -55,6 +55,14 @@ def test_yaml_values_equal_the_presets():
         assert cfg == asdict(preset), name
 
 
+def test_reward_yaml_files_are_the_generated_ones():
+    """conf/reward/*.yaml are exactly what python -m crowdrl.rewards.write_conf writes."""
+    from crowdrl.rewards.presets import preset_yaml
+
+    for name in PRESETS:
+        assert (CONF / "reward" / f"{name}.yaml").read_text() == preset_yaml(name), name
+
+
 def _composition_error(*overrides) -> str:
     with pytest.raises((ConfigCompositionException, ValidationError)) as e:
         _compose(*overrides)
@@ -92,9 +100,11 @@ def test_resolve_builds_run_spec_and_dir(tmp_path):
     assert run_name(run.record) == "nopred-liu-sf-s4"
 
 
-@pytest.mark.parametrize("grid,runs", [("table1", 30), ("table2", 24), ("fig8", 12),
-                                       ("table1_cpu", 12), ("smoke", 4)])
-def test_sweep_grids_compose(grid, runs):
+@pytest.mark.parametrize("grid,runs,sweep", [
+    ("table1", 30, "table1"), ("table1_fork", 6, "table1"), ("table2", 24, "table2"),
+    ("table2_sfgst", 6, "table2"), ("fig8", 6, "table1"), ("table1_cpu", 12, "table1_cpu"),
+    ("smoke", 4, "smoke")])
+def test_sweep_grids_compose(grid, runs, sweep):
     """Every ready grid in sweeps/ composes with the package's config (schema-checked) and
     spans the documented number of runs."""
     import math
@@ -109,4 +119,47 @@ def test_sweep_grids_compose(grid, runs):
     cfg = yaml.safe_load(out.stdout)
     params = cfg["hydra"]["sweeper"]["params"]
     assert math.prod(len(str(v).split(",")) for v in params.values()) == runs
-    assert cfg["sweep"] == grid and cfg["train"]["name"] in ("cpu", "smoke")
+    assert cfg["sweep"] == sweep and cfg["train"]["name"] in ("cpu", "smoke")
+
+
+def test_method_options_variants_and_budget(tmp_path):
+    from crowdrl.methods import variant_label
+
+    base = (f"results_dir={tmp_path}", "sweep=v")
+    run = resolve(_compose("method=constvel", *base))
+    assert run.spec.method_options == {"velocity": "previous"}  # the reference rule
+    assert run.run_dir.name == "constvel-tgrf-orca-s0"
+    run = resolve(_compose("method=constvel", "method.velocity=latest", *base))
+    assert run.run_dir.name == "constvel+latest-tgrf-orca-s0"
+    assert "latest" in variant_label(run.record["method"])
+    run = resolve(_compose("method=gst", "humans=sf", *base))
+    assert run.spec.method_options == {"gst_weights": "orca"}  # the reference's GST everywhere
+    assert run.run_dir.name == "gst-tgrf-sf-s0"
+    run = resolve(_compose("method=gst", "humans=sf", "method.gst_weights=sf", *base))
+    assert run.run_dir.name == "gst+sfgst-tgrf-sf-s0"
+    # an option of another predictor is ignored (one override serves a grid of methods)
+    run = resolve(_compose("method=truth", "method.velocity=latest", *base))
+    assert run.run_dir.name == "truth-tgrf-orca-s0" and run.spec.method_options == {}
+    with pytest.raises(ValueError, match="method.velocity"):
+        resolve(_compose("method=constvel", "method.velocity=fast", *base))
+    with pytest.raises(ValueError, match="method.gst_weights"):
+        resolve(_compose("method=gst", "method.gst_weights=eth", *base))
+    # DS-RNN trains twice the preset's budget (paper: 2e7 vs 1e7)
+    steps = resolve(_compose("method=nopred", "train=cpu", *base)).train.total_env_steps
+    ds = resolve(_compose("method=dsrnn", "train=cpu", *base))
+    assert steps == 4_000_000 and ds.train.total_env_steps == 8_000_000
+    assert ds.record["method"]["budget_factor"] == 2.0
+    one = resolve(_compose("method=dsrnn", "train=cpu", "method.budget_factor=1", *base))
+    assert one.train.total_env_steps == 4_000_000
+    with pytest.raises(ValueError, match="budget_factor"):
+        resolve(_compose("method=dsrnn", "method.budget_factor=0", *base))
+
+
+def test_models_saved_before_the_options_load_as_they_ran():
+    from crowdrl.policy import _spec_from
+
+    rec = {"spec": {"method": "constvel", "humans": "sf", "reward": "tgrf", "seed": 0,
+                    "kinematics": "holonomic", "env_overrides": None, "reward_overrides": None},
+           "train": {}}
+    spec, _ = _spec_from(rec, None)
+    assert spec.method_options == {"velocity": "latest", "gst_weights": "sf"}

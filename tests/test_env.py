@@ -9,6 +9,8 @@ from torchrl.envs.utils import check_env_specs
 
 import crowdrl  # noqa: F401  (registers crowdrl/CrowdNav-v0)
 from crowdrl.envs import CrowdNavEnv
+from crowdrl.predict.base import Predictor
+from crowdrl.rewards import get_preset, r_pred
 from crowdrl.sim.heuristics import goal_seeking_action
 from crowdrl.sim.outcome import Outcome
 
@@ -232,3 +234,128 @@ def test_respawn_clears_that_humans_history():
     assert hist[:, [0, 1, 3]].all()
     assert not td["pred_mask"][0, 2] or torch.allclose(
         td["pred_pos"][0, 2, 0], td["human_pos"][0, 2])  # no jump extrapolated
+    # the reference keeps the stale last-seen velocity row; crowdrl forgets it, as the history
+    assert torch.equal(td["human_prev_velocity"][0, 2], torch.zeros(2))
+    assert td["human_prev_velocity"][0, [0, 1, 3]].abs().sum() > 0
+
+
+# ---------------------------------------------------------------- r_pred timing (audit 1.7)
+class FixedPredictor(Predictor):
+    """Predicts the same world points ``points [N, K, 2]`` for every visible human, every step;
+    named "gst" so that ``r_pred_timing="auto"`` resolves as for GST."""
+
+    name = "gst"
+
+    def __init__(self, points: torch.Tensor) -> None:
+        super().__init__(horizon=points.shape[1])
+        self.in_keys = ["visible_masks"]
+        self.register_buffer("points", points)
+
+    def forward(self, td):
+        vis = td.get("visible_masks")
+        td.set("pred_pos", self.points.expand(vis.shape[0], *self.points.shape).clone())
+        td.set("pred_mask", vis.clone())
+        return td
+
+
+def _timing_step(timing: str, human_xy: tuple[float, float]):
+    """One step by hand: robot (0, 0) -> (0.25, 0), goal 5 m ahead (r_pot 0 on this step).
+
+    Pre-move predictions (set in the state): k = 2 at (-0.5, 0), 0.5 m from the pre-move robot
+    (-10 / 2^3 = -1.25) but 0.75 m from the moved one. Fresh predictions (the predictor): k = 1
+    at (0.75, 0), 0.5 m from the moved robot (-10 / 2^2 = -2.5) but 0.75 m from the pre-move one.
+    """
+    fresh = torch.full((1, 5, 2), 10.0)
+    fresh[0, 0] = torch.tensor([0.75, 0.0])
+    env = CrowdNavEnv(1, num_humans=1, humans="sf", predictor=FixedPredictor(fresh),
+                      reward=get_preset("tgrf", r_pred_timing=timing), random_goal_changing=False)
+    env.reset()
+    s = env.state
+    s["robot_pos"][:] = torch.tensor([0.0, 0.0])
+    s["robot_goal"][:] = torch.tensor([5.0, 0.0])
+    s["potential"][:] = 5.0
+    s["human_pos"][:] = torch.tensor([human_xy])
+    s["human_goal"][:] = torch.tensor([[human_xy[0], human_xy[1] + 20.0]])
+    s["human_vel"][:] = 0.0
+    s["human_radius"][:] = 0.3
+    s["pred_pos"][:] = 10.0
+    s["pred_pos"][0, 0, 1] = torch.tensor([-0.5, 0.0])
+    s["pred_mask"][:] = True
+    out = env.step(TensorDict({"action": torch.tensor([[1.0, 0.0]])}, batch_size=[1]))["next"]
+    torch.testing.assert_close(env.state["robot_pos"], torch.tensor([[0.25, 0.0]]))
+    total = sum(out["reward_terms", k] for k in env.reward_fn.term_names)
+    torch.testing.assert_close(total, out["reward"])
+    return env, out
+
+
+@pytest.mark.parametrize("timing, free, collision", [
+    ("pre_move", -1.25, -10.0 - 1.25),
+    ("post_move", -2.5, -10.0),  # done step: r_col only (the reference's next-episode start)
+    ("auto", -2.5, -10.0),  # the predictor is named "gst"
+])
+def test_r_pred_timing_by_hand(timing, free, collision):
+    env, out = _timing_step(timing, (2.0, 3.0))  # a visible human 3 m away: nothing else
+    assert env.pred_timing == ("post_move" if timing == "auto" else timing)
+    assert out["info", "outcome"].item() == Outcome.NOTHING and not out["done"].item()
+    assert out["reward_terms", "r_pred"].item() == free
+    assert out["reward"].item() == pytest.approx(free)
+    _, out = _timing_step(timing, (0.5, 0.0))  # overlapping the pre-move robot: a collision
+    assert out["info", "outcome"].item() == Outcome.COLLISION and out["done"].item()
+    assert out["reward_terms", "r_col"].item() == -10.0
+    assert out["reward_terms", "r_pred"].item() == pytest.approx(collision + 10.0)
+    assert out["reward"].item() == pytest.approx(collision)
+
+
+def test_r_pred_timing_auto_follows_the_predictor():
+    assert CrowdNavEnv(1, num_humans=3, predictor="const_vel").pred_timing == "pre_move"
+    assert CrowdNavEnv(1, num_humans=3, predictor="truth").pred_timing == "pre_move"
+    assert CrowdNavEnv(1, num_humans=3).pred_timing == "pre_move"
+    assert CrowdNavEnv(1, num_humans=3, predictor="gst").pred_timing == "post_move"
+    pre = get_preset("tgrf", r_pred_timing="pre_move")
+    assert CrowdNavEnv(1, num_humans=3, predictor="gst", reward=pre).pred_timing == "pre_move"
+    post = get_preset("liu", r_pred_timing="post_move")
+    assert CrowdNavEnv(1, num_humans=3, predictor="truth", reward=post).pred_timing == "post_move"
+
+
+def test_gst_post_move_r_pred_in_rollout():
+    """With GST (auto: post-move) the logged terms still sum to the reward, r_pred is 0 on done
+    steps, and it equals r_pred of the moved robot against the fresh predictions otherwise."""
+    env = CrowdNavEnv(4, num_humans=6, predictor="gst", reward="tgrf")
+    td = env.reset()
+    for _ in range(12):
+        td.set("action", goal_seeking_action(td))
+        nxt = env.step(td)["next"]
+        terms = nxt["reward_terms"]
+        torch.testing.assert_close(sum(terms[k] for k in env.reward_fn.term_names), nxt["reward"])
+        want = r_pred(nxt["robot_pos"], nxt["pred_pos"], nxt["pred_mask"], r_col=-10.0)
+        want = torch.where(nxt["done"][:, 0], torch.zeros_like(want), want)
+        torch.testing.assert_close(terms["r_pred"][:, 0], want)
+        td = nxt
+
+
+# ---------------------------------------------------------------- spawn clearance (audit 1.11)
+def _surface_gaps(s: dict) -> tuple[torch.Tensor, torch.Tensor]:
+    """The reference's spawn check as surface gaps: each human's start against the robot's start
+    and goal ``[B, N]``, and against the other humans' starts and goals ``[B, N, N]``."""
+    p, g, r = s["human_pos"], s["human_goal"], s["human_radius"]
+    robot = torch.stack([(p - s["robot_pos"][:, None]).norm(dim=-1),
+                         (p - s["robot_goal"][:, None]).norm(dim=-1)]).amin(0) - r - 0.3
+    hh = torch.stack([torch.cdist(p, p), torch.cdist(p, g)]).amin(0)
+    hh = hh - r[:, :, None] - r[:, None, :]
+    eye = torch.eye(p.shape[1], dtype=torch.bool)
+    return robot, torch.where(eye, torch.full_like(hh, float("inf")), hh)
+
+
+@pytest.mark.parametrize("reward, override, clearance", [
+    ("tgrf", None, 0.5), ("liu_fork", None, 0.5), ("liu", None, 0.25), ("dsrnn", None, 0.25),
+    ("tgrf", 0.25, 0.25), ("liu", 0.5, 0.5), ("liu", 0.0, 0.0),
+])
+def test_spawn_clearance_follows_the_reward(reward, override, clearance):
+    kw = {} if override is None else {"spawn_clearance": override}
+    env = CrowdNavEnv(64, reward=reward, **kw)
+    assert env.cfg.spawn_clearance == clearance == env.cfg.effective_spawn_clearance
+    env.reset()
+    robot, hh = _surface_gaps({k: v.double() for k, v in env.state.items()})
+    assert robot.min() >= clearance - 1e-5 and hh.min() >= clearance - 1e-5
+    assert hh.min() < clearance + 0.05  # binding: some pair sits close to it
+    assert CrowdNavEnv(1, reward=reward, config=env.cfg).cfg.spawn_clearance == clearance

@@ -207,3 +207,41 @@ def test_baselines_success_rate_100_cases():
     assert 0.15 <= r["sf"]["SR"] <= 0.55  # reference 0.34
     # humans at radius 0.3 in the robot's ORCA (the reference's stale RVO2 radii): SR ~ 0.69
     assert abs(r["orca_r0.3"]["SR"] - 0.69) <= 0.1
+
+
+def test_case_starts_are_the_reset_positions():
+    from crowdrl.evaluate import case_starts
+
+    env = make_env(4)
+    ids = torch.tensor([3, 7, 0, 499])
+    obs = env.reset(TensorDict({"case_id": ids}, batch_size=[4]))
+    assert torch.equal(case_starts(env, ids), obs["robot_pos"])
+    assert torch.equal(obs["robot_pos"], env.state["robot_pos"])  # case_starts left env alone
+
+
+def test_reference_path_length_adds_the_jump_to_the_next_start():
+    """A robot that never moves: PL = 0 and the reference's PL is exactly the jump from case k's
+    start to case k + 1's start (what the reference reads from the auto-reset observation)."""
+    from crowdrl.evaluate import case_starts
+
+    def still(td):
+        td.set("action", torch.zeros(td.batch_size[0], 2))
+        return td
+
+    res = evaluate(still, make_env, num_cases=6, batch_size=3, progress=False)
+    ep = res.episodes
+    assert (ep["path_length"] == 0).all()
+    starts = case_starts(make_env(1), torch.arange(7)).double()
+    jump = torch.linalg.vector_norm(starts[1:] - starts[:-1], dim=-1).numpy()
+    np.testing.assert_allclose(ep["path_length_ref"].to_numpy(), jump, rtol=1e-12)
+    assert res.summary["PL_ref"] == pytest.approx(float(jump.mean()), rel=1e-12)
+    assert res.summary["PL"] == 0.0
+
+
+def test_reference_path_length_replaces_only_the_final_move(runs):
+    """PL_ref - PL = jump - final move (both >= 0), per episode."""
+    ep = runs[0].episodes
+    assert "path_length_ref" in ep.columns and "PL_ref" in runs[0].summary
+    diff = ep["path_length_ref"] - ep["path_length"]
+    assert (diff > -0.5).all()  # the final move is at most 0.25 m (v <= 1 m/s, dt 0.25 s)
+    assert diff.mean() > 2.0  # the next start is metres away on average

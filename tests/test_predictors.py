@@ -8,7 +8,12 @@ import torch
 from tensordict import TensorDict
 
 from crowdrl.envs import CrowdNavEnv
-from crowdrl.predict.base import PRED_STEPS, ConstVelPredictor, make_predictor
+from crowdrl.predict.base import (
+    PRED_STEPS,
+    ConstVelPredictor,
+    make_predictor,
+    seen_velocity_step,
+)
 from crowdrl.predict.collect import (
     WindowDataset,
     collect,
@@ -30,6 +35,7 @@ from crowdrl.predict.gst import (
 from crowdrl.predict.gst_predictor import HUMAN_MODELS, gst_weights_path
 from crowdrl.predict.train_gst import main as train_main
 from crowdrl.predict.train_gst import parse_args
+from crowdrl.sim import core
 from crowdrl.sim.heuristics import goal_seeking_action
 
 DT = 0.25
@@ -65,13 +71,145 @@ def test_const_vel_exact_on_straight_lines():
     vis = torch.ones(3, 5, 7, dtype=torch.bool)
     vis[0, 3, 2] = False  # not seen at t-1: predicted standing still
     vis[1, 4, 4] = False  # not seen now: no valid prediction
-    td = ConstVelPredictor(dt=DT)(TensorDict({"human_pos_history": hist,
-                                              "human_visible_history": vis}, [3]))
+    td = ConstVelPredictor(dt=DT, velocity="latest")(
+        TensorDict({"human_pos_history": hist, "human_visible_history": vis}, [3]))
     k = torch.arange(1, PRED_STEPS + 1.0).view(1, 1, -1, 1)
     expect = hist[:, -1, :, None] + k * DT * v[:, 0, :, None]
     expect[0, 2] = hist[0, -1, 2]
     assert torch.equal(td["pred_mask"], vis[:, -1])
     assert torch.allclose(td["pred_pos"][vis[:, -1]], expect[vis[:, -1]], atol=1e-5)
+
+
+def test_const_vel_latest_hand_computed():
+    """``velocity="latest"``: p_t + k (p_t - p_{t-1}); standing still if unseen at t-1."""
+    hist = torch.tensor([[[[0.0, 0.0], [5.0, 5.0]]] * 3 + [[[1.0, 0.0], [5.0, 5.0]],
+                                                            [[1.5, 1.0], [6.0, 5.0]]]])
+    vis = torch.tensor([[[True, False]] * 4 + [[True, True]]])  # human 1 not seen at t-1
+    td = ConstVelPredictor(velocity="latest")(
+        TensorDict({"human_pos_history": hist, "human_visible_history": vis}, [1]))
+    assert torch.allclose(td["pred_pos"][0, 0, :2], torch.tensor([[2.0, 2.0], [2.5, 3.0]]))
+    assert torch.allclose(td["pred_pos"][0, 1], torch.tensor([6.0, 5.0]).expand(PRED_STEPS, 2))
+
+
+def test_seen_velocity_step_reference_cases():
+    """The reference's ``prev_human_pos`` velocity: at t the one stored at t-1 (true velocity if
+    seen at t-1, else the last-seen one), zero after a reset; a respawn forgets it."""
+    v = [torch.tensor([[[1.0, 0.0], [0.0, 2.0], [3.0, 3.0]]]) * (t + 1) for t in range(4)]
+    seen_at = [[True, True, False], [True, False, False], [True, False, False],
+               [True, True, True]]
+    seen = torch.zeros(1, 3, 2)  # cleared on reset
+    reads = []
+    for t in range(4):
+        prev, seen = seen_velocity_step(seen, v[t], torch.tensor([seen_at[t]]),
+                                        torch.tensor([[False, False, t == 3]]))
+        reads.append(prev[0])
+    assert torch.equal(reads[0], torch.zeros(3, 2))  # first observation after reset
+    assert torch.equal(reads[1][0], v[0][0, 0])  # seen at t-1: its velocity at t-1
+    assert torch.equal(reads[3][0], v[2][0, 0])  # one step stale, not v[3]
+    assert torch.equal(reads[3][1], v[0][0, 1])  # unseen at t-1, t-2: last seen at t-3
+    assert torch.equal(reads[2][2], torch.zeros(2))  # never seen
+    assert torch.equal(seen[0, 2], v[3][0, 2])  # seen now: stored for the next observation
+    _, seen = seen_velocity_step(seen, v[3], torch.tensor([[False] * 3]),
+                                 torch.tensor([[False, True, False]]))
+    assert torch.equal(seen[0, 1], torch.zeros(2))  # respawned and unseen: forgotten
+
+
+def test_const_vel_previous_hand_computed():
+    """Default (reference) rule: p_t + k dt v_prev, for every human visible now."""
+    hist = torch.zeros(1, 5, 3, 2)
+    hist[0, -1] = torch.tensor([[1.0, 2.0], [0.0, 0.0], [4.0, 4.0]])
+    vis = torch.ones(1, 5, 3, dtype=torch.bool)
+    vis[0, -2, 1] = False  # unseen at t-1: its last-seen velocity still counts
+    vis[0, -1, 2] = False  # unseen now: no prediction
+    prev_vel = torch.tensor([[[0.4, 0.0], [0.0, -0.8], [1.0, 1.0]]])
+    pred = ConstVelPredictor(dt=DT)
+    assert pred.needs_velocity and "human_prev_velocity" in pred.in_keys
+    td = pred(TensorDict({"human_pos_history": hist, "human_visible_history": vis,
+                          "human_prev_velocity": prev_vel}, [1]))
+    assert torch.allclose(td["pred_pos"][0, 0, [0, 4]], torch.tensor([[1.1, 2.0], [1.5, 2.0]]))
+    assert torch.allclose(td["pred_pos"][0, 1, [0, 4]], torch.tensor([[0.0, -0.2], [0.0, -1.0]]))
+    assert torch.equal(td["pred_mask"][0], torch.tensor([True, True, False]))
+    assert not ConstVelPredictor(velocity="latest").needs_velocity
+
+
+def test_const_vel_bad_velocity_option():
+    for build in (lambda: ConstVelPredictor(velocity="current"),
+                  lambda: make_predictor("const_vel", velocity="current"),
+                  lambda: CrowdNavEnv(1, predictor="const_vel",
+                                      predictor_options={"velocity": "current"})):
+        with pytest.raises(ValueError, match=r"velocity='current' is not one of \('previous', "
+                                             r"'latest'\)"):
+            build()
+    with pytest.raises(ValueError, match="predictor_options"):
+        CrowdNavEnv(1, predictor=ConstVelPredictor(), predictor_options={"velocity": "latest"})
+
+
+def _ramp_velocities(monkeypatch, speed=0.1):
+    """Every human moves along +x at ``speed * (j + 1)`` on its move j -> j+1 (known, not
+    constant, so a one-step lag shows)."""
+    def fake(s, cfg):
+        v = torch.zeros_like(s["human_pos"])
+        v[..., 0] = speed * (s["step_count"][:, None].to(v.dtype) + 1)
+        return v
+
+    monkeypatch.setattr(core, "human_velocities", fake)
+
+
+def test_env_const_vel_rules_end_to_end(monkeypatch):
+    """The env's default const_vel lags the latest displacement by one step, as the reference:
+    at observation t it extrapolates the velocity of the move t-2 -> t-1 (zero at t <= 1)."""
+    _ramp_velocities(monkeypatch)
+    kw = dict(humans="sf", phase="test", num_humans=3, sensor_range=100.0,
+              random_goal_changing=False)
+    envs = {rule: CrowdNavEnv(1, predictor="const_vel", predictor_options={"velocity": rule},
+                              **kw) for rule in ("previous", "latest")}
+    tds = {rule: _case_reset(env, [0]) for rule, env in envs.items()}
+    k = torch.arange(1, PRED_STEPS + 1.0)
+    positions = [tds["previous"]["human_pos"][0].clone()]
+    for t in range(1, 5):
+        for rule, env in envs.items():
+            tds[rule].set("action", torch.zeros(1, 2))
+            tds[rule] = env.step(tds[rule])["next"]
+        td = tds["previous"]
+        positions.append(td["human_pos"][0].clone())
+        assert td["visible_masks"].all() and td["pred_mask"].all()
+        assert torch.allclose(td["human_vel"][0, :, 0], torch.full((3,), 0.1 * t))
+        speed = {"previous": 0.1 * (t - 1), "latest": 0.1 * t}
+        for rule in envs:
+            expect = positions[t][:, None].repeat(1, PRED_STEPS, 1)
+            expect[..., 0] += k * DT * speed[rule]
+            assert torch.allclose(tds[rule]["pred_pos"][0], expect, atol=1e-5), (rule, t)
+        if t >= 2:  # the reference's p_t + k (p_{t-1} - p_{t-2})
+            lag = positions[t - 1] - positions[t - 2]
+            assert torch.allclose(td["pred_pos"][0, :, 0], positions[t] + lag, atol=1e-5)
+    assert "human_prev_velocity" not in tds["latest"].keys()
+    assert "seen_vel" in envs["previous"].state and "seen_vel" not in envs["latest"].state
+
+
+def test_velocity_buffer_cleared_on_partial_reset(monkeypatch):
+    _ramp_velocities(monkeypatch)
+    env = CrowdNavEnv(2, humans="sf", predictor="const_vel", num_humans=3, sensor_range=100.0,
+                      random_goal_changing=False)
+    td = env.reset()
+    for _ in range(3):
+        td.set("action", torch.zeros(2, 2))
+        td = env.step(td)["next"]
+    assert torch.allclose(td["human_prev_velocity"][..., 0], torch.full((2, 3), 0.2))
+    other = env.state["seen_vel"][1].clone()
+    assert torch.allclose(other[:, 0], torch.full((3,), 0.3))
+    out = env.reset(td.clone().set("_reset", torch.tensor([[True], [False]])))
+    assert torch.equal(out["human_prev_velocity"][0], torch.zeros(3, 2))
+    assert torch.equal(env.state["seen_vel"][0], torch.zeros(3, 2))  # velocity 0 at a spawn
+    assert torch.equal(env.state["seen_vel"][1], other)
+    out.set("action", torch.zeros(2, 2))
+    nxt = env.step(out)["next"]
+    assert torch.equal(nxt["human_prev_velocity"][0], torch.zeros(3, 2))  # first step: still
+    assert torch.equal(nxt["human_prev_velocity"][1], other)
+    saved = env.get_state()
+    assert "seen_vel" in saved["state"]
+    env.state["seen_vel"].zero_()
+    env.set_state(saved)
+    assert torch.equal(env.state["seen_vel"][1], nxt["human_vel"][1])
 
 
 def test_truth_equals_realised_future_without_goal_changes():
@@ -247,7 +385,8 @@ def test_eval_windows_match_env_history():
     speed = case_speed(cases)
     hist = {}
     for t in range(12):
-        hist[t] = (td["human_pos_history"][0].clone(), td["human_visible_history"][0].clone())
+        hist[t] = (td["human_pos_history"][0].clone(), td["human_visible_history"][0].clone(),
+                   td["human_prev_velocity"][0].clone())
         td.set("action", dodging_action(td, speed))
         td = env.step(td)["next"]
     checked = 0
@@ -256,9 +395,10 @@ def test_eval_windows_match_env_history():
         if t not in hist:
             continue
         w = ds.windows(torch.tensor([e]), torch.tensor([s]))
-        pos, vis = hist[t]
+        pos, vis, prev_vel = hist[t]
         assert torch.equal(w.visible[0, :5], vis)
         assert torch.allclose(w.pos[0, :5][vis], pos[vis])
+        assert torch.allclose(data["prev_vel"][e, s + 1], prev_vel)
         checked += 1
     assert checked >= 4
 
@@ -350,7 +490,12 @@ def test_evaluate_keys():
     res = evaluate("orca", 2, max_steps=25, progress=False)
     assert set(RESULT_KEYS) <= set(res)
     assert res["episodes"] == 2 and res["windows"] > 0 and res["humans"] == "orca"
-    for name in ("const_vel", "gst"):
+    for name in ("const_vel", "const_vel_latest", "gst"):
         assert res[name]["ade"] > 0 and res[name]["fde"] >= 0
+        assert set(res["steady"][name]) == {"ade", "fde"}
+    assert (res["const_vel"]["velocity"], res["const_vel_latest"]["velocity"]) == ("previous",
+                                                                                   "latest")
+    assert res["const_vel"]["ade"] != res["const_vel_latest"]["ade"]
     assert res["gst"]["val_nll"] is not None
-    assert set(res["paired"]["ade"]) == {"mean", "ci95", "gst_better"}
+    for key in ("paired", "paired_latest"):
+        assert set(res[key]["ade"]) == {"mean", "ci95", "gst_better"}

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 from pathlib import Path
 
 import numpy as np
@@ -10,9 +11,17 @@ import pandas as pd
 import pytest
 import yaml
 
+from crowdrl.methods import variant_label
 from crowdrl.report.cli import build_report, main
 from crowdrl.report.collect import collect_runs
-from crowdrl.report.tables import PAPER_COLUMNS
+from crowdrl.report.tables import (
+    aggregates_frame,
+    format_paper_table,
+    markdown_table,
+    paper_table,
+    run_paper_statistic,
+    seed_spread,
+)
 
 SWEEP = "paper"
 # test SR (fraction) of seed 0 / seed 1 of each reward x method
@@ -25,17 +34,36 @@ def _metrics(sr: float, seed: int) -> dict[str, float]:
     return {"NT": 15.0 + seed, "PL": 20.0 + sr, "ITR": 10.0 * (1 - sr) + seed}
 
 
+def ckpt_rows(srs: list[float], seed: int = 0, pl_ref: bool = True) -> pd.DataFrame:
+    """A checkpoint_evals.csv: one row per checkpoint (every 200 updates, 480 env-steps each)."""
+    sr = np.asarray(srs, dtype=float)
+    update = 200 * np.arange(1, len(sr) + 1)
+    df = pd.DataFrame({"update": update, "frames": 480 * update, "cases": 500, "SR": sr,
+                       "CR": 1 - sr, "TR": 0.0, "NT": 20.0 - update / 1000 + seed,
+                       "PL": 18.0 + update / 1000, "ITR": 9.0 - update / 1000, "SD": 0.4})
+    if pl_ref:
+        df.insert(9, "PL_ref", df["PL"] + 6.0)
+    return df
+
+
 def make_run(root: Path, method: str, reward: str, seed: int, sr: float, *, humans: str = "orca",
              complete: bool = True, eval_text: str | None = None,
-             reconstruction: bool = False) -> Path:
-    """Write one run folder as crowdrl.run does; returns it."""
-    d = root / SWEEP / f"{method}-{reward}-{humans}-s{seed}"
+             reconstruction: bool = False, ckpt: list[float] | None = None,
+             method_cfg: dict | None = None, name: str | None = None) -> Path:
+    """Write one run folder as crowdrl.run does; returns it.
+
+    ``ckpt``: SRs of a checkpoint_evals.csv (none written if None); ``method_cfg``: the config's
+    ``method`` record (default ``{"name": method}``).
+    """
+    d = root / SWEEP / (name or f"{method}-{reward}-{humans}-s{seed}")
     d.mkdir(parents=True)
-    cfg = {"method": {"name": method},
+    cfg = {"method": method_cfg or {"name": method},
            "reward": {"name": reward, "is_reconstruction": reconstruction,
                       "provenance": "test", "w_disc": 0.25},
            "humans": {"model": humans}, "env": {"kinematics": "holonomic"},
-           "train": {"total_env_steps": 30000}, "eval": {"num_cases": N_CASES, "batch_size": 10},
+           "train": {"total_env_steps": 30000, "num_envs": 16, "rollout_len": 30,
+                     "eval_cases": 100},
+           "eval": {"num_cases": N_CASES, "batch_size": 10},
            "seed": seed, "device": "cpu", "results_dir": str(root), "sweep": SWEEP}
     (d / "config.yaml").write_text(yaml.safe_dump(cfg, sort_keys=False))
     updates = np.array([10, 20, 30])
@@ -44,6 +72,8 @@ def make_run(root: Path, method: str, reward: str, seed: int, sr: float, *, huma
                           "CR": 1 - sr * updates / 30, "TR": 0.0, "NT": 20.0 - updates / 10,
                           "PL": 21.0, "ITR": 8.0 - updates / 10, "SD": 0.4})
     curve.to_csv(d / "curve.csv", index=False)
+    if ckpt is not None:
+        ckpt_rows(ckpt, seed).to_csv(d / "checkpoint_evals.csv", index=False)
     pd.DataFrame({"update": updates, "frames": updates * 1000, "episodes": updates * 5,
                   "r_disc_per_step": -0.01, "r_pred_per_step": -0.09 if reward == "liu" else -0.02,
                   "r_pot_per_step": 0.05}).to_csv(d / "progress.csv", index=False)
@@ -67,13 +97,27 @@ def make_run(root: Path, method: str, reward: str, seed: int, sr: float, *, huma
     return d
 
 
+def md_rows(md: str) -> tuple[list[str], list[list[str]]]:
+    """(header, body rows) of the first Markdown table in ``md``, cells stripped."""
+    lines = [ln for ln in md.splitlines() if ln.startswith("|")]
+    cells = [[c.strip() for c in ln.strip("|").split("|")] for ln in lines]
+    return cells[0], cells[2:]
+
+
+# checkpoint SRs of the TGRF runs (seed 0, seed 1); the liu runs have no checkpoint_evals.csv
+CKPT = {("tgrf", "constvel"): ([0.4, 0.7, 0.85], [0.5, 0.8, 0.8]),
+        ("tgrf", "gst"): ([0.5, 0.8, 0.95], [0.6, 0.9, 0.9])}
+LIU = "Without TGRF ([13], CN++ constants)"
+
+
 @pytest.fixture(scope="module")
 def results(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """2 methods x 2 rewards x 2 seeds (orca), one corrupted run, one partial run."""
     root = tmp_path_factory.mktemp("tree") / "results"
     for (reward, method), srs in SR.items():
         for seed, sr in enumerate(srs):
-            make_run(root, method, reward, seed, sr)
+            ck = CKPT.get((reward, method))
+            make_run(root, method, reward, seed, sr, ckpt=None if ck is None else ck[seed])
     make_run(root, "gst", "tgrf", 2, 0.99, eval_text='{"SR": 0.99, "NT": ')  # corrupted
     make_run(root, "gst", "liu", 2, 0.5, complete=False)  # partial
     return root
@@ -86,6 +130,8 @@ def test_collect_statuses(results: Path):
     assert "unparseable JSON" in runs[f"{SWEEP}/gst-tgrf-orca-s2"].reasons[0]
     assert runs[f"{SWEEP}/gst-liu-orca-s2"].status == "partial"
     assert sum(r.status == "complete" for r in runs.values()) == 8
+    assert runs[f"{SWEEP}/gst-tgrf-orca-s0"].checkpoints["update"].tolist() == [200, 400, 600]
+    assert runs[f"{SWEEP}/gst-liu-orca-s0"].checkpoints is None
 
 
 @pytest.fixture(scope="module")
@@ -100,28 +146,54 @@ def test_table_one(report: Path):
     t = pd.read_csv(out / "tables" / "table1_orca.csv")
     assert list(zip(t["reward"], t["method"], strict=True)) == [
         ("liu", "constvel"), ("liu", "gst"), ("tgrf", "constvel"), ("tgrf", "gst")]
-    assert list(t["reward_label"].unique()) == ["Without TGRF", "With TGRF (Ours)"]
+    assert list(t["reward_label"].unique()) == [LIU, "With TGRF (Ours)"]
     assert (t["n_seeds"] == 2).all()  # the corrupted and the partial seed are not counted
     for row in t.itertuples():
         srs = SR[(row.reward, row.method)]
-        best = int(np.argmax(srs))
-        assert row.best_SR == pytest.approx(max(srs))
-        assert row.best_seed == best
-        assert row.best_NT == pytest.approx(_metrics(srs[best], best)["NT"])
-        assert row.best_ITR == pytest.approx(_metrics(srs[best], best)["ITR"])
-        assert row.SR_mean == pytest.approx(np.mean(srs))
-        assert row.SR_std == pytest.approx(np.std(srs, ddof=1))
-        assert row.SR_ci_lo <= row.SR_mean <= row.SR_ci_hi
+        assert row.seed_SR_mean == pytest.approx(np.mean(srs))
+        assert row.seed_SR_std == pytest.approx(np.std(srs, ddof=1))
+        assert row.seed_spread == "range"  # two seeds: a range, not a CI
+        assert (row.seed_SR_lo, row.seed_SR_hi) == pytest.approx((min(srs), max(srs)))
+        assert row.seed_NT_mean == pytest.approx(np.mean([_metrics(v, i)["NT"]
+                                                          for i, v in enumerate(srs)]))
+        if row.reward == "liu":  # no checkpoint_evals.csv: no paper statistic
+            assert row.paper_n_runs == 0 and math.isnan(row.paper_SR_mean_pct)
+            assert row.runs_without_checkpoints.split() == [
+                f"{SWEEP}/{row.method}-liu-orca-s0", f"{SWEEP}/{row.method}-liu-orca-s1"]
+        else:
+            assert row.paper_n_runs == 2 and row.paper_n_ckpt_max == 3
+            assert row.paper_cases == 500  # test cases per checkpoint evaluation
+    gst = t[(t["reward"] == "tgrf") & (t["method"] == "gst")].iloc[0]
+    # whole-percent series [50, 80, 95] and [60, 90, 90]: means 75 and 80, ddof-0 stds
+    assert gst["paper_SR_mean_pct"] == pytest.approx(77.5)
+    assert gst["paper_SR_std_pct"] == pytest.approx((np.sqrt(350) + np.sqrt(200)) / 2)
+    # best: seed 0 at update 600 (0.95), seed 1 at update 400 (0.9 ties 0.9 at 600: earliest)
+    assert gst["paper_best_updates"] == "600 400"
+    assert gst["paper_best_SR"] == pytest.approx(0.925)
+    assert gst["paper_best_NT"] == pytest.approx(((20 - 0.6) + (20 - 0.4 + 1)) / 2)
+    assert gst["paper_best_PL_ref"] == pytest.approx(gst["paper_best_PL"] + 6.0)
 
     md = (out / "tables" / "table1_orca.md").read_text()
-    header = next(line for line in md.splitlines() if line.startswith("| Reward"))
-    assert [c.strip() for c in header.strip("|").split("|")] == PAPER_COLUMNS
-    gst_tgrf = next(line for line in md.splitlines() if "GST + HH Attn" in line
-                    and "92.50" in line)
-    cells = [c.strip() for c in gst_tgrf.strip("|").split("|")]
-    assert cells[2] == f"92.50 ({100 * np.std([0.95, 0.9], ddof=1):.2f})"
-    assert cells[3] == "95.0" and cells[7] == "2"
-    assert "best seed" in md.lower()  # the caption states the best-seed convention
+    header, rows = md_rows(md)
+    assert header[:4] == ["Reward", "Method",
+                          "Mean(σ) of SR (%), paper stat., n=3 ckpts × 2 seeds",
+                          "SR (%), paper stat. (best ckpt)"]
+    assert "PL_ref (m), best ckpt" in header and "ckpts × seeds" in header
+    assert "SR (%), seed mean [range], n=2" in header
+    cells = dict(zip(header, rows[3], strict=True))  # With TGRF, GST
+    assert cells["Method"] == "GST + HH Attn" and cells["Reward"] == ""
+    assert cells["Mean(σ) of SR (%), paper stat., n=3 ckpts × 2 seeds"] == \
+        f"77.500 ({(np.sqrt(350) + np.sqrt(200)) / 2:.3f})"
+    assert cells["SR (%), paper stat. (best ckpt)"] == "92.5"
+    assert cells["ckpts × seeds"] == "3 × 2"
+    assert cells["SR (%), seed mean [range], n=2"] == "92.5 [range 90.0–95.0]"
+    liu = dict(zip(header, rows[0], strict=True))
+    assert liu["Mean(σ) of SR (%), paper stat., n=3 ckpts × 2 seeds"] == "–"
+    assert liu["ckpts × seeds"] == "–" and liu["SR (%), seed mean [range], n=2"] == \
+        "65.0 [range 60.0–70.0]"
+    assert "no usable checkpoint_evals.csv in" in md and "paper stat. cells '–'" in md
+    assert "population std" in md and "18/18" in md and "PL_ref also counts the jump" in md
+    assert "as the reference code computes it" not in md
     tex = (out / "tables" / "table1_orca.tex").read_text()
     assert r"\toprule" in tex and r"\bottomrule" in tex and "With TGRF (Ours)" in tex
     assert not (out / "tables" / "table2_sf.md").exists()
@@ -129,16 +201,32 @@ def test_table_one(report: Path):
 
 def test_figures(report: Path):
     figs = report / "figures"
-    for stem in ("fig8_orca_gst_episodes", "fig8_orca_gst_frames",
-                 "fig8_orca_constvel_episodes"):
+    for stem in ("fig8_orca_gst_frames", "fig8_orca_gst_paper_updates",
+                 "fig8_orca_constvel_paper_updates"):
         for ext in ("png", "pdf"):
             assert (figs / f"{stem}.{ext}").stat().st_size > 0
+    assert not (figs / "fig8_orca_gst_episodes.png").exists()
     for name in ("episodes_orca_gst.png", "episodes_orca_gst_all.png", "balance_orca_gst.png"):
         assert (figs / name).stat().st_size > 0
     curve = pd.read_csv(figs / "fig8_orca_gst.csv")
     liu_sr = curve[(curve["reward"] == "liu") & (curve["metric"] == "SR")]
+    assert (liu_sr["source"] == "curve.csv").all() and (liu_sr["cases"] == 100).all()
     assert (liu_sr["n"] == 3).all()  # the partial run's curve is used
     assert liu_sr["mean"].iloc[-1] == pytest.approx(100 * np.mean([0.75, 0.8, 0.5]))
+    tg_all = curve[(curve["reward"] == "tgrf") & (curve["metric"] == "SR")]
+    # the corrupted TGRF run has only a curve.csv: its own line, not mixed into the checkpoints
+    assert (tg_all[tg_all["source"] == "curve.csv"]["n"] == 1).all()
+    tg = tg_all[tg_all["source"] == "checkpoint_evals.csv"]
+    assert (tg["cases"] == 500).all() and (tg["n"] == 2).all()
+    assert tg["update"].tolist() == [200, 400, 600]
+    # the paper's "episodes" are PPO updates of 480 env-steps: x = env-steps / 480
+    np.testing.assert_allclose(tg["paper_updates"], tg["frames"] / 480)
+    np.testing.assert_allclose(tg["frames"], [96000, 192000, 288000])
+    assert tg["mean"].tolist() == pytest.approx([55.0, 85.0, 92.5])
+    md = (report / "report.md").read_text()
+    assert "With TGRF (Ours): checkpoint_evals.csv (500 test cases, n=2 seeds)" in md
+    assert f"{LIU}: curve.csv (100 test cases, n=3 seeds)" in md
+    assert "paper updates (env-steps / 480)" in md
 
 
 def test_aggregates_and_balance(report: Path):
@@ -157,7 +245,7 @@ def test_report_md_lists_bad_runs(report: Path):
     report = (out / "report.md").read_text()
     assert f"`{SWEEP}/gst-tgrf-orca-s2`: eval.json: unparseable JSON" in report
     assert f"`{SWEEP}/gst-liu-orca-s2`: no COMPLETE marker" in report
-    assert "tables/table1_orca.md" in report and "figures/fig8_orca_gst_episodes.png" in report
+    assert "tables/table1_orca.md" in report and "figures/fig8_orca_gst_paper_updates.png" in report
     assert "Table II" in report and "not produced" in report
     assert not list(out.rglob("*.tmp"))
     runs = pd.read_csv(out / "runs.csv")
@@ -203,7 +291,7 @@ def test_cli(tmp_path: Path, capsys: pytest.CaptureFixture[str]):
     make_run(root, "gst", "liu", 0, 0.7)
     assert main([str(root), "--out", str(out), "--no-figures"]) == 0
     printed = capsys.readouterr().out
-    assert "Table I" in printed and "GST + HH Attn" in printed and "(–)" in printed
+    assert "Table I" in printed and "GST + HH Attn" in printed and "90.0 [–]" in printed
     assert (out / "report.md").exists() and (out / "tables" / "table1_orca.tex").exists()
     assert (out / "figures" / "fig8_orca_gst.csv").exists()  # plotted data, no drawing
     assert not list(out.rglob("*.png"))
@@ -221,3 +309,141 @@ def test_cli_missing_dir(tmp_path: Path):
 def test_empty_results(tmp_path: Path):
     out = build_report(tmp_path)
     assert "No readable runs" in (out / "report.md").read_text()
+
+
+def test_run_paper_statistic_hand_computed():
+    ck = ckpt_rows([0.604, 0.80, 0.846, 0.846, 0.75], seed=1)
+    p = run_paper_statistic(ck)
+    # whole percents 60, 80, 85, 85, 75: mean 77; squared deviations 289+9+64+64+4 = 430
+    assert p["SR_mean_pct"] == pytest.approx(77.0)
+    assert p["SR_std_pct"] == pytest.approx(np.sqrt(430 / 5))  # population std, ddof 0
+    assert p["n_ckpt"] == 5
+    assert p["best_update"] == 600  # 0.846 at 600 and 800: the earliest
+    assert p["best_SR"] == pytest.approx(0.846)
+    assert p["best_NT"] == pytest.approx(20 - 0.6 + 1)
+    assert p["best_PL_ref"] == pytest.approx(18.6 + 6.0)
+    no_ref = run_paper_statistic(ckpt_rows([0.5, 0.6], pl_ref=False))
+    assert math.isnan(no_ref["best_PL_ref"]) and no_ref["best_update"] == 400
+
+
+def test_seed_spread_cases():
+    kind, lo, hi, n = seed_spread([0.90, 0.92, 0.97])
+    half = 4.302653 * np.std([0.90, 0.92, 0.97], ddof=1) / np.sqrt(3)  # t(0.975, 2)
+    assert (kind, n) == ("ci", 3)
+    assert (lo, hi) == pytest.approx((0.93 - half, 0.93 + half), abs=1e-6)
+    assert seed_spread([0.8, 0.9]) == ("range", 0.8, 0.9, 2)
+    kind, lo, hi, n = seed_spread([0.7, math.nan])
+    assert (kind, n) == ("none", 1) and math.isnan(lo) and math.isnan(hi)
+
+
+@pytest.fixture(scope="module")
+def mixed_seeds(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """tgrf: gst 3 seeds, constvel 2 seeds, truth 1 seed; liu: truth 1 seed; no checkpoints."""
+    root = tmp_path_factory.mktemp("mixed") / "results"
+    for method, srs in (("gst", (0.90, 0.92, 0.97)), ("constvel", (0.8, 0.9)), ("truth", (0.7,))):
+        for seed, sr in enumerate(srs):
+            make_run(root, method, "tgrf", seed, sr, ckpt=[sr - 0.1, sr])
+    make_run(root, "truth", "liu", 0, 0.5)
+    return build_report(root, figures=False)
+
+
+def test_seed_statistic_n3_n2_n1(mixed_seeds: Path):
+    t = pd.read_csv(mixed_seeds / "tables" / "table1_orca.csv").set_index(["reward", "method"])
+    assert t.loc[("tgrf", "gst"), "seed_spread"] == "ci"
+    assert t.loc[("tgrf", "constvel"), "seed_spread"] == "range"
+    assert t.loc[("tgrf", "truth"), "seed_spread"] == "none"
+    lo, hi = t.loc[("tgrf", "gst"), ["seed_SR_lo", "seed_SR_hi"]]
+    half = 4.302653 * np.std([0.90, 0.92, 0.97], ddof=1) / np.sqrt(3)
+    assert 0.93 + half > 1.0  # the t interval is clipped to SR's [0, 1]
+    assert (lo, hi) == pytest.approx((0.93 - half, 1.0), abs=1e-6)
+    header, rows = md_rows((mixed_seeds / "tables" / "table1_orca.md").read_text())
+    col = "SR (%), seed mean [95% CI; range if n=2; – if n=1], n=1–3"
+    assert col in header
+    assert [r[1] for r in rows] == ["Truth + HH Attn", "Const vel + HH Attn",
+                                    "Truth + HH Attn", "GST + HH Attn"]
+    cells = {("tgrf", r[1]): dict(zip(header, r, strict=True)) for r in rows[1:]}
+    assert cells[("tgrf", "GST + HH Attn")][col] == \
+        f"93.0 [{100 * (0.93 - half):.1f}, 100.0]"
+    assert cells[("tgrf", "Const vel + HH Attn")][col] == "85.0 [range 80.0–90.0]"
+    assert cells[("tgrf", "Truth + HH Attn")][col] == "70.0 [–]"
+    assert cells[("tgrf", "Truth + HH Attn")]["ckpts × seeds"] == "2 × 1"
+    assert "NT (s), seed mean, n=1–3" in header
+    assert "Mean(σ) of SR (%), paper stat., n=2 ckpts × 1–3 seeds" in header
+    assert "PL_ref (m), best ckpt" in header  # the checkpoints have PL_ref
+    agg = pd.read_csv(mixed_seeds / "tables" / "aggregates.csv")
+    one = agg[(agg["method"] == "truth")]
+    assert set(one["kind"]) == {"iqm", "poi"} and one["ci_lo"].isna().all()
+    assert agg[(agg["kind"] == "iqm") & (agg["method"] == "gst")]["ci_lo"].notna().all()
+    md = (mixed_seeds / "tables" / "aggregates.md").read_text()
+    truth = [ln for ln in md.splitlines() if "Truth + HH Attn" in ln]
+    assert truth and all(ln.rstrip(" |").endswith("–") for ln in truth)
+
+
+def test_single_seed_table_without_checkpoints(tmp_path: Path):
+    root = tmp_path / "r"
+    make_run(root, "gst", "tgrf", 0, 0.9)
+    make_run(root, "gst", "liu", 0, 0.7)
+    out = build_report(root, figures=False)
+    header, rows = md_rows((out / "tables" / "table1_orca.md").read_text())
+    assert "SR (%), seed mean [–: one seed], n=1" in header
+    assert "Mean(σ) of SR (%), paper stat., no ckpts" in header
+    assert not any("PL_ref" in c for c in header)  # no run has PL_ref
+    assert [r[header.index("ckpts × seeds")] for r in rows] == ["–", "–"]
+    assert [r[header.index("SR (%), paper stat. (best ckpt)")] for r in rows] == ["–", "–"]
+    assert (out / "figures" / "fig8_orca_gst.csv").exists()  # Fig. 8 from curve.csv
+
+
+def test_variants_and_liu_fork_rows(tmp_path: Path):
+    root = tmp_path / "r"
+    sf_gst, latest = {"name": "gst", "gst_weights": "sf"}, {"name": "constvel",
+                                                            "velocity": "latest"}
+    make_run(root, "gst", "tgrf", 0, 0.9, name="gst-tgrf-orca-s0")
+    make_run(root, "gst", "tgrf", 0, 0.8, method_cfg=sf_gst, name="gst+sfgst-tgrf-orca-s0")
+    make_run(root, "constvel", "tgrf", 0, 0.85, method_cfg=latest,
+             name="constvel+latest-tgrf-orca-s0")
+    make_run(root, "gst", "liu_fork", 0, 0.75)
+    make_run(root, "gst", "liu", 0, 0.7)
+    out = build_report(root, figures=False)
+    t = pd.read_csv(out / "tables" / "table1_orca.csv")
+    assert list(zip(t["reward"], t["method"], strict=True)) == [
+        ("liu", "gst"), ("liu_fork", "gst"), ("tgrf", "constvel+latest"), ("tgrf", "gst"),
+        ("tgrf", "gst+sfgst")]
+    assert t["reward_label"].tolist()[:2] == [LIU, "Without TGRF ([13], TGRF-fork constants)"]
+    assert t["method_label"].tolist()[2:] == [variant_label(latest), "GST + HH Attn",
+                                              variant_label(sf_gst)]
+    assert variant_label(sf_gst) != "GST + HH Attn"  # the variant is labelled
+    assert (t["n_seeds"] == 1).all()  # a variant is not a duplicate of its base method
+    md = (out / "tables" / "table1_orca.md").read_text()
+    assert variant_label(sf_gst) in md and "TGRF-fork constants" in md
+    assert (out / "figures" / "fig8_orca_gst_sfgst.csv").exists()
+    agg = pd.read_csv(out / "tables" / "aggregates.csv")
+    assert set(agg[agg["kind"] == "poi"]["other"]) == {"liu", "liu_fork"}
+
+
+def test_checkpoint_file_checks(tmp_path: Path):
+    root = tmp_path / "r"
+    d = make_run(root, "gst", "tgrf", 0, 0.9)
+    ckpt_rows([0.5, 0.9]).drop(columns=["frames", "cases"]).iloc[::-1].to_csv(
+        d / "checkpoint_evals.csv", index=False)
+    bad = make_run(root, "gst", "tgrf", 1, 0.9)
+    ckpt_rows([50.0, 90.0]).to_csv(bad / "checkpoint_evals.csv", index=False)
+    runs = {r.seed: r for r in collect_runs(root)}
+    ck = runs[0].checkpoints
+    assert ck["update"].tolist() == [200, 400]  # sorted by update
+    assert ck["frames"].tolist() == [200 * 480, 400 * 480]  # from num_envs x rollout_len
+    assert (ck["cases"] == N_CASES).all()  # from eval.num_cases
+    assert runs[1].checkpoints is None and runs[1].status == "complete"
+    assert "checkpoint_evals.csv: SR is not a fraction" in runs[1].warnings[0]
+
+
+def test_format_paper_table_direct():
+    summary = pd.DataFrame({"run": ["a", "b"], "humans": "orca", "reward": "tgrf",
+                            "reconstruction": False, "method": "gst", "seed": [0, 1],
+                            "SR": [0.9, 0.8], "NT": 15.0, "PL": 20.0, "PL_ref": [26.0, 27.0],
+                            "ITR": 5.0, "PL_success": 19.0})
+    t = paper_table(summary, ckpt_rows([0.7, 0.9]).assign(run="a"))  # run b has none
+    assert t["paper_n_runs"].tolist() == [1] and t["runs_without_checkpoints"].tolist() == ["b"]
+    shown = format_paper_table(t)
+    assert shown["PL_ref (m), seed mean, n=2"].tolist() == ["26.50"]
+    assert "| With TGRF (Ours) | GST + HH Attn |" in markdown_table(shown, "Reward")
+    assert aggregates_frame(summary)["ci_lo"].notna().all()

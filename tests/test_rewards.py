@@ -14,6 +14,7 @@ from crowdrl.rewards import (
     get_preset,
     normal_pdf,
     r_pred,
+    resolve_pred_timing,
     tgrf,
 )
 
@@ -100,6 +101,8 @@ def test_tgrf_bad_sigma(sigma):
         ("tgrf", {}, [0.0, 0.1, 0.25, 0.4], [-2.5, -2.2062, -1.1446, -0.3383]),
         ("tgrf", {"disc_amplitude": "paper"}, [0.0, 0.2], [-0.25, -0.25 * math.exp(-0.5)]),
         ("liu", {}, [0.0, 0.1, 0.2], [-0.625, -0.375, -0.125]),
+        # 10 (d - 0.5) 0.25 below 0.5 m (TGRF crowd_sim_var_num.py:569)
+        ("liu_fork", {}, [0.0, 0.1, 0.25, 0.4, 0.49], [-1.25, -1.0, -0.625, -0.25, -0.025]),
         ("dsrnn", {}, [0.0, 0.1], [-0.625, -0.375]),
         ("scan", {}, [0.0, 0.1], [-0.625, -0.625 * math.exp(-1.0)]),
         ("camrl", {}, [0.0, 0.1], [-0.625, -0.375]),  # static humans: the 0.25 m circle
@@ -119,14 +122,21 @@ def test_preset_r_disc_values(name, overrides, d, expected):
     assert (out.terms["r_pot"] == 0).all()
 
 
-@pytest.mark.parametrize("name, d_disc", [("tgrf", 0.5), ("liu", 0.25), ("scan", 0.25)])
+@pytest.mark.parametrize(
+    "name, d_disc", [("tgrf", 0.5), ("liu", 0.25), ("liu_fork", 0.5), ("scan", 0.25)]
+)
 def test_no_danger_beyond_d_disc(name, d_disc):
     out = call(make_fn(name), [d_disc, d_disc + 0.1, math.inf])
     assert (out.terms["r_disc"] == 0).all() and (out.outcome == NOTHING).all()
 
 
 def test_preset_terminal_and_pot_values():
-    table = {"tgrf": (10, -10, 1.5), "liu": (10, -20, 2), "dsrnn": (10, -20, 2)}
+    table = {
+        "tgrf": (10, -10, 1.5),
+        "liu": (10, -20, 2),
+        "liu_fork": (10, -10, 1.5),
+        "dsrnn": (10, -20, 2),
+    }
     for name, (goal, col, k_pot) in table.items():
         out = call(
             make_fn(name),
@@ -142,7 +152,8 @@ def test_preset_terminal_and_pot_values():
 
 def test_unicycle_kinematics_values():
     kw = dict(unicycle_dtheta=torch.tensor([0.06, -0.06]), unicycle_v=torch.tensor([-0.5, 0.5]))
-    for name, spin, k_pot in (("liu", 4.5, 3.0), ("dsrnn", 2.0, 2.0), ("tgrf", 4.5, 1.5)):
+    presets = (("liu", 4.5, 3.0), ("dsrnn", 2.0, 2.0), ("tgrf", 4.5, 1.5), ("liu_fork", 4.5, 1.5))
+    for name, spin, k_pot in presets:
         fn = make_fn(name, kinematics="unicycle")
         out = call(fn, [1.0, 1.0], goal_dist=torch.full((2,), 4.0), **kw)
         torch.testing.assert_close(out.terms["r_spin"], torch.full((2,), -spin * 0.0036))
@@ -155,7 +166,7 @@ def test_unicycle_kinematics_values():
 
 
 def test_preset_provenance():
-    for name in ("tgrf", "liu", "dsrnn"):
+    for name in ("tgrf", "liu", "liu_fork", "dsrnn"):
         assert PRESETS[name].provenance.startswith("published:")
         assert not PRESETS[name].is_reconstruction
     for name in ("scan", "camrl"):
@@ -221,6 +232,61 @@ def test_r_pred_added_on_every_step_and_zeroed_without_predictions():
             goal_dist=torch.ones(5),
             potential=torch.ones(5),
         )
+
+
+def test_liu_fork_preset_against_liu():
+    """liu_fork: the TGRF fork's 'future' mode (its shared config), liu: the CN++ constants."""
+    fork, liu = make_fn("liu_fork"), make_fn("liu")
+    d = [0.0, 0.2, 0.3, 0.45, 0.5]
+    torch.testing.assert_close(call(fork, d).terms["r_disc"],
+                               torch.tensor([-1.25, -0.75, -0.5, -0.125, 0.0]))
+    torch.testing.assert_close(call(liu, d).terms["r_disc"],
+                               torch.tensor([-0.625, -0.125, 0.0, 0.0, 0.0]))
+    assert call(fork, [0.3]).outcome.item() == DANGER and call(liu, [0.3]).outcome.item() == NOTHING
+    robot, pred = _pred_batch([[1], [2], [5]])
+    assert r_pred(robot, pred, None, r_col=PRESETS["liu_fork"].r_col).tolist() == [
+        -2.5, -1.25, -0.15625]
+    out = call(fork, [0.0, 1.0], robot_pos=robot[:2], pred_pos=pred[:2])
+    assert out.terms["r_pred"].tolist() == [-2.5, -1.25]
+    # the paper's "nine-fold" r_pred / r_disc (k = 1 hit vs r_disc at contact) fits liu only
+    ratio = {n: -PRESETS[n].r_col / 4 / (PRESETS[n].disc_factor * PRESETS[n].d_disc * 0.25)
+             for n in ("liu", "liu_fork")}
+    assert ratio == {"liu": 8.0, "liu_fork": 2.0}
+
+
+# ---------------------------------------------------------------- r_pred timing
+def test_r_pred_timing_auto_resolution():
+    assert RewardConfig().r_pred_timing == "auto"
+    assert resolve_pred_timing("auto", "gst") == "post_move"
+    for name in ("const_vel", "truth", None):
+        assert resolve_pred_timing("auto", name) == "pre_move"
+    for timing in ("pre_move", "post_move"):
+        assert resolve_pred_timing(timing, "gst") == resolve_pred_timing(timing, "truth") == timing
+    with pytest.raises(ValueError, match="r_pred_timing"):
+        resolve_pred_timing("later", "gst")
+
+
+def test_add_post_move_pred_replaces_r_pred_and_is_zero_on_done():
+    fn = make_fn("tgrf")
+    robot, pred = _pred_batch([[3]] * 4)
+    outcome = [NOTHING, GOAL, COLLISION, TIMEOUT]
+    pre = call(fn, [1.0] * 4, outcome=outcome, robot_pos=robot, pred_pos=pred,
+               goal_dist=torch.full((4,), 4.5), with_pred=False)
+    assert (pre.terms["r_pred"] == 0).all()
+    # the moved robot at (0.3, 0) is hit at k = 1 by human 0's fresh prediction (0.6, 0)
+    fresh = torch.full((4, 3, 5, 2), 10.0)
+    fresh[:, 0, 0] = torch.tensor([0.6, 0.0])
+    post = fn.add_post_move_pred(pre, robot_pos=torch.tensor([[0.3, 0.0]] * 4), pred_pos=fresh,
+                                 pred_mask=torch.ones(4, 3, dtype=torch.bool))
+    assert post.terms["r_pred"].tolist() == [-2.5, 0.0, 0.0, 0.0]
+    assert post.reward.tolist() == pytest.approx([1.5 * 0.5 - 2.5, 10.0, -10.0, 0.0])
+    torch.testing.assert_close(sum(post.terms.values()), post.reward)
+    assert list(post.terms) == list(TERM_NAMES)
+    assert torch.equal(post.outcome, pre.outcome) and torch.equal(post.potential, pre.potential)
+    no_pred = make_fn("tgrf", has_predictions=False)
+    pre = call(no_pred, [1.0], robot_pos=robot[:1], pred_pos=pred[:1])
+    post = no_pred.add_post_move_pred(pre, robot_pos=robot[:1], pred_pos=fresh[:1], pred_mask=None)
+    assert post.terms["r_pred"].tolist() == [0.0]
 
 
 # ---------------------------------------------------------------- composition
@@ -325,6 +391,7 @@ def test_camrl_warning_zone_is_speed_dependent():
         ("disc_amplitude", "both"),
         ("danger_zone", "ellipse"),
         ("pred_exponent_offset", -1),
+        ("r_pred_timing", "later"),
     ],
 )
 def test_bad_config_names_field(field, value):

@@ -28,7 +28,7 @@ def grid(tmp_path_factory):
     """The user's command at smoke budget: 2 methods x 2 rewards x 1 seed."""
     res = tmp_path_factory.mktemp("results")
     out = _run("-m", "method=constvel,nopred", "reward=tgrf,liu", "seed=0", *FAST,
-               f"results_dir={res}", "sweep=grid")
+               "train.checkpoint_series=3", f"results_dir={res}", "sweep=grid")
     return res / "grid", out
 
 
@@ -46,6 +46,16 @@ def test_multirun_writes_every_run(grid):
         assert ev["schema_version"] == 1 and ev["num_cases"] == 6
         cfg = yaml.safe_load((d / "config.yaml").read_text())
         assert cfg["method"]["name"] == r.split("-")[0]
+        # the checkpoint series: 3 kept copies, each evaluated; the last row is the final model
+        assert len(list((d / "checkpoints").glob("u*.pt"))) == 3
+        series = (d / "checkpoint_evals.csv").read_text().splitlines()
+        assert series[0] == "update,frames,cases,SR,CR,TR,NT,PL,PL_ref,ITR,SD"
+        assert len(series) == 4
+        last = dict(zip(series[0].split(","), series[-1].split(","), strict=True))
+        assert int(last["update"]) == 3 and int(last["cases"]) == 6
+        assert float(last["SR"]) == ev["SR"] and float(last["PL_ref"]) == ev["PL_ref"]
+        marker = json.loads((d / "COMPLETE").read_text())
+        assert set(marker["native"]) == {"gst", "orca", "scenario", "sf"}
 
 
 def test_multirun_builds_the_report(grid):

@@ -92,12 +92,14 @@ CONFIGS = [
     SimConfig(scenario="square_crossing", kinematics="unicycle"),
     SimConfig(start_noise="centered", num_humans=12),
     SimConfig(randomize_attributes=False, num_humans=8),
+    SimConfig(spawn_clearance=0.5),  # the tgrf / liu_fork reward's d_disc
 ]
 
 
 @pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
 @pytest.mark.parametrize("cfg", CONFIGS,
-                         ids=lambda c: f"{c.scenario}-{c.kinematics}-{c.start_noise}")
+                         ids=lambda c: f"{c.scenario}-{c.kinematics}-{c.start_noise}-"
+                                       f"{c.effective_spawn_clearance}")
 def test_native_matches_torch(cfg, dtype):
     b = 300
     got, which = _episode(cfg, dtype, b, 11)
@@ -128,10 +130,14 @@ def test_native_matches_torch(cfg, dtype):
             assert torch.all(after["human_vel"][w] == 0)
 
 
-@pytest.mark.parametrize("scenario", ["circle_crossing", "square_crossing"])
-@pytest.mark.parametrize("kinematics", ["holonomic", "unicycle"])
-def test_native_clearance(scenario, kinematics):
-    cfg = SimConfig(scenario=scenario, kinematics=kinematics)
+@pytest.mark.parametrize("scenario, kinematics, clearance", [
+    *((s, k, -1.0) for s in ("circle_crossing", "square_crossing")  # "from the reward": 0.25
+      for k in ("holonomic", "unicycle")),
+    # the tgrf reward's 0.5 (square crossing is too dense for it: its goals share one quadrant)
+    ("circle_crossing", "holonomic", 0.5), ("circle_crossing", "unicycle", 0.5),
+])
+def test_native_clearance(scenario, kinematics, clearance):
+    cfg = SimConfig(scenario=scenario, kinematics=kinematics, spawn_clearance=clearance)
     b = 200
     (h, *_), _ = _episode(cfg, torch.float64, b, 5)
     p, g, r = h["human_pos"], h["human_goal"], h["human_radius"]
@@ -141,10 +147,10 @@ def test_native_clearance(scenario, kinematics):
         for j in range(cfg.num_humans):
             if i == j:
                 continue
-            lim = r[:, i] + r[:, j] + cfg.spawn_clearance
+            lim = r[:, i] + r[:, j] + cfg.effective_spawn_clearance
             for mine, theirs in pairs:
                 assert torch.all((mine[:, i] - theirs[:, j]).norm(dim=-1) >= lim - 1e-9)
-        lim_r = r[:, i] + cfg.robot_radius + cfg.spawn_clearance
+        lim_r = r[:, i] + cfg.robot_radius + cfg.effective_spawn_clearance
         assert torch.all((p[:, i] - rp).norm(dim=-1) >= lim_r - 1e-9)
         if scenario == "circle_crossing":
             assert torch.all((p[:, i] - rg).norm(dim=-1) >= lim_r - 1e-9)

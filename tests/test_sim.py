@@ -178,7 +178,7 @@ def test_spawn_clearance(scenario):
     pairs = [(p, p), (p, g)] if scenario == "circle_crossing" else [(p, p), (g, g)]
     for i in range(cfg.num_humans):
         for j in range(i):
-            min_d = r[:, i] + r[:, j] + cfg.spawn_clearance
+            min_d = r[:, i] + r[:, j] + cfg.effective_spawn_clearance
             for mine, theirs in pairs:
                 assert torch.all((mine[:, i] - theirs[:, j]).norm(dim=-1) >= min_d - 1e-9)
         assert torch.all((p[:, i] - rp).norm(dim=-1) >= r[:, i] + 0.3 + 0.25 - 1e-9)

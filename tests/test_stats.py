@@ -11,10 +11,13 @@ from crowdrl.report.stats import (
     average_probability_of_improvement,
     bootstrap_ci,
     iqm,
+    mean_pstd,
     mean_std,
     probability_of_improvement,
     probability_of_improvement_ci,
     stratified_bootstrap_iqm,
+    student_t_ppf,
+    t_ci,
     trimmed_mean,
 )
 
@@ -41,6 +44,33 @@ def test_mean_std_sample_std():
     m, s = mean_std([0.7])
     assert m == 0.7 and math.isnan(s)
     assert all(math.isnan(v) for v in mean_std([]))
+
+
+def test_mean_pstd_population_std():
+    m, s = mean_pstd([60.0, 80.0, 85.0, 85.0, 75.0])
+    assert m == pytest.approx(77.0)
+    assert s == pytest.approx(np.sqrt(430 / 5))  # ddof 0, the paper's Mean(σ)
+    assert s < mean_std([60.0, 80.0, 85.0, 85.0, 75.0])[1]  # not the sample std
+    assert mean_pstd([0.7]) == (0.7, 0.0)
+    assert all(math.isnan(v) for v in mean_pstd([]))
+
+
+def test_student_t_ppf_known_values():
+    for df, want in ((1, 12.706205), (2, 4.302653), (4, 2.776445), (10, 2.228139),
+                     (30, 2.042272)):
+        assert student_t_ppf(0.975, df) == pytest.approx(want, abs=1e-5)
+    assert student_t_ppf(0.95, 5) == pytest.approx(2.015048, abs=1e-5)
+    with pytest.raises(ValueError):
+        student_t_ppf(0.3, 2)
+
+
+def test_t_ci():
+    x = [0.90, 0.92, 0.97]
+    half = 4.302653 * np.std(x, ddof=1) / np.sqrt(3)
+    assert t_ci(x) == pytest.approx((np.mean(x) - half, np.mean(x) + half), abs=1e-6)
+    lo, hi = t_ci(x)
+    assert hi - lo > max(x) - min(x)  # with 3 seeds the honest 95% CI is wider than the range
+    assert all(math.isnan(v) for v in t_ci([0.5]))
 
 
 def test_bootstrap_ci_contains_mean_and_narrows():

@@ -183,3 +183,40 @@ def test_evaluate_cli_on_a_run_and_a_checkpoint_file(tmp_path, capsys):
     (tmp_path / "junk.pt").write_bytes(b"")
     with pytest.raises(ValueError, match="not a readable crowdrl model"):
         main([str(tmp_path / "junk.pt"), "--no-progress"])
+
+
+def test_series_updates_closed_forms():
+    from crowdrl.train import series_updates
+
+    # the paper preset: every 2000 updates of 480 env-steps over 1e7 steps -> 10 + the final
+    paper = preset("paper")
+    assert paper.num_updates == 20834
+    assert paper.series_updates == (*range(2000, 20001, 2000), 20834)
+    # the cpu preset: 11 evenly spaced over ceil(4e6 / 3840) = 1042 updates
+    cpu = preset("cpu")
+    assert cpu.series_updates == tuple(round(i * 1042 / 11) for i in range(1, 12))
+    assert cpu.series_updates[-1] == 1042 and len(cpu.series_updates) == 11
+    assert series_updates(3, n=3) == (1, 2, 3)
+    assert series_updates(2, n=3) == (1, 2)  # never more copies than updates
+    assert series_updates(5, every=2) == (2, 4, 5)
+    assert series_updates(5) == ()
+    with pytest.raises(ValueError, match="not both"):
+        TrainConfig(checkpoint_series=3, checkpoint_series_every=2).validate()
+    with pytest.raises(ValueError, match="checkpoint_series"):
+        TrainConfig(checkpoint_series=-1).validate()
+
+
+def test_checkpoint_series_keeps_copies(tmp_path):
+    from crowdrl.train import series_path
+
+    res = train(_spec(), _cfg(checkpoint_series=2, checkpoint_every=10), tmp_path)
+    assert res.updates == 4
+    kept = sorted(p.name for p in (tmp_path / "checkpoints").glob("u*.pt"))
+    assert kept == ["u000002.pt", "u000004.pt"]
+    final = torch.load(tmp_path / "model.pt", weights_only=True)["model"]
+    last = torch.load(series_path(tmp_path, 4), weights_only=True)
+    assert last["update"] == 4
+    assert all(torch.equal(final[k], last["model"][k]) for k in final)
+    mid = torch.load(series_path(tmp_path, 2), weights_only=True)
+    assert mid["update"] == 2
+    assert any(not torch.equal(final[k], mid["model"][k]) for k in final)

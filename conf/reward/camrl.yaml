@@ -24,6 +24,7 @@ freeze_potential_in_danger: true
 use_pred: true
 pred_radius: 0.6
 pred_exponent_offset: 1
+r_pred_timing: auto
 spin_factor: 4.5
 back_factor: 2.0
 provenance: 'reconstruction: CAM-RL (Samsani et al. 2023 [31]) reward not retrievable;

@@ -24,6 +24,7 @@ freeze_potential_in_danger: true
 use_pred: false
 pred_radius: 0.6
 pred_exponent_offset: 1
+r_pred_timing: auto
 spin_factor: 2.0
 back_factor: 2.0
 provenance: 'published: Liu et al. 2021 [17] (DS-RNN), CrowdNav_DSRNN config.py /

@@ -24,6 +24,7 @@ freeze_potential_in_danger: true
 use_pred: true
 pred_radius: 0.6
 pred_exponent_offset: 1
+r_pred_timing: auto
 spin_factor: 4.5
 back_factor: 2.0
 provenance: "published: Kim et al. 2024, TGRF, eqs. 3-6 and \xA7IV-B; amplitude and\

@@ -19,8 +19,10 @@ normalize_advantage: true
 timeout: terminal
 net_size: small
 checkpoint_every: 50
+checkpoint_series: 11
+checkpoint_series_every: 0
 log_every: 5
-eval_every: 100
+eval_every: 0
 eval_cases: 100
 eval_batch: 100
 threads: 0

@@ -19,6 +19,8 @@ normalize_advantage: true
 timeout: terminal
 net_size: small
 checkpoint_every: 20
+checkpoint_series: 3
+checkpoint_series_every: 0
 log_every: 5
 eval_every: 50
 eval_cases: 50

@@ -19,6 +19,8 @@ normalize_advantage: true
 timeout: terminal
 net_size: paper
 checkpoint_every: 200
+checkpoint_series: 0
+checkpoint_series_every: 2000
 log_every: 20
 eval_every: 0
 eval_cases: 100

@@ -19,6 +19,8 @@ normalize_advantage: true
 timeout: terminal
 net_size: small
 checkpoint_every: 1
+checkpoint_series: 0
+checkpoint_series_every: 0
 log_every: 1
 eval_every: 2
 eval_cases: 4

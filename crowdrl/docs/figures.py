@@ -22,7 +22,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402  (after selecting the Agg backend)
 
 DPI = 90
-COLORS = {"tgrf": "C0", "liu": "C1", "scan": "C2", "camrl": "C3", "dsrnn": "C4"}
+COLORS = {"tgrf": "C0", "liu": "C1", "scan": "C2", "camrl": "C3", "dsrnn": "C4", "liu_fork": "C5"}
 
 
 def _grid(extent: float, n: int = 61) -> tuple[np.ndarray, np.ndarray, torch.Tensor]:

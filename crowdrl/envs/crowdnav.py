@@ -16,7 +16,13 @@ from tensordict import TensorDict, TensorDictBase
 from torchrl.data import Binary, Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
-from crowdrl.predict.base import HISTORY_STEPS, PRED_STEPS, Predictor, make_predictor
+from crowdrl.predict.base import (
+    HISTORY_STEPS,
+    PRED_STEPS,
+    Predictor,
+    make_predictor,
+    seen_velocity_step,
+)
 from crowdrl.sim import core
 from crowdrl.sim.config import SimConfig
 from crowdrl.sim.core import Outcome
@@ -41,6 +47,9 @@ class CrowdNavEnv(EnvBase):
         seed: training seed (episode ``j`` of env ``b`` is case ``b + j * B`` of the train phase).
         predictor: ``None``/``"none"``, ``"const_vel"``, ``"truth"``, ``"gst"`` or a
             :class:`~crowdrl.predict.base.Predictor`.
+        predictor_options: extra keyword arguments of
+            :func:`~crowdrl.predict.base.make_predictor` for a predictor given by name, e.g.
+            ``{"velocity": "latest"}`` for ``const_vel``.
         reward: a reward preset name, a ``RewardConfig`` or a ``RewardFunction``.
         phase: ``"train"`` or ``"test"`` (seeding stream; reset also takes ``case_id``).
         compute_intrusion: compute the reference's test-phase intrusion (ITR) per step.
@@ -60,6 +69,7 @@ class CrowdNavEnv(EnvBase):
         device: str | torch.device = "cpu",
         seed: int = 0,
         predictor: str | Predictor | None = None,
+        predictor_options: dict[str, Any] | None = None,
         reward: Any = "tgrf",
         phase: str = "train",
         compute_intrusion: bool = False,
@@ -78,8 +88,11 @@ class CrowdNavEnv(EnvBase):
         self.cfg, self.num_envs, self.phase, self.dtype = cfg, int(num_envs), phase, dtype
         self.compute_intrusion, self.check_nan = compute_intrusion, check_nan
         self.predict_seconds = 0.0  # wall time spent in the predictor (host-side on CUDA)
+        if predictor_options and not isinstance(predictor, str):
+            raise ValueError("predictor_options apply only to a predictor given by name")
         if isinstance(predictor, str):
-            predictor = make_predictor(predictor, dt=cfg.dt, humans=humans, device=device)
+            predictor = make_predictor(predictor, dt=cfg.dt, humans=humans, device=device,
+                                       **(predictor_options or {}))
         self.predictor: Predictor | None = predictor
         if self.predictor is not None:
             self.predictor = self.predictor.to(self.device)
@@ -95,16 +108,24 @@ class CrowdNavEnv(EnvBase):
 
     # ------------------------------------------------------------------ construction
     def _make_reward(self, reward: Any):
-        from crowdrl.rewards import RewardConfig, RewardFunction, get_preset
+        """The env's ``RewardFunction``. Also settles what follows from the reward: the r_pred
+        timing (``self.pred_timing``) and a spawn clearance "from the reward" (its d_disc, as the
+        reference's ``reward.discomfort_dist``)."""
+        from crowdrl.rewards import RewardConfig, RewardFunction, get_preset, resolve_pred_timing
 
         if isinstance(reward, RewardFunction):
-            return reward
-        rcfg = get_preset(reward) if isinstance(reward, str) else reward
-        if not isinstance(rcfg, RewardConfig):
-            raise ValueError(f"reward must be a preset name, RewardConfig or RewardFunction, got "
-                             f"{type(reward).__name__}")
-        return RewardFunction(rcfg, has_predictions=self.predictor is not None,
-                              kinematics=self.cfg.kinematics, dt=self.cfg.dt)
+            fn = reward
+        else:
+            rcfg = get_preset(reward) if isinstance(reward, str) else reward
+            if not isinstance(rcfg, RewardConfig):
+                raise ValueError(f"reward must be a preset name, RewardConfig or RewardFunction, "
+                                 f"got {type(reward).__name__}")
+            fn = RewardFunction(rcfg, has_predictions=self.predictor is not None,
+                                kinematics=self.cfg.kinematics, dt=self.cfg.dt)
+        predictor = self.predictor.name if self.predictor is not None else None
+        self.pred_timing = resolve_pred_timing(fn.config.r_pred_timing, predictor)
+        self.cfg = self.cfg.with_reward_clearance(fn.config.d_disc)
+        return fn
 
     def _empty_state(self) -> dict[str, torch.Tensor]:
         b, n, dev, dt = self.num_envs, self.cfg.num_humans, self.device, self.dtype
@@ -124,6 +145,8 @@ class CrowdNavEnv(EnvBase):
             "pos_hist": torch.zeros(b, self.M, n, 2, dtype=dt, device=dev),
             "vis_hist": torch.zeros(b, self.M, n, dtype=torch.bool, device=dev),
         }
+        if self.predictor is not None and self.predictor.needs_velocity:
+            s["seen_vel"] = zn2.clone()  # each human's last observed velocity (0: never seen)
         if self.K:
             s["pred_pos"] = torch.zeros(b, n, self.K, 2, dtype=dt, device=dev)
             s["pred_mask"] = torch.zeros(b, n, dtype=torch.bool, device=dev)
@@ -163,6 +186,8 @@ class CrowdNavEnv(EnvBase):
             obs["human_pos_history"] = unb(self.M, n, 2)
             obs["human_visible_history"] = Binary(n=n, shape=(*B, self.M, n), dtype=torch.bool,
                                                   device=dev)
+        if self.predictor is not None and self.predictor.needs_velocity:
+            obs["human_prev_velocity"] = unb(n, 2)
         self.observation_spec = Composite(obs, shape=B, device=dev)
         self.action_spec = Unbounded(shape=(*B, 2), dtype=dt, device=dev)
         self.reward_spec = Unbounded(shape=(*B, 1), dtype=dt, device=dev)
@@ -254,6 +279,8 @@ class CrowdNavEnv(EnvBase):
         # history buffers are cleared on reset (the reference leaks them across episodes)
         s["pos_hist"][idx] = 0.0
         s["vis_hist"][idx] = False
+        if "seen_vel" in s:
+            s["seen_vel"][idx] = 0.0
         if self.K:
             s["pred_mask"][idx] = False
         self.rng.advance(idx)
@@ -276,6 +303,9 @@ class CrowdNavEnv(EnvBase):
         # (the reference keeps it; its GST then reads one huge displacement)
         jump = torch.linalg.vector_norm(s["human_pos"] - s["pos_hist"][:, -1], dim=-1)
         old_v = s["vis_hist"] & ~(jump > TELEPORT_DIST)[:, None]
+        if "seen_vel" in s:  # the predictor reads the previous observation's value
+            prev_vel, s["seen_vel"] = seen_velocity_step(s["seen_vel"], s["human_vel"], vis,
+                                                         jump > TELEPORT_DIST)
         s["pos_hist"] = torch.cat((s["pos_hist"][:, 1:], s["human_pos"][:, None]), 1)
         s["vis_hist"] = torch.cat((old_v[:, 1:], vis[:, None]), 1)
         out: dict[str, Any] = {
@@ -294,6 +324,9 @@ class CrowdNavEnv(EnvBase):
                 ptd.set("human_visible_history", s["vis_hist"])
                 out["human_pos_history"] = s["pos_hist"].clone()
                 out["human_visible_history"] = s["vis_hist"].clone()
+            if self.predictor.needs_velocity:
+                ptd.set("human_prev_velocity", prev_vel)
+                out["human_prev_velocity"] = prev_vel.clone()
             if self.predictor.needs_future:
                 ptd.set("human_future", core.human_future(s, cfg, self.K))
             t0 = time.perf_counter()
@@ -306,7 +339,7 @@ class CrowdNavEnv(EnvBase):
         else:
             out["spatial_edges"] = spatial_edges(s["robot_pos"], s["human_pos"], vis, cfg)
         if envs is not None:  # write the advanced buffers back
-            for k in ("pos_hist", "vis_hist", "pred_pos", "pred_mask"):
+            for k in ("pos_hist", "vis_hist", "seen_vel", "pred_pos", "pred_mask"):
                 if k in s:
                     full[k][envs] = s[k]
         zeros = torch.zeros(b, dtype=self.dtype, device=self.device)
@@ -344,6 +377,7 @@ class CrowdNavEnv(EnvBase):
         moved = core.move(s, robot_vel, robot_v, dtheta, human_vel, cfg)
         assessed = s if cfg.step_order == "reference" else moved
         outcome, d_min, goal_dist = core.assess(assessed, cfg)
+        post_pred = bool(self.K) and self.pred_timing == "post_move"  # r_pred added after _observe
         r = self.reward_fn(
             outcome=outcome, d_min=d_min, goal_dist=goal_dist, potential=s["potential"],
             robot_pos=assessed["robot_pos"], human_pos=assessed["human_pos"],
@@ -352,6 +386,7 @@ class CrowdNavEnv(EnvBase):
             pred_mask=s.get("pred_mask") if self.K else None,
             unicycle_dtheta=dtheta if cfg.kinematics == "unicycle" else None,
             unicycle_v=robot_v if cfg.kinematics == "unicycle" else None,
+            with_pred=not post_pred,
         )
         moved["potential"] = r.potential
         self.state = s = moved
@@ -374,6 +409,11 @@ class CrowdNavEnv(EnvBase):
             info["intrusion_dist"] = torch.zeros_like(d_min)
         not_init = torch.zeros(self.num_envs, dtype=torch.bool, device=self.device)
         out = self._observe(is_init=not_init, info=info, terms=r.terms)
+        if post_pred:  # the reference's GST: the moved robot against the fresh predictions
+            r = self.reward_fn.add_post_move_pred(
+                r, robot_pos=self.state["robot_pos"], pred_pos=self.state["pred_pos"],
+                pred_mask=self.state["pred_mask"])
+            out.set(("reward_terms", "r_pred"), r.terms["r_pred"].reshape(-1, 1))
         core.step_humans_events(s, self.rng, cfg)
         self.rng.advance()
         out.set("reward", r.reward.reshape(-1, 1).to(self.dtype))

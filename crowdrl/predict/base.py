@@ -3,8 +3,10 @@
 Every predictor reads what the environment keeps for it and writes ``pred_pos [B, N, K, 2]``
 (absolute predicted positions at t+1..t+K, by human ID) and ``pred_mask [B, N]`` (which humans
 have a valid prediction). The environment keeps the history buffers (``human_pos_history
-[B, M, N, 2]``, ``human_visible_history [B, M, N]``, oldest first, cleared on that env's reset) and,
-for ``truth``, the simulator's side-effect-free rollout ``human_future [B, N, K, 2]``.
+[B, M, N, 2]``, ``human_visible_history [B, M, N]``, oldest first, cleared on that env's reset),
+for predictors with ``needs_velocity`` each human's last observed velocity *before* this
+observation (``human_prev_velocity [B, N, 2]``, see :func:`seen_velocity_step`) and, for
+``truth``, the simulator's side-effect-free rollout ``human_future [B, N, K, 2]``.
 """
 
 from __future__ import annotations
@@ -23,6 +25,7 @@ class Predictor(TensorDictModuleBase):
     name: str = "base"
     needs_history: bool = False
     needs_future: bool = False
+    needs_velocity: bool = False  # reads human_prev_velocity
 
     def __init__(self, horizon: int = PRED_STEPS, history: int = HISTORY_STEPS) -> None:
         super().__init__()
@@ -38,32 +41,72 @@ class Predictor(TensorDictModuleBase):
                 f"(human_pos_history must be [B, {self.history}, N, 2])")
 
 
-class ConstVelPredictor(Predictor):
-    """The reference's constant-velocity rule: ``p_t + k dt v`` with the last step's velocity.
+VELOCITY_RULES = ("previous", "latest")  # const_vel: the reference's rule first (the default)
 
-    ``v = (p_t - p_{t-1}) / dt`` from the history (what the robot measured over the previous
-    step); a human seen now but not at t-1 is predicted standing still. Valid for every human
-    visible now (reference ``const_vel`` predicts for all visible humans).
+
+def check_velocity_rule(velocity: str) -> str:
+    """``velocity`` if it is one of :data:`VELOCITY_RULES`, else a one-line ``ValueError``."""
+    if velocity not in VELOCITY_RULES:
+        raise ValueError(f"const_vel: velocity={velocity!r} is not one of {VELOCITY_RULES}")
+    return velocity
+
+
+def seen_velocity_step(seen: torch.Tensor, vel: torch.Tensor, visible: torch.Tensor,
+                       forget: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """One observation of the last-seen velocity buffer ``seen [B, N, 2]``.
+
+    Returns ``(prev, new)``: ``prev`` is what a ``velocity="previous"`` predictor reads now (the
+    buffer as the last observation left it, zero where ``forget [B, N]``: a respawn); ``new``
+    takes the true velocity ``vel`` (that of the last move) of the humans ``visible [B, N]``
+    now and keeps the others' last-seen one. This is the reference's ``last_human_states``
+    velocity column copied before the update (``prev_human_pos``).
+    """
+    prev = torch.where(forget[..., None], torch.zeros_like(seen), seen)
+    return prev, torch.where(visible[..., None], vel, prev)
+
+
+def latest_displacement(hist: torch.Tensor, vis: torch.Tensor) -> torch.Tensor:
+    """``p_t - p_{t-1}`` [B, N, 2] from the history; zero unless seen at t-1 and t."""
+    both = (vis[:, -1] & vis[:, -2])[..., None]
+    return torch.where(both, hist[:, -1] - hist[:, -2], torch.zeros_like(hist[:, -1]))
+
+
+def extrapolate(p_now: torch.Tensor, disp: torch.Tensor, horizon: int) -> torch.Tensor:
+    """``p_t + k disp`` for k = 1..K: [B, N, 2] -> [B, N, K, 2]."""
+    k = torch.arange(1, horizon + 1, dtype=p_now.dtype, device=p_now.device)
+    return p_now[:, :, None] + k[None, None, :, None] * disp[:, :, None]
+
+
+class ConstVelPredictor(Predictor):
+    """Constant velocity, ``p_t + k dt v``, valid for every human visible now (as the reference).
+
+    ``velocity="previous"`` (the reference's rule, default): v is the human's true velocity at
+    the previous observation (its move t-2 -> t-1) if it was seen then, else its last-seen
+    velocity, zero if never seen since the reset (``human_prev_velocity``, kept by the env).
+    ``velocity="latest"``: ``v = (p_t - p_{t-1}) / dt`` from the history (one step fresher);
+    a human seen now but not at t-1 is predicted standing still.
     """
 
     name = "const_vel"
     needs_history = True
 
     def __init__(self, dt: float = 0.25, horizon: int = PRED_STEPS,
-                 history: int = HISTORY_STEPS) -> None:
+                 history: int = HISTORY_STEPS, velocity: str = "previous") -> None:
         super().__init__(horizon, history)
-        self.dt = dt
+        self.dt, self.velocity = dt, check_velocity_rule(velocity)
+        self.needs_velocity = velocity == "previous"
         self.in_keys = ["human_pos_history", "human_visible_history"]
+        if self.needs_velocity:
+            self.in_keys.append("human_prev_velocity")
 
     def forward(self, td: TensorDictBase) -> TensorDictBase:
         hist, vis = td.get("human_pos_history"), td.get("human_visible_history")
         self.check_history(hist)
-        p_now, p_prev = hist[:, -1], hist[:, -2]
-        both = (vis[:, -1] & vis[:, -2])[..., None]
-        disp = torch.where(both, p_now - p_prev, torch.zeros_like(p_now))
-        k = torch.arange(1, self.horizon + 1, dtype=hist.dtype, device=hist.device)
-        pred = p_now[:, :, None] + k[None, None, :, None] * disp[:, :, None]
-        td.set("pred_pos", pred)
+        if self.needs_velocity:
+            disp = td.get("human_prev_velocity").to(hist.dtype) * self.dt
+        else:
+            disp = latest_displacement(hist, vis)
+        td.set("pred_pos", extrapolate(hist[:, -1], disp, self.horizon))
         td.set("pred_mask", vis[:, -1].clone())
         return td
 
@@ -93,12 +136,16 @@ PREDICTOR_NAMES = ("none", "const_vel", "truth", "gst")
 
 def make_predictor(name: str, *, dt: float = 0.25, humans: str = "orca",
                    weights: str | None = None, device: str | torch.device = "cpu",
-                   mask_quirk: bool = False) -> Predictor | None:
-    """Build a predictor by name (``none`` returns None: 2-d edges, no predictions)."""
+                   mask_quirk: bool = False, velocity: str = "previous") -> Predictor | None:
+    """Build a predictor by name (``none`` returns None: 2-d edges, no predictions).
+
+    ``velocity`` is ``const_vel``'s rule (:data:`VELOCITY_RULES`); checked for every name.
+    """
+    check_velocity_rule(velocity)
     if name == "none":
         return None
     if name == "const_vel":
-        return ConstVelPredictor(dt=dt)
+        return ConstVelPredictor(dt=dt, velocity=velocity)
     if name == "truth":
         return TruthPredictor()
     if name == "gst":

@@ -6,12 +6,15 @@ Test-phase episodes (``phase="test"``, reset with ``case_id`` 0..E-1: not the tr
 the robot driven by :func:`crowdrl.predict.collect.dodging_action` at a per-case speed. At every
 frame t of an episode with 5 future frames, the predictors get exactly what the env would give
 them (the last 5 positions and visibilities, frames before the episode unseen, no teleport
-knowledge). A human is scored if it has a valid prediction (seen at t-1 and t), did not respawn
-between t-1 and t, and does not respawn in the next 5 steps; errors are against its true future
+knowledge; for the reference's const_vel rule each human's last-seen velocity before t, see
+:func:`previous_velocities`). Both const_vel rules are scored: ``const_vel``
+(``velocity="previous"``, the reference's rule and the default) and ``const_vel_latest``.
+A human is scored if it has a valid prediction (seen at t-1 and t), did not respawn between
+t-1 and t, and does not respawn in the next 5 steps; errors are against its true future
 positions (metres), ADE over the 5 steps, FDE at the 5th, averaged over scored (window, human).
-``steady`` repeats both on the scored humans whose next 5 steps have no random goal change (which
-no predictor can foresee); ``paired`` is GST minus const_vel of the per-episode means with a 95%
-confidence half-width over episodes.
+``steady`` repeats them on the scored humans whose next 5 steps have no random goal change (which
+no predictor can foresee); ``paired`` (``paired_latest``) is GST minus ``const_vel``
+(``const_vel_latest``) of the per-episode means with a 95% confidence half-width over episodes.
 """
 
 from __future__ import annotations
@@ -27,7 +30,12 @@ from tensordict import TensorDict
 from torch import Tensor
 from tqdm import tqdm
 
-from crowdrl.predict.base import HISTORY_STEPS, PRED_STEPS, ConstVelPredictor
+from crowdrl.predict.base import (
+    HISTORY_STEPS,
+    PRED_STEPS,
+    ConstVelPredictor,
+    seen_velocity_step,
+)
 from crowdrl.predict.collect import (
     SPEED_RANGE,
     WindowDataset,
@@ -48,7 +56,8 @@ from crowdrl.predict.gst import (
 )
 from crowdrl.predict.gst_predictor import gst_weights_path
 
-RESULT_KEYS = ("const_vel", "gst", "humans", "episodes", "windows")
+RESULT_KEYS = ("const_vel", "const_vel_latest", "gst", "humans", "episodes", "windows")
+CV_RULES = {"cv": "previous", "cvl": "latest"}  # accumulator prefix -> ConstVelPredictor velocity
 
 
 def case_speed(cases: Tensor, lo: float = SPEED_RANGE[0], hi: float = SPEED_RANGE[1]) -> Tensor:
@@ -72,7 +81,8 @@ def record_test_episodes(humans: str, cases: Tensor, max_steps: int | None = Non
     pos, rad = td["human_pos"].float().clone(), td["human_radius"].clone()
     none = torch.zeros_like(td["visible_masks"])
     rec = {"pos": [pos], "visible": [td["visible_masks"].clone()], "teleport": [none],
-           "goal_change": [none], "episode": [torch.zeros(b, dtype=torch.int32)]}
+           "goal_change": [none], "episode": [torch.zeros(b, dtype=torch.int32)],
+           "vel": [td["human_vel"].float().clone()]}
     pending, goal = none, env.state["human_goal"].clone()
     for _ in range(limit):
         if not bool(live.any()):
@@ -85,10 +95,25 @@ def record_test_episodes(humans: str, cases: Tensor, max_steps: int | None = Non
         pending, goal = goal_changes(env.state["human_goal"], goal, live)
         pos, rad = new_pos, new_rad
         rec["pos"].append(pos)
+        rec["vel"].append(td["human_vel"].float().clone())
         rec["visible"].append(td["visible_masks"].clone())
         rec["episode"].append(torch.where(live, 0, -1).to(torch.int32))
         live = live & ~td["done"].reshape(b)
-    return {k: torch.stack(v, 1) for k, v in rec.items()}
+    out = {k: torch.stack(v, 1) for k, v in rec.items()}
+    out["prev_vel"] = previous_velocities(out["vel"], out["visible"], out["teleport"])
+    return out
+
+
+def previous_velocities(vel: Tensor, visible: Tensor, teleport: Tensor) -> Tensor:
+    """[E, T, N, 2]: what the env hands a ``velocity="previous"`` const_vel at each frame of
+    one episode per env (``human_prev_velocity``): the last-seen true velocity before frame t,
+    zero at the first frame, for humans never seen and after a respawn (``teleport``)."""
+    seen = torch.zeros_like(vel[:, 0])
+    prev = []
+    for t in range(vel.shape[1]):
+        p, seen = seen_velocity_step(seen, vel[:, t], visible[:, t], teleport[:, t])
+        prev.append(p)
+    return torch.stack(prev, 1)
 
 
 def scored_humans(w: Windows, obs_len: int = HISTORY_STEPS) -> Tensor:
@@ -118,13 +143,14 @@ def paired_difference(gst: Tensor, cv: Tensor, count: Tensor) -> dict[str, float
 def evaluate(humans: str = "orca", episodes: int = 100, *, weights: str | Path | None = None,
              first_case: int = 0, max_steps: int | None = None, chunk_envs: int = 64,
              batch: int = 512, progress: bool = True) -> dict[str, Any]:
-    """ADE / FDE of const_vel and GST on test episodes ``first_case .. first_case + E - 1``."""
+    """ADE / FDE of both const_vel rules and GST on test episodes
+    ``first_case .. first_case + E - 1``."""
     path = Path(weights) if weights is not None else gst_weights_path(humans)
     model = load_gst(path)
     meta = read_gst_checkpoint(path).meta
-    cv = ConstVelPredictor()
+    cvs = {name: ConstVelPredictor(velocity=rule) for name, rule in CV_RULES.items()}
     m = HISTORY_STEPS
-    keys = [f"{p}_{e}{s}" for p in ("cv", "gst") for e in ("ade", "fde") for s in ("", "_s")]
+    keys = [f"{p}_{e}{s}" for p in (*cvs, "gst") for e in ("ade", "fde") for s in ("", "_s")]
     acc = {k: torch.zeros(episodes, dtype=torch.float64) for k in (*keys, "n", "n_s")}
     nll_sum, n_windows = 0.0, 0
     starts = range(first_case, first_case + episodes, chunk_envs)
@@ -137,18 +163,21 @@ def evaluate(humans: str = "orca", episodes: int = 100, *, weights: str | Path |
             idx = torch.arange(i, min(i + batch, len(ds)))
             w = ds.windows(ds.env[idx], ds.start[idx])
             pos, vis = w.pos[:, :m], w.visible[:, :m]
+            prev_vel = data["prev_vel"][ds.env[idx], ds.start[idx] + 1]  # "now" (padded m - 2)
             valid = scored_humans(w, m)
             steady = valid & ~w.goal_change[:, m:].any(1)
             rel = build_rel_mask(vis)
             # drop humans absent from the whole history: exact for both predictors
-            pos, vis, fut, valid, steady, rel = compact_humans(
-                rel.any(1), pos, vis, w.pos[:, m:], valid, steady, rel, dims=(2, 2, 2, 1, 1, 2))
+            pos, vis, fut, valid, steady, rel, prev_vel = compact_humans(
+                rel.any(1), pos, vis, w.pos[:, m:], valid, steady, rel, prev_vel,
+                dims=(2, 2, 2, 1, 1, 2, 1))
             future = fut.transpose(1, 2)  # [W, N, K, 2]
-            ctd = cv(TensorDict({"human_pos_history": pos, "human_visible_history": vis},
-                                batch_size=[len(idx)]))
-            gst_pred, _, _ = predict_positions(model, pos, vis)
+            inputs = TensorDict({"human_pos_history": pos, "human_visible_history": vis,
+                                 "human_prev_velocity": prev_vel}, batch_size=[len(idx)])
+            preds = {name: cv(inputs.clone())["pred_pos"] for name, cv in cvs.items()}
+            preds["gst"], _, _ = predict_positions(model, pos, vis)
             ep = ds.env[idx] + (c0 - first_case)  # episode index of each window
-            for name, pred in (("cv", ctd["pred_pos"]), ("gst", gst_pred)):
+            for name, pred in preds.items():
                 for suffix, which in (("", valid), ("_s", steady)):
                     a, f = _errors(pred, future, which)
                     acc[f"{name}_ade{suffix}"].index_add_(0, ep, a)
@@ -162,16 +191,23 @@ def evaluate(humans: str = "orca", episodes: int = 100, *, weights: str | Path |
             n_windows += len(idx)
     tot = {k: float(v.sum()) for k, v in acc.items()}
     h, hs = max(tot["n"], 1.0), max(tot["n_s"], 1.0)
+
+    def scores(p: str, suffix: str, n: float) -> dict[str, float]:
+        return {"ade": tot[f"{p}_ade{suffix}"] / n, "fde": tot[f"{p}_fde{suffix}"] / n}
+
+    def paired(cv: str) -> dict[str, dict[str, float]]:
+        return {e: paired_difference(acc[f"gst_{e}"], acc[f"{cv}_{e}"], acc["n"])
+                for e in ("ade", "fde")}
+
     return {
-        "const_vel": {"ade": tot["cv_ade"] / h, "fde": tot["cv_fde"] / h},
-        "gst": {"ade": tot["gst_ade"] / h, "fde": tot["gst_fde"] / h,
-                "val_nll": meta.get("results", {}).get("best_val_nll"),
+        "const_vel": {**scores("cv", "", h), "velocity": CV_RULES["cv"]},
+        "const_vel_latest": {**scores("cvl", "", h), "velocity": CV_RULES["cvl"]},
+        "gst": {**scores("gst", "", h), "val_nll": meta.get("results", {}).get("best_val_nll"),
                 "test_nll": nll_sum / max(n_windows, 1)},
-        "steady": {"const_vel": {"ade": tot["cv_ade_s"] / hs, "fde": tot["cv_fde_s"] / hs},
-                   "gst": {"ade": tot["gst_ade_s"] / hs, "fde": tot["gst_fde_s"] / hs},
-                   "scored": int(tot["n_s"])},
-        "paired": {"ade": paired_difference(acc["gst_ade"], acc["cv_ade"], acc["n"]),
-                   "fde": paired_difference(acc["gst_fde"], acc["cv_fde"], acc["n"])},
+        "steady": {"const_vel": scores("cv", "_s", hs),
+                   "const_vel_latest": scores("cvl", "_s", hs),
+                   "gst": scores("gst", "_s", hs), "scored": int(tot["n_s"])},
+        "paired": paired("cv"), "paired_latest": paired("cvl"),
         "humans": humans, "episodes": episodes, "windows": n_windows, "scored": int(tot["n"]),
         "first_case": first_case, "max_steps": max_steps, "weights": str(path),
         "commit": git_commit(),

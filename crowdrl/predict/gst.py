@@ -600,7 +600,7 @@ def load_gst(path: str | Path, device: str | torch.device = "cpu") -> GST:
 
 
 def load_npz_state_dict(npz_path: str | Path) -> dict[str, Tensor]:
-    """Reference weights exported as float32 arrays (test oracle: ``shared/fixtures``)."""
+    """Reference weights exported as float32 arrays (test oracle: ``tests/data``)."""
     with np.load(Path(npz_path)) as data:
         return {k: torch.from_numpy(np.array(data[k], dtype=np.float32)) for k in data.files}
 

@@ -22,10 +22,11 @@ from crowdrl.report import tables as T
 from crowdrl.report.collect import (
     TABLE_NUMBERS,
     Run,
+    checkpoint_frame,
     collect_runs,
-    curve_frame,
     episodes_frame,
     humans_label,
+    learning_frame,
     method_label,
     progress_frame,
     summary_frame,
@@ -67,7 +68,8 @@ def _hm(df: pd.DataFrame, humans: str, method: str) -> pd.DataFrame:
     return df[(df["humans"] == humans) & (df["method"] == method)]
 
 
-def _tables_section(summary: pd.DataFrame, d: Path, out: Path, built: _Built) -> list[str]:
+def _tables_section(summary: pd.DataFrame, ckpts: pd.DataFrame, d: Path, out: Path,
+                    built: _Built) -> list[str]:
     lines = ["### Tables I and II\n"]
     present = T.humans_of(summary) if not summary.empty else []
     for h in [*TABLE_NUMBERS, *[h for h in present if h not in TABLE_NUMBERS]]:
@@ -76,10 +78,11 @@ def _tables_section(summary: pd.DataFrame, d: Path, out: Path, built: _Built) ->
             lines.append(f"**{title}** ({humans_label(h)}): no complete runs with humans = {h}; "
                          "not produced.\n")
             continue
-        raw = T.paper_table(summary[summary["humans"] == h])
+        raw = T.paper_table(summary[summary["humans"] == h], ckpts)
         shown = T.format_paper_table(raw)
         caption = T.table_caption(h)
-        md = f"{caption}\n\n{T.markdown_table(shown, 'Reward')}"
+        notes = T.table_notes(raw)
+        md = f"{caption}\n\n{T.markdown_table(shown, 'Reward')}" + (f"\n{notes}" if notes else "")
         paths = T.write_table(raw, d / "tables" / stem, markdown=md,
                               latex=T.latex_table(shown, caption, f"tab:{stem}", "Reward"))
         built.tables_md.append(md)
@@ -89,14 +92,17 @@ def _tables_section(summary: pd.DataFrame, d: Path, out: Path, built: _Built) ->
 
 def _fig8_section(curves: pd.DataFrame, d: Path, out: Path, built: _Built) -> list[str]:
     lines = ["### Fig. 8: learning curves\n",
-             "Test-case SR, NT, PL and ITR of the learning-curve evaluations (`curve.csv`) "
-             "against training episodes (as the paper) and environment steps. Lines: mean over "
-             f"seeds at each logged update; bands: 95% percentile bootstrap ({F.CURVE_BOOT:,} "
-             "resamples) of that mean, drawn where >= 2 seeds have the point. Partial runs' "
-             "curves are included.\n"]
+             "Test SR, NT, PL and ITR over training, from each run's checkpoint evaluations "
+             "(`checkpoint_evals.csv`) when it has them, else its learning-curve evaluations "
+             "(`curve.csv`); each figure says which file and how many test cases. x: "
+             "environment steps, and paper updates (env-steps / 480): the paper's \"episodes\" "
+             "are PPO updates of 16 envs x 30 steps, so its 20000 are about 1e7 steps (fidelity "
+             "audit §4.5). Lines: mean over seeds at each update; bands: 95% percentile "
+             f"bootstrap ({F.CURVE_BOOT:,} resamples) of that mean, drawn where >= 2 seeds have "
+             "the point. Partial runs are included.\n"]
     pairs = _pairs(curves)
     if not pairs:
-        return [*lines, "No learning curves (`curve.csv`) found.\n"]
+        return [*lines, "No learning curves (`checkpoint_evals.csv` or `curve.csv`) found.\n"]
     for h, m in pairs:
         data = F.fig8_data(_hm(curves, h, m))
         if data.empty:
@@ -104,7 +110,8 @@ def _fig8_section(curves: pd.DataFrame, d: Path, out: Path, built: _Built) -> li
         stem = f"fig8_{_safe(h)}_{_safe(m)}"
         csv = T.write_text_atomic(d / "figures" / f"{stem}.csv", data.to_csv(index=False))
         lines.append(f"**{method_label(m)}, humans {humans_label(h)}**\n")
-        for x in ("episodes", "frames"):
+        lines += [f"- Data: {src}" for src in F.fig8_sources(data)] + [""]
+        for x in F.FIG8_X:
             if x not in data.columns or not built.figures:
                 continue
             paths = F.save_figure(F.fig8_figure(data, h, m, x), d / "figures" / f"{stem}_{x}")
@@ -169,8 +176,8 @@ def _balance_section(progress: pd.DataFrame, d: Path, out: Path, built: _Built) 
 
 def _sweep_section(runs: list[Run], d: Path, out: Path, built: _Built) -> list[str]:
     summary = summary_frame(runs)
-    lines = _tables_section(summary, d, out, built)
-    lines += _fig8_section(curve_frame(runs), d, out, built)
+    lines = _tables_section(summary, checkpoint_frame(runs), d, out, built)
+    lines += _fig8_section(learning_frame(runs), d, out, built)
     lines += _aggregates_section(summary, d, out)
     lines += _episodes_section(episodes_frame(runs), d, out, built)
     lines += _balance_section(progress_frame(runs), d, out, built)

@@ -1,13 +1,18 @@
 """Find the run directories under a results folder and load them, tolerating broken ones.
 
 A run directory (written by ``crowdrl.run``) holds ``config.yaml``, ``progress.csv``,
-``curve.csv``, ``eval.json``, ``episodes.csv`` and, last, ``COMPLETE``. `collect_runs` returns
-one `Run` per directory that holds any of them, with a ``status``:
+``curve.csv``, ``checkpoint_evals.csv``, ``eval.json``, ``episodes.csv`` and, last,
+``COMPLETE``. `collect_runs` returns one `Run` per directory that holds any of them, with a
+``status``:
 
 * ``"complete"``: ``COMPLETE`` and a valid ``eval.json``; the run enters the tables.
-* ``"partial"``: no ``COMPLETE`` (still training or interrupted); only its curve is used.
+* ``"partial"``: no ``COMPLETE`` (still training or interrupted); only its curves are used.
 * ``"corrupted"``: an unreadable or invalid ``config.yaml``, ``eval.json`` or ``COMPLETE``, or
-  a duplicate of another run; excluded from the tables (its curve is still used if readable).
+  a duplicate of another run; excluded from the tables (its curves are still used if readable).
+
+A run's method is its *variant key* (`crowdrl.methods.variant_key`: ``gst``, ``gst+sfgst``,
+...), so a variant gets its own table row and label. ``checkpoint_evals.csv`` (one 500-case
+test per kept checkpoint) is optional: older runs lack it.
 
 ``reasons`` says why a run is partial or corrupted; ``warnings`` lists problems that do not
 exclude it (e.g. an unreadable ``episodes.csv``). Nothing here raises on a bad run.
@@ -25,19 +30,24 @@ from typing import Any
 import pandas as pd
 import yaml
 
-RUN_FILES = ("config.yaml", "COMPLETE", "eval.json", "curve.csv", "progress.csv", "episodes.csv")
+from crowdrl.methods import METHODS, OPTION_TAGS, variant_key, variant_label
+
+RUN_FILES = ("config.yaml", "COMPLETE", "eval.json", "curve.csv", "checkpoint_evals.csv",
+             "progress.csv", "episodes.csv")
 SKIP_DIRS = {"checkpoints", "__pycache__"}
 EVAL_SCHEMA_VERSION = 1
 EVAL_REQUIRED = ("SR", "NT", "PL", "ITR")
 EVAL_FRACTIONS = ("SR", "CR", "TR")
-EVAL_NUMERIC = ("SR", "CR", "TR", "NT", "PL", "ITR", "SD", "PL_success", "min_dist", "SPL")
+EVAL_NUMERIC = ("SR", "CR", "TR", "NT", "PL", "PL_ref", "ITR", "SD", "PL_success", "min_dist",
+                "SPL")
 CURVE_METRICS = ("SR", "CR", "TR", "NT", "PL", "ITR", "SD")
+CHECKPOINT_FILE = "checkpoint_evals.csv"
 
 # the paper's order and labels (crowdrl.methods.METHODS; Tables I-II, Fig. 8)
-METHOD_LABELS = {"dsrnn": "DS-RNN", "nopred": "No pred + HH Attn",
-                 "constvel": "Const vel + HH Attn", "truth": "Truth + HH Attn",
-                 "gst": "GST + HH Attn"}
-REWARD_LABELS = {"liu": "Without TGRF", "tgrf": "With TGRF (Ours)", "dsrnn": "DS-RNN [17]",
+METHOD_LABELS = {m.name: m.label for m in METHODS.values()}
+REWARD_LABELS = {"liu": "Without TGRF ([13], CN++ constants)",
+                 "liu_fork": "Without TGRF ([13], TGRF-fork constants)",
+                 "tgrf": "With TGRF (Ours)", "dsrnn": "DS-RNN [17]",
                  "scan": "SCAN [16]", "camrl": "CAM-RL [31]"}
 HUMAN_LABELS = {"orca": "ORCA", "sf": "SF"}
 TABLE_NUMBERS = {"orca": "I", "sf": "II"}
@@ -48,19 +58,40 @@ def _order(known: dict[str, Any], name: str) -> tuple[int, str]:
     return (keys.index(name), name) if name in keys else (len(keys), name)
 
 
-def method_order(name: str) -> tuple[int, str]:
-    """Sort key: the paper's method order, unknown methods last (alphabetically)."""
-    return _order(METHOD_LABELS, name)
+def method_key(method: dict[str, Any]) -> str:
+    """The report's key of a ``config.yaml`` method record: its variant key (``gst``,
+    ``gst+sfgst``), or the bare name for a method crowdrl does not know."""
+    try:
+        return variant_key(method)
+    except (ValueError, KeyError, TypeError):
+        return str(method["name"])
+
+
+def _method_record(key: str) -> dict[str, str] | None:
+    """The method record a variant key stands for (inverse of `variant_key`), or None."""
+    name, *tags = key.split("+")
+    by_tag = {tag: kv for kv, (tag, _) in OPTION_TAGS.items()}
+    if name not in METHODS or any(t not in by_tag for t in tags):
+        return None
+    rec = {"name": name, **dict(by_tag[t] for t in tags)}
+    return rec if variant_key(rec) == key else None
+
+
+def method_order(key: str) -> tuple[int, int, str]:
+    """Sort key: the paper's method order (a variant right after its method), unknown last."""
+    return (_order(METHOD_LABELS, key.split("+")[0])[0], key.count("+"), key)
 
 
 def reward_order(name: str) -> tuple[int, str]:
-    """Sort key: liu (Without TGRF), tgrf, dsrnn, scan, camrl, then unknown rewards."""
+    """Sort key: liu, liu_fork (Without TGRF), tgrf, dsrnn, scan, camrl, then unknown."""
     return _order(REWARD_LABELS, name)
 
 
-def method_label(name: str) -> str:
-    """The paper's label of a method (the name itself if unknown)."""
-    return METHOD_LABELS.get(name, name)
+def method_label(key: str) -> str:
+    """The paper's label of a method, with a variant's options in brackets (the key itself if
+    unknown)."""
+    rec = _method_record(key)
+    return variant_label(rec) if rec is not None else METHOD_LABELS.get(key, key)
 
 
 def reward_label(name: str, reconstruction: bool = False) -> str:
@@ -96,6 +127,7 @@ class Run:
     summary: dict[str, Any] | None = None  # eval.json
     marker: dict[str, Any] | None = None  # COMPLETE
     curve: pd.DataFrame | None = None
+    checkpoints: pd.DataFrame | None = None  # checkpoint_evals.csv, sorted by update
     episodes: pd.DataFrame | None = None
     progress: pd.DataFrame | None = None
 
@@ -182,6 +214,7 @@ def parse_config(cfg: dict[str, Any]) -> dict[str, Any]:
         out["seed"] = int(_get(cfg, "seed"))
     except (TypeError, ValueError):
         raise LoadError(f"config.yaml: seed {cfg.get('seed')!r} is not an integer") from None
+    out["method"] = method_key(cfg["method"])
     rec = cfg["reward"].get("is_reconstruction", False)
     if not isinstance(rec, bool):
         raise LoadError(f"config.yaml: reward.is_reconstruction {rec!r} is not a boolean")
@@ -250,6 +283,49 @@ def _optional_csv(run: Run, name: str, required: tuple[str, ...] = ()) -> pd.Dat
         return None
 
 
+def steps_per_update(cfg: dict[str, Any]) -> int | None:
+    """``train.num_envs * train.rollout_len`` of a config (env-steps per update), if known."""
+    train = cfg.get("train") or {}
+    try:
+        return int(train["num_envs"]) * int(train["rollout_len"])
+    except (KeyError, TypeError, ValueError):
+        return None
+
+
+def check_checkpoints(df: pd.DataFrame, cfg: dict[str, Any]) -> pd.DataFrame:
+    """A ``checkpoint_evals.csv`` frame sorted by update, with ``frames`` (update x env-steps per
+    update) and ``cases`` (``eval.num_cases``) from the config when absent; `LoadError` if SR is
+    not a fraction in [0, 1] or frames cannot be known."""
+    df = df.sort_values("update", kind="stable").reset_index(drop=True)
+    for k in EVAL_FRACTIONS:
+        if k in df.columns:
+            v = pd.to_numeric(df[k], errors="coerce")
+            if k == "SR" and not v.notna().all():
+                raise LoadError(f"{CHECKPOINT_FILE}: SR is not numeric on every row")
+            if ((v < 0) | (v > 1)).any():
+                raise LoadError(f"{CHECKPOINT_FILE}: {k} is not a fraction in [0, 1]")
+    if "frames" not in df.columns:
+        spu = steps_per_update(cfg)
+        if spu is None:
+            raise LoadError(f"{CHECKPOINT_FILE}: no 'frames' column and no train.num_envs / "
+                            "rollout_len in config.yaml")
+        df["frames"] = df["update"] * spu
+    if "cases" not in df.columns:
+        df["cases"] = (cfg.get("eval") or {}).get("num_cases", math.nan)
+    return df
+
+
+def _load_checkpoints(run: Run, cfg: dict[str, Any]) -> pd.DataFrame | None:
+    df = _optional_csv(run, CHECKPOINT_FILE, ("update", "SR"))
+    if df is None:
+        return None
+    try:
+        return check_checkpoints(df, cfg)
+    except LoadError as e:
+        run.warnings.append(str(e))
+        return None
+
+
 def load_run(path: Path, root: Path) -> Run:
     """Load one run directory; never raises for a broken run (see ``status``/``reasons``)."""
     rel = path.relative_to(root).as_posix() if path != root else "."
@@ -292,6 +368,7 @@ def load_run(path: Path, root: Path) -> Run:
     if run.curve is not None and not {"episodes", "frames"} & set(run.curve.columns):
         run.warnings.append("curve.csv: no 'episodes' or 'frames' column")
         run.curve = None
+    run.checkpoints = _load_checkpoints(run, cfg)
     run.episodes = _optional_csv(run, "episodes.csv")
     run.progress = _optional_csv(run, "progress.csv")
     return run
@@ -364,6 +441,47 @@ def _stacked(runs: list[Run], attr: str) -> pd.DataFrame:
 def curve_frame(runs: list[Run]) -> pd.DataFrame:
     """All readable learning curves (any status), stacked with the run identity columns."""
     return _stacked(runs, "curve")
+
+
+def checkpoint_frame(runs: list[Run]) -> pd.DataFrame:
+    """The checkpoint evaluations of the complete runs, stacked with the run identity columns."""
+    return _stacked([r for r in runs if r.status == "complete"], "checkpoints")
+
+
+def _curve_cases(r: Run) -> float:
+    """Test cases of a ``curve.csv`` evaluation: ``train.eval_cases`` of the config, if set."""
+    v = ((r.config or {}).get("train") or {}).get("eval_cases")
+    return float(v) if isinstance(v, int | float) and not isinstance(v, bool) else math.nan
+
+
+def learning_frame(runs: list[Run]) -> pd.DataFrame:
+    """Fig. 8's data: per readable run (any status) its ``checkpoint_evals.csv`` when it has one,
+    else its ``curve.csv``; stacked with the identity columns, ``source`` (the file) and
+    ``cases`` (test cases per evaluation, NaN if unknown)."""
+    parts = []
+    for r in runs:
+        if not r.identified:
+            continue
+        if r.checkpoints is not None:
+            df, src = r.checkpoints.copy(), CHECKPOINT_FILE
+            df["cases"] = pd.to_numeric(df["cases"], errors="coerce")
+        elif r.curve is not None:
+            df, src = r.curve.copy(), "curve.csv"
+            df["cases"] = _curve_cases(r)
+            if "frames" not in df.columns:
+                spu = steps_per_update(r.config or {})
+                if spu is None:
+                    continue
+                df["frames"] = df["update"] * spu
+        else:
+            continue
+        df["source"] = src
+        for k, v in _ids(r).items():
+            df[k] = v
+        parts.append(df)
+    if not parts:
+        return pd.DataFrame(columns=[*ID_COLUMNS, "source", "cases", "update", "frames"])
+    return pd.concat(parts, ignore_index=True, sort=False)
 
 
 def episodes_frame(runs: list[Run]) -> pd.DataFrame:

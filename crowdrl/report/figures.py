@@ -1,7 +1,8 @@
 """Figures of the report (matplotlib, Agg canvas, no pyplot state).
 
-* `fig8_figure`: the paper's Fig. 8 — SR, NT, PL, ITR of the learning curve against training
-  progress, one line per reward, mean over seeds with a 95 % percentile-bootstrap band.
+* `fig8_figure`: the paper's Fig. 8 — SR, NT, PL, ITR over training (``checkpoint_evals.csv``,
+  else ``curve.csv``) against env-steps or "paper updates" (env-steps / 480, the paper's
+  "episodes"), one line per reward, mean over seeds with a 95 % percentile-bootstrap band.
 * `histogram_figure`: per-episode metric distributions of the test episodes, one outline per
   reward.
 * `balance_figure`: mean per-step r_disc, r_pred and r_pot over training, one panel per reward.
@@ -18,15 +19,25 @@ import pandas as pd
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
-from crowdrl.report.collect import ID_COLUMNS, humans_label, method_label, reward_label
+from crowdrl.report.collect import (
+    CHECKPOINT_FILE,
+    ID_COLUMNS,
+    humans_label,
+    method_label,
+    reward_label,
+)
 from crowdrl.report.stats import bootstrap_ci
 from crowdrl.report.tables import BALANCE_TERMS, reward_groups, temp_path
 
 CURVE_BOOT = 2000
-REWARD_COLORS = {"tgrf": "C0", "liu": "C1", "scan": "C2", "camrl": "C3", "dsrnn": "C4"}
+REWARD_COLORS = {"tgrf": "C0", "liu": "C1", "scan": "C2", "camrl": "C3", "dsrnn": "C4",
+                 "liu_fork": "C5"}
 FIG8_PANELS = (("SR", "(a) SR (%)", 100.0), ("NT", "(b) NT (s)", 1.0),
                ("PL", "(c) PL (m)", 1.0), ("ITR", "(d) ITR (%)", 1.0))
-X_LABELS = {"episodes": "training episodes", "frames": "environment steps (frames)"}
+X_LABELS = {"frames": "environment steps (frames)",
+            "paper_updates": "paper updates (env-steps / 480)"}
+FIG8_X = ("frames", "paper_updates")
+PAPER_STEPS_PER_UPDATE = 480  # the reference's 16 envs x 30 steps per PPO update
 # (title, candidate column names, successful episodes only)
 KEY_HISTOGRAMS = (("NT of successful episodes (s)", ("nav_time", "nt", "time"), True),
                   ("PL of successful episodes (m)", ("path_length", "pl"), True),
@@ -62,60 +73,91 @@ def reward_style(reward: str, reconstruction: bool, index: int) -> dict[str, obj
 
 
 # ---------------------------------------------------------------------------- Fig. 8
+def paper_updates(frames: pd.Series | np.ndarray | float) -> pd.Series | np.ndarray | float:
+    """Env-steps in the paper's Fig. 8 unit: its "episodes" are PPO updates of 16 envs x 30
+    steps = 480 env-steps (20000 "episodes" ~ 1e7 steps; fidelity audit §4.5)."""
+    return frames / PAPER_STEPS_PER_UPDATE
+
+
 def aggregate_curve(curves: pd.DataFrame, metric: str, scale: float = 1.0,
                     n_boot: int = CURVE_BOOT, seed: int = 0) -> pd.DataFrame:
     """Mean and 95 % bootstrap band over seeds of ``metric`` at each logged ``update``.
 
-    ``curves``: the stacked curve rows of one reward's runs. Seeds are aligned by update (the
-    same number of frames); the x values are the mean episodes / frames of the seeds at that
-    update. The band is NaN where fewer than 2 seeds have a value.
+    ``curves``: the stacked rows of one reward's runs from one source. Seeds are aligned by
+    update (the same number of frames); the x values are the mean frames of the seeds at that
+    update and `paper_updates` of it. The band is NaN where fewer than 2 seeds have a value.
     """
     rows = []
     for update, g in curves.groupby("update", sort=True):
         v = scale * pd.to_numeric(g[metric], errors="coerce").to_numpy(dtype=float)
         v = v[np.isfinite(v)]
         lo, hi = bootstrap_ci(v, n=n_boot, seed=seed) if v.size > 1 else (math.nan, math.nan)
-        row = {"update": update, "n": int(v.size),
-               "mean": float(v.mean()) if v.size else math.nan, "lo": lo, "hi": hi}
-        for x in ("episodes", "frames"):
-            if x in g.columns:
-                row[x] = float(pd.to_numeric(g[x], errors="coerce").mean())
+        frames = float(pd.to_numeric(g["frames"], errors="coerce").mean())
+        row = {"update": update, "frames": frames, "paper_updates": paper_updates(frames),
+               "n": int(v.size), "mean": float(v.mean()) if v.size else math.nan,
+               "lo": lo, "hi": hi}
+        if "episodes" in g.columns:
+            row["episodes"] = float(pd.to_numeric(g["episodes"], errors="coerce").mean())
         rows.append(row)
     return pd.DataFrame(rows)
 
 
+def _cases_text(cases: pd.Series) -> str:
+    c = sorted({int(v) for v in pd.to_numeric(cases, errors="coerce").dropna()})
+    return "/".join(map(str, c)) if c else "unknown"
+
+
 def fig8_data(curves: pd.DataFrame) -> pd.DataFrame:
-    """`aggregate_curve` of every Fig. 8 metric and reward of one humans x method."""
+    """`aggregate_curve` of every Fig. 8 metric, reward and data source of one humans x method
+    (rows of `crowdrl.report.collect.learning_frame`); ``source`` and ``cases`` say which file
+    and how many test cases each line's points come from."""
     parts = []
     for rk in reward_groups(curves):
         g = curves[(curves["reward"] == rk[0]) & (curves["reconstruction"] == rk[1])]
-        for metric, _, scale in FIG8_PANELS:
-            if metric not in g.columns:
-                continue
-            a = aggregate_curve(g, metric, scale)
-            a.insert(0, "metric", metric)
-            a.insert(0, "reconstruction", rk[1])
-            a.insert(0, "reward", rk[0])
-            parts.append(a)
+        for src, gs in g.groupby("source", sort=True):
+            for metric, _, scale in FIG8_PANELS:
+                if metric not in gs.columns:
+                    continue
+                a = aggregate_curve(gs, metric, scale)
+                a.insert(0, "metric", metric)
+                a.insert(0, "cases", _cases_text(gs["cases"]))
+                a.insert(0, "source", src)
+                a.insert(0, "reconstruction", rk[1])
+                a.insert(0, "reward", rk[0])
+                parts.append(a)
     return pd.concat(parts, ignore_index=True) if parts else pd.DataFrame()
 
 
-def fig8_figure(data: pd.DataFrame, humans: str, method: str, x: str = "episodes") -> Figure:
-    """The 2x2 Fig. 8 panels from `fig8_data` against ``x`` ("episodes" or "frames")."""
+def fig8_sources(data: pd.DataFrame) -> list[str]:
+    """One line per reward x source of `fig8_data`: ``label: file (cases test cases, n seeds)``."""
+    out = []
+    for rk in reward_groups(data):
+        d = data[(data["reward"] == rk[0]) & (data["reconstruction"] == rk[1])]
+        for src, g in d.groupby("source", sort=True):
+            n = int(g["n"].max())
+            out.append(f"{reward_label(*rk)}: {src} ({g['cases'].iloc[0]} test cases, "
+                       f"n={n} seed{'' if n == 1 else 's'})")
+    return out
+
+
+def fig8_figure(data: pd.DataFrame, humans: str, method: str, x: str = "frames") -> Figure:
+    """The 2x2 Fig. 8 panels from `fig8_data` against ``x`` ("frames" or "paper_updates")."""
     fig = Figure(figsize=(10, 7.5))
     axes = fig.subplots(2, 2).ravel()
     for i, rk in enumerate(reward_groups(data)):
         d = data[(data["reward"] == rk[0]) & (data["reconstruction"] == rk[1])]
         style = reward_style(*rk, i)
-        n = int(d["n"].max()) if len(d) else 0
-        for ax, (metric, _, _) in zip(axes, FIG8_PANELS, strict=True):
-            m = d[d["metric"] == metric].sort_values("update")
-            if m.empty or x not in m.columns:
-                continue
-            ax.plot(m[x], m["mean"], marker="o", markersize=3,
-                    label=f"{reward_label(*rk)} (n={n})", **style)
-            ax.fill_between(m[x], m["lo"], m["hi"], color=style["color"], alpha=0.2,
-                            linewidth=0)
+        for src, ds in d.groupby("source", sort=True):
+            n = int(ds["n"].max()) if len(ds) else 0
+            marker = "o" if src == CHECKPOINT_FILE else "x"
+            label = f"{reward_label(*rk)} (n={n}; {src}, {ds['cases'].iloc[0]} cases)"
+            for ax, (metric, _, _) in zip(axes, FIG8_PANELS, strict=True):
+                m = ds[ds["metric"] == metric].sort_values("update")
+                if m.empty or x not in m.columns:
+                    continue
+                ax.plot(m[x], m["mean"], marker=marker, markersize=3, label=label, **style)
+                ax.fill_between(m[x], m["lo"], m["hi"], color=style["color"], alpha=0.2,
+                                linewidth=0)
     for ax, (_, title, _) in zip(axes, FIG8_PANELS, strict=True):
         ax.set_title(title)
         ax.set_xlabel(X_LABELS.get(x, x))
@@ -123,11 +165,11 @@ def fig8_figure(data: pd.DataFrame, humans: str, method: str, x: str = "episodes
         ax.grid(alpha=0.3)
     handles, labels = axes[0].get_legend_handles_labels()
     if handles:
-        fig.legend(handles, labels, loc="lower center", ncol=min(len(labels), 3),
+        fig.legend(handles, labels, loc="lower center", ncol=min(len(labels), 2), fontsize=8,
                    bbox_to_anchor=(0.5, 0.0))
     fig.suptitle(f"{method_label(method)}, humans {humans_label(humans)}: mean over seeds, "
                  "95% percentile-bootstrap band")
-    fig.tight_layout(rect=(0, 0.06, 1, 0.96))
+    fig.tight_layout(rect=(0, 0.08, 1, 0.96))
     return fig
 
 

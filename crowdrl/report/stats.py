@@ -1,6 +1,9 @@
 """Statistics of the report: pure numpy functions over per-seed scores.
 
 * ``mean_std``: mean and sample standard deviation (``ddof=1``) across seeds.
+* ``mean_pstd``: mean and population standard deviation (``ddof=0``): the paper's Mean(σ)
+  convention (its published cells only fit ddof 0; fidelity audit §4a).
+* ``t_ci`` / ``student_t_ppf``: Student-t confidence interval of a mean (small seed counts).
 * ``bootstrap_ci``: percentile bootstrap confidence interval of any statistic.
 * ``iqm`` / ``stratified_bootstrap_iqm``: interquartile mean and its stratified-bootstrap CI
   (Agarwal et al. 2021, "Deep RL at the edge of the statistical precipice", the ``rliable``
@@ -35,6 +38,55 @@ def mean_std(x: Sequence[float] | np.ndarray) -> tuple[float, float]:
         return math.nan, math.nan
     std = float(a.std(ddof=1)) if a.size > 1 else math.nan
     return float(a.mean()), std
+
+
+def mean_pstd(x: Sequence[float] | np.ndarray) -> tuple[float, float]:
+    """Mean and population standard deviation (``ddof=0``); std is 0 for one value.
+
+    The paper's Mean(σ) of SR: Σx and Σx² of its cells are integral only with ddof 0.
+    """
+    a = _clean(x)
+    if a.size == 0:
+        return math.nan, math.nan
+    return float(a.mean()), float(a.std(ddof=0))
+
+
+def _t_cdf(t: float, df: int, points: int = 4001) -> float:
+    """Student-t CDF at ``t >= 0`` by Simpson integration of the density from 0 to ``t``."""
+    logc = math.lgamma((df + 1) / 2) - math.lgamma(df / 2) - 0.5 * math.log(df * math.pi)
+    u = np.linspace(0.0, t, points)
+    pdf = np.exp(logc - (df + 1) / 2 * np.log1p(u * u / df))
+    w = np.ones(points)
+    w[1:-1:2], w[2:-1:2] = 4.0, 2.0
+    return 0.5 + float((w * pdf).sum() * (t / (points - 1)) / 3.0)
+
+
+def student_t_ppf(q: float, df: int) -> float:
+    """Quantile ``q`` (in (0.5, 1)) of Student's t with ``df`` degrees of freedom (numpy only:
+    bisection on a numerically integrated CDF, accurate to ~1e-6)."""
+    if not 0.5 < q < 1.0 or df < 1:
+        raise ValueError(f"need 0.5 < q < 1 and df >= 1, got q={q}, df={df}")
+    lo, hi = 0.0, 1.0
+    while _t_cdf(hi, df) < q:
+        lo, hi = hi, 2.0 * hi
+    for _ in range(60):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if _t_cdf(mid, df) < q else (lo, mid)
+    return 0.5 * (lo + hi)
+
+
+def t_ci(x: Sequence[float] | np.ndarray, alpha: float = 0.05) -> tuple[float, float]:
+    """Student-t ``(1 - alpha)`` CI of the mean: ``mean ± t(1 - alpha/2, n-1) s / sqrt(n)``
+    with the sample std (ddof 1). ``(nan, nan)`` with fewer than 2 values.
+
+    Used for the seed statistic: with 2-5 seeds a percentile bootstrap has only a handful of
+    distinct resample means and is far too narrow; the t interval is honest about n.
+    """
+    a = _clean(x)
+    if a.size < 2:
+        return math.nan, math.nan
+    half = student_t_ppf(1 - alpha / 2, a.size - 1) * float(a.std(ddof=1)) / math.sqrt(a.size)
+    return float(a.mean()) - half, float(a.mean()) + half
 
 
 def trimmed_mean(a: np.ndarray, proportion: float = 0.25, axis: int = -1) -> np.ndarray:

@@ -29,16 +29,18 @@ from crowdrl.report.stats import (
     average_probability_of_improvement,
     bootstrap_ci,
     iqm,
+    mean_pstd,
     mean_std,
     probability_of_improvement_ci,
     stratified_bootstrap_iqm,
+    t_ci,
 )
 
 DASH = "–"
 N_BOOT = 10000
 BOOT_SEED = 0
-PAPER_COLUMNS = ["Reward", "Method", "Mean(σ) of SR", "SR (%)", "NT (s)", "PL (m)", "ITR (%)",
-                 "n seeds", "95% CI", "best seed"]
+PAPER_METRICS = ("SR", "NT", "PL", "PL_ref", "ITR")  # the best checkpoint's, in Tables I-II
+SEED_METRICS = ("SR", "NT", "PL", "PL_ref", "ITR", "PL_success")  # over final models
 BALANCE_TERMS = ("r_disc", "r_pred", "r_pot")
 
 
@@ -117,11 +119,13 @@ def markdown_table(df: pd.DataFrame, group_col: str | None = None) -> str:
 
 _LATEX_ESCAPES = {"\\": r"\textbackslash{}", "&": r"\&", "%": r"\%", "$": r"\$", "#": r"\#",
                   "_": r"\_", "{": r"\{", "}": r"\}", "~": r"\textasciitilde{}",
-                  "^": r"\textasciicircum{}", DASH: "--", "σ": r"$\sigma$"}
+                  "^": r"\textasciicircum{}", DASH: "--", "σ": r"$\sigma$", "Σ": r"$\Sigma$",
+                  "²": r"$^2$", "×": r"$\times$", "§": r"\S{}"}
 
 
 def latex_escape(s: str) -> str:
-    """Escape LaTeX's special characters (and write the en dash and σ the LaTeX way)."""
+    """Escape LaTeX's special characters (and write the en dash, σ, Σ, ², × and § the LaTeX
+    way)."""
     return "".join(_LATEX_ESCAPES.get(ch, ch) for ch in str(s))
 
 
@@ -185,50 +189,201 @@ def table_name(humans: str) -> tuple[str, str]:
 
 
 def table_caption(humans: str) -> str:
+    """The caption of Table I / II: which columns are the paper's statistic, and why."""
     _, title = table_name(humans)
-    return (f"{title}: navigation results, humans follow {humans_label(humans)}. "
-            "SR (%), NT (s), PL (m), ITR (%) are those of the best seed (highest test SR; ties: "
-            "lowest seed), as in the paper. Mean(σ) of SR: mean and sample standard deviation "
-            "(ddof=1) of SR over the complete seeds, in %. 95% CI: percentile bootstrap "
-            f"({N_BOOT:,} resamples) of the mean SR over seeds. PL is eval.json's PL (mean "
-            "over all test episodes, as the reference code); PL_success is in the CSV.")
+    return (
+        f"{title}: navigation results, humans follow {humans_label(humans)}. "
+        "The 'paper stat.' columns correspond to the paper's: its Mean(σ) cells are means over "
+        "n = 11 (DS-RNN: 10) whole-percent SR values with the population std (Σx and Σx² "
+        "come out integral only with ddof 0, in 18/18 rows) and its SR(%) behaves like the "
+        "best of those values "
+        "(fidelity audit §4a), so here they are the mean and ddof-0 std of each run's "
+        "checkpoint-series SR (checkpoint_evals.csv, rounded to whole percent) and the metrics "
+        "of its best checkpoint (highest SR; ties: earliest), averaged over seeds "
+        "(n = checkpoints × seeds). The 'seed' columns are the final models (eval.json) over "
+        "seeds: mean with a Student-t 95% CI (ddof 1, clipped to [0, 100]) for n >= 3 seeds, "
+        "the range min–max for "
+        "n = 2, '–' for n = 1. PL is crowdrl's mean path length over all test episodes, each "
+        "ending with its real final move; PL_ref also counts the jump (about 6 m) to the next "
+        "episode's start, as the reference code computes the paper's PL.")
 
 
-def paper_table(summary: pd.DataFrame, n_boot: int = N_BOOT, seed: int = BOOT_SEED
+def whole_percent(sr: np.ndarray | pd.Series) -> np.ndarray:
+    """SR fractions as whole percents, halves rounded up (the paper's cells are integral)."""
+    return np.floor(100.0 * np.asarray(sr, dtype=np.float64) + 0.5 + 1e-9)
+
+
+def run_paper_statistic(ckpt: pd.DataFrame) -> dict[str, float]:
+    """The paper's statistic of one run's checkpoint series (rows sorted by update).
+
+    Mean and population std (ddof 0) of the whole-percent SRs, and SR / NT / PL / PL_ref / ITR
+    of the best checkpoint (highest SR; ties: the earliest).
+    """
+    mean, std = mean_pstd(whole_percent(ckpt["SR"]))
+    best = ckpt.iloc[int(np.argmax(ckpt["SR"].to_numpy(dtype=np.float64)))]
+    out = {"n_ckpt": float(len(ckpt)), "SR_mean_pct": mean, "SR_std_pct": std,
+           "best_update": float(best["update"])}
+    for k in PAPER_METRICS:
+        out[f"best_{k}"] = float(best[k]) if k in best.index and pd.notna(best[k]) else math.nan
+    return out
+
+
+def _nanmean(values: Iterable[float]) -> float:
+    a = np.asarray(list(values), dtype=np.float64)
+    return float(np.nanmean(a)) if np.isfinite(a).any() else math.nan
+
+
+def paper_statistic(ckpts: pd.DataFrame) -> dict[str, Any]:
+    """`run_paper_statistic` of every run of ``ckpts`` (one row group's seeds), averaged over
+    the runs; ``paper_n_runs`` = 0 and NaNs when there are no checkpoint evaluations."""
+    per_run = [run_paper_statistic(g.sort_values("update", kind="stable"))
+               for _, g in ckpts.groupby("run", sort=True)] if not ckpts.empty else []
+    keys = ["SR_mean_pct", "SR_std_pct", *[f"best_{k}" for k in PAPER_METRICS]]
+    out: dict[str, Any] = {f"paper_{k}": _nanmean(r[k] for r in per_run) for k in keys}
+    n = [int(r["n_ckpt"]) for r in per_run]
+    cases = sorted({int(c) for c in ckpts.get("cases", pd.Series(dtype=float)).dropna()})
+    out.update({"paper_n_runs": len(per_run), "paper_n_ckpt_min": min(n, default=0),
+                "paper_n_ckpt_max": max(n, default=0),
+                "paper_best_updates": " ".join(str(int(r["best_update"])) for r in per_run),
+                "paper_cases": " ".join(map(str, cases))})
+    return out
+
+
+def seed_spread(x: Iterable[float]) -> tuple[str, float, float, int]:
+    """``(kind, lo, hi, n)`` of a seed statistic: a Student-t 95% CI (``"ci"``) for n >= 3, the
+    range (``"range"``) for n = 2, nothing (``"none"``) for n <= 1."""
+    a = np.asarray(list(x), dtype=np.float64)
+    a = a[np.isfinite(a)]
+    if a.size >= 3:
+        return ("ci", *t_ci(a), int(a.size))
+    if a.size == 2:
+        return "range", float(a.min()), float(a.max()), 2
+    return "none", math.nan, math.nan, int(a.size)
+
+
+def seed_statistic(g: pd.DataFrame) -> dict[str, Any]:
+    """Mean, sample std (ddof 1) and `seed_spread` over the final models (eval.json rows ``g``)
+    of each of `SEED_METRICS` (the SR interval clipped to [0, 1])."""
+    out: dict[str, Any] = {"seed_spread": seed_spread(g["SR"])[0]}
+    for k in SEED_METRICS:
+        x = g[k] if k in g.columns else pd.Series(dtype=float)
+        mean, std = mean_std(x)
+        _, lo, hi, _ = seed_spread(x)
+        if k == "SR":  # a t interval can leave [0, 1]; SR cannot
+            lo, hi = max(lo, 0.0), min(hi, 1.0)
+        out.update({f"seed_{k}_mean": mean, f"seed_{k}_std": std, f"seed_{k}_lo": lo,
+                    f"seed_{k}_hi": hi})
+    return out
+
+
+def paper_table(summary: pd.DataFrame, checkpoints: pd.DataFrame | None = None
                 ) -> pd.DataFrame:
     """The numbers of Table I / II for the complete runs of one sweep and human model.
 
-    One row per reward x method (paper order) with the seed count, SR mean / std / bootstrap CI
-    over seeds (fractions) and the metrics of the best seed.
+    One row per reward x method variant (paper order): the paper's statistic over the runs'
+    checkpoint series (`paper_statistic`, percents as ``*_pct``, other SRs as fractions) and
+    the seed statistic over their final models (`seed_statistic`).
     """
+    ck = checkpoints if checkpoints is not None else pd.DataFrame(columns=["run"])
     rows = []
     for rk in reward_groups(summary):
         for m in methods_of(_select(summary, rk)):
-            g = _select(summary, rk, m).sort_values(["SR", "seed"], ascending=[False, True])
-            best = g.iloc[0]
-            mean, std = mean_std(g["SR"])
-            lo, hi = bootstrap_ci(g["SR"], n=n_boot, seed=seed) if len(g) > 1 else (math.nan,) * 2
+            g = _select(summary, rk, m)
+            runs = set(g["run"])
+            missing = sorted(runs - set(ck["run"]))
             rows.append({
                 "reward": rk[0], "reconstruction": rk[1], "reward_label": reward_label(*rk),
                 "method": m, "method_label": method_label(m), "n_seeds": len(g),
                 "seeds": " ".join(str(s) for s in sorted(g["seed"])),
-                "SR_mean": mean, "SR_std": std, "SR_ci_lo": lo, "SR_ci_hi": hi,
-                "best_seed": int(best["seed"]), "best_run": best["run"],
-                **{f"best_{k}": best[k] for k in ("SR", "CR", "TR", "NT", "PL", "ITR",
-                                                  "PL_success", "SD")}})
+                **paper_statistic(ck[ck["run"].isin(runs)]),
+                "runs_without_checkpoints": " ".join(missing),
+                **seed_statistic(g)})
     return pd.DataFrame(rows)
 
 
+def _n_text(values: Iterable[int]) -> str:
+    """``"3"`` or ``"2–3"``: the value(s) of a count over rows."""
+    v = sorted(set(values))
+    return DASH if not v else str(v[0]) if len(v) == 1 else f"{v[0]}{DASH}{v[-1]}"
+
+
+def _spread_cell(mean: float, kind: str, lo: float, hi: float, digits: int) -> str:
+    """``mean [lo, hi]`` (CI), ``mean [range lo–hi]`` or ``mean [–]``."""
+    if not math.isfinite(mean):
+        return DASH
+    if kind == "ci":
+        return f"{mean:.{digits}f} {fmt_ci(lo, hi, digits)}"
+    if kind == "range" and math.isfinite(lo) and math.isfinite(hi):
+        return f"{mean:.{digits}f} [range {lo:.{digits}f}{DASH}{hi:.{digits}f}]"
+    return f"{mean:.{digits}f} [{DASH}]"
+
+
+def _seed_header(t: pd.DataFrame) -> str:
+    kinds, n = set(t["seed_spread"]), _n_text(t["n_seeds"])
+    if kinds == {"ci"}:
+        spread = "[95% CI]"
+    elif kinds == {"range"}:
+        spread = "[range]"
+    elif kinds == {"none"}:
+        return f"SR (%), seed mean [{DASH}: one seed], n={n}"
+    else:
+        spread = "[95% CI; range if n=2; – if n=1]"
+    return f"SR (%), seed mean {spread}, n={n}"
+
+
+def _paper_n(r: Any) -> str:
+    if r.paper_n_runs == 0:
+        return DASH
+    return f"{_n_text([r.paper_n_ckpt_min, r.paper_n_ckpt_max])} × {r.paper_n_runs}"
+
+
+def has_pl_ref(t: pd.DataFrame) -> bool:
+    """Whether any row of a `paper_table` has a PL_ref value (checkpoint or final model)."""
+    cols = [c for c in ("paper_best_PL_ref", "seed_PL_ref_mean") if c in t.columns]
+    return bool(t[cols].notna().any().any()) if cols else False
+
+
 def format_paper_table(t: pd.DataFrame) -> pd.DataFrame:
-    """The string table in the paper's layout (SR in %)."""
+    """The string table: Reward, Method, the paper's statistic (SR in %), its n, then the seed
+    statistic of the final models; PL_ref columns only when some run has PL_ref."""
+    ref = has_pl_ref(t)
+    ns = [r for r in t.itertuples(index=False) if r.paper_n_runs]
+    pn = (f"n={_n_text([r.paper_n_ckpt_min for r in ns] + [r.paper_n_ckpt_max for r in ns])} "
+          f"ckpts × {_n_text(r.paper_n_runs for r in ns)} seeds") if ns else "no ckpts"
+    metrics = [("NT", "NT (s)", 1.0), ("PL", "PL (m)", 1.0),
+               *([("PL_ref", "PL_ref (m)", 1.0)] if ref else []), ("ITR", "ITR (%)", 1.0)]
+    n = _n_text(t["n_seeds"])
+    cols = ["Reward", "Method", f"Mean(σ) of SR (%), paper stat., {pn}",
+            "SR (%), paper stat. (best ckpt)",
+            *[f"{label}, best ckpt" for _, label, _ in metrics], "ckpts × seeds",
+            _seed_header(t), *[f"{label}, seed mean, n={n}" for _, label, _ in metrics]]
     rows = []
     for r in t.itertuples(index=False):
-        std = DASH if r.n_seeds < 2 else fmt(100 * r.SR_std)
-        rows.append([r.reward_label, r.method_label, f"{fmt(100 * r.SR_mean)} ({std})",
-                     fmt(100 * r.best_SR, 1), fmt(r.best_NT), fmt(r.best_PL), fmt(r.best_ITR),
-                     str(r.n_seeds), fmt_ci(100 * r.SR_ci_lo, 100 * r.SR_ci_hi),
-                     str(r.best_seed)])
-    return pd.DataFrame(rows, columns=PAPER_COLUMNS)
+        d = r._asdict()
+        paper = DASH if not r.paper_n_runs else \
+            f"{fmt(r.paper_SR_mean_pct, 3)} ({fmt(r.paper_SR_std_pct, 3)})"
+        rows.append([r.reward_label, r.method_label, paper, fmt(100 * r.paper_best_SR, 1),
+                     *[fmt(d[f"paper_best_{k}"]) for k, _, _ in metrics], _paper_n(r),
+                     _spread_cell(100 * r.seed_SR_mean, r.seed_spread, 100 * r.seed_SR_lo,
+                                  100 * r.seed_SR_hi, 1),
+                     *[fmt(d[f"seed_{k}_mean"]) for k, _, _ in metrics]])
+    return pd.DataFrame(rows, columns=cols)
+
+
+def table_notes(t: pd.DataFrame) -> str:
+    """Markdown notes under a table: runs without ``checkpoint_evals.csv`` (paper-stat. cells
+    '–' or over fewer seeds) and the test cases per checkpoint evaluation."""
+    lines = []
+    for r in t.itertuples(index=False):
+        if r.runs_without_checkpoints:
+            what = "cells '–'" if not r.paper_n_runs else f"over {r.paper_n_runs} seed(s) only"
+            lines.append(f"- {r.reward_label}, {r.method_label}: no usable checkpoint_evals.csv in "
+                         f"{', '.join(f'`{x}`' for x in r.runs_without_checkpoints.split())} "
+                         f"(paper stat. {what}).")
+    cases = sorted({c for c in t["paper_cases"] if c})
+    if cases:
+        lines.append(f"- Test cases per checkpoint evaluation: {', '.join(cases)}.")
+    return "\n".join(lines) + ("\n" if lines else "")
 
 
 # ---------------------------------------------------------------------------- aggregates
@@ -245,7 +400,10 @@ def aggregates_frame(summary: pd.DataFrame, n_boot: int = N_BOOT, seed: int = BO
     rows: list[dict[str, Any]] = []
 
     def add(kind: str, humans: str, rk: tuple[str, bool], method: str, est: tuple[float, ...],
-            n: int, other: tuple[str, bool] | None = None, n_other: int = 0) -> None:
+            n: int, other: tuple[str, bool] | None = None, n_other: int = 0,
+            single: bool = False) -> None:
+        if single:  # one seed per resampled group: the "interval" is the point; print "–"
+            est = (est[0], math.nan, math.nan)
         rows.append({"kind": kind, "humans": humans, "reward": rk[0],
                      "reward_label": reward_label(*rk), "method": method,
                      "method_label": method_label(method) if method != "*" else "all methods",
@@ -262,10 +420,11 @@ def aggregates_frame(summary: pd.DataFrame, n_boot: int = N_BOOT, seed: int = BO
             ms = methods_of(sr)
             for m in ms:
                 x = _select(sr, rk, m)["SR"].to_numpy()
-                add("iqm", h, rk, m, (iqm(x), *bootstrap_ci(x, iqm, n_boot, seed=seed)), len(x))
+                add("iqm", h, rk, m, (iqm(x), *bootstrap_ci(x, iqm, n_boot, seed=seed)), len(x),
+                    single=len(x) < 2)
             strata = [_select(sr, rk, m)["SR"].to_numpy() for m in ms]
             add("iqm_pooled", h, rk, "*", stratified_bootstrap_iqm(strata, n_boot, seed=seed),
-                len(sr))
+                len(sr), single=all(len(g) < 2 for g in strata))
         for tg in (k for k in rks if k[0] == "tgrf"):
             for other in (k for k in rks if k != tg):
                 pairs = []
@@ -276,11 +435,12 @@ def aggregates_frame(summary: pd.DataFrame, n_boot: int = N_BOOT, seed: int = BO
                     x = _select(sh, tg, m)["SR"].to_numpy()
                     pairs.append((x, y))
                     add("poi", h, tg, m, probability_of_improvement_ci(x, y, n_boot, seed=seed),
-                        len(x), other, len(y))
+                        len(x), other, len(y), single=len(x) < 2 and len(y) < 2)
                 if len(pairs) > 1:
                     add("poi_mean", h, tg, "*",
                         average_probability_of_improvement(pairs, n_boot, seed=seed),
-                        sum(len(p[0]) for p in pairs), other, sum(len(p[1]) for p in pairs))
+                        sum(len(p[0]) for p in pairs), other, sum(len(p[1]) for p in pairs),
+                        single=all(len(a) < 2 and len(b) < 2 for a, b in pairs))
     return pd.DataFrame(rows, columns=["kind", "humans", "reward", "reward_label", "method",
                                        "method_label", "other", "other_label", "n", "n_other",
                                        "estimate", "ci_lo", "ci_hi"])

@@ -3,7 +3,13 @@
 See docs/rewards.md for the formulas, the presets and the reference-code quirks they reproduce.
 """
 
-from crowdrl.rewards.compose import TERM_NAMES, Outcome, RewardFunction, RewardOutput
+from crowdrl.rewards.compose import (
+    TERM_NAMES,
+    Outcome,
+    RewardFunction,
+    RewardOutput,
+    resolve_pred_timing,
+)
 from crowdrl.rewards.config import RewardConfig
 from crowdrl.rewards.presets import PRESETS, get_preset
 from crowdrl.rewards.terms import (
@@ -40,6 +46,7 @@ __all__ = [
     "r_pred",
     "r_spin",
     "r_timeout",
+    "resolve_pred_timing",
     "tgrf",
     "warning_zone_distance",
 ]

@@ -2,7 +2,9 @@
 
 Precedence (reference §1.4): timeout (r_timeout = 0) > collision (r_col) > goal (r_goal) >
 danger (r_disc) > otherwise (r_pot). r_pred is added on every step, terminal ones included, and
-the unicycle penalties r_spin / r_back on every step of a unicycle robot.
+the unicycle penalties r_spin / r_back on every step of a unicycle robot. With the post-move
+r_pred timing (the reference's GST) the caller adds r_pred after the move with
+`RewardFunction.add_post_move_pred`, which gives 0 on done steps.
 """
 
 from __future__ import annotations
@@ -13,11 +15,33 @@ import torch
 from torch import Tensor
 
 from crowdrl.rewards import terms as T
-from crowdrl.rewards.config import RewardConfig
+from crowdrl.rewards.config import PRED_TIMINGS, RewardConfig
 from crowdrl.sim.outcome import Outcome
 
 KINEMATICS = ("holonomic", "unicycle")
 TERM_NAMES = ("r_goal", "r_col", "r_timeout", "r_disc", "r_pot", "r_pred", "r_spin", "r_back")
+
+
+def resolve_pred_timing(timing: str, predictor_name: str | None) -> str:
+    """``"pre_move"`` or ``"post_move"``: when r_pred is computed for a method predicting with
+    ``predictor_name`` (None: no predictor).
+
+    ``"auto"`` is the reference's choice per method: its GST r_pred is computed by the vec-env
+    wrapper on the moved robot against fresh predictions (TGRF ``vec_pretext_normalize.py``
+    :148-183), Truth / Const vel's by the env on the pre-move robot (``crowd_sim_pred.py``
+    :141,224-236).
+    """
+    if timing not in PRED_TIMINGS:
+        raise ValueError(
+            f"RewardConfig.r_pred_timing must be one of {PRED_TIMINGS}, got {timing!r}")
+    if timing != "auto":
+        return timing
+    return "post_move" if predictor_name == "gst" else "pre_move"
+
+
+def done_mask(outcome: Tensor) -> Tensor:
+    """Where an outcome code ends the episode (goal, collision, timeout)."""
+    return (outcome == Outcome.GOAL) | (outcome == Outcome.COLLISION) | (outcome == Outcome.TIMEOUT)
 
 
 @dataclass
@@ -77,13 +101,16 @@ class RewardFunction:
         human_pos: Tensor | None = None,
         human_vel: Tensor | None = None,
         human_radius: Tensor | None = None,
+        with_pred: bool = True,
     ) -> RewardOutput:
         """Reward of one step from the simulator's outcome (NOTHING / GOAL / COLLISION / TIMEOUT,
         precedence applied) and the pre-move geometry: ``d_min`` (surface distance to the closest
         human), ``goal_dist`` (D_t), ``potential`` (D_prev). ``robot_pos`` [B, 2] and ``pred_pos``
         [B, N, K, 2] / ``pred_mask`` [B, N] feed r_pred; ``human_pos`` / ``human_vel`` [B, N, 2]
         and ``human_radius`` [B, N] feed the "warning" danger zone; ``unicycle_dtheta`` and
-        ``unicycle_v`` (commanded velocity after accumulation) the unicycle penalties."""
+        ``unicycle_v`` (commanded velocity after accumulation) the unicycle penalties.
+        ``with_pred=False`` leaves r_pred at 0 (and needs no ``pred_pos``), for the post-move
+        timing: `add_post_move_pred` adds it once the fresh predictions exist."""
         cfg = self.config
         timeout = outcome == Outcome.TIMEOUT
         collision = (outcome == Outcome.COLLISION) & ~timeout
@@ -112,7 +139,7 @@ class RewardFunction:
             "r_timeout": T.r_timeout(timeout, cfg.r_timeout, d_min),
             "r_disc": torch.where(danger, disc, zero),
             "r_pot": torch.where(nothing, pot, zero),
-            "r_pred": self._r_pred(robot_pos, pred_pos, pred_mask, zero),
+            "r_pred": self._r_pred(robot_pos, pred_pos, pred_mask, zero) if with_pred else zero,
             "r_spin": zero,
             "r_back": zero,
         }
@@ -129,6 +156,27 @@ class RewardFunction:
             outcome=torch.where(danger, torch.full_like(outcome, Outcome.DANGER), outcome),
             potential=torch.where(updated, goal_dist, potential),
         )
+
+    def add_post_move_pred(
+        self, out: RewardOutput, *, robot_pos: Tensor, pred_pos: Tensor | None,
+        pred_mask: Tensor | None,
+    ) -> RewardOutput:
+        """``out`` with r_pred replaced by its post-move value: the moved robot ``robot_pos``
+        against the predictions made from the new observation, 0 on done steps.
+
+        This is the reference's GST timing: its wrapper scores the observation the step returns.
+        On a done step that observation is the auto-reset start of the next episode, not the
+        terminal state, so its r_pred is 0 in practice: with a cleared history (crowdrl, the
+        reference's tests) no human has the two consecutive sightings GST needs to be predicted,
+        and with the reference's training history (leaked across the reset) a prediction came
+        within 0.6 m of the new robot start in 0 of 400 resets at the TGRF clearance 0.5 and in
+        1 of 400 (a k = 5 hit) at CN++'s 0.25 (docs/rewards.md).
+        """
+        zero = torch.zeros_like(out.reward)
+        pred = self._r_pred(robot_pos, pred_pos, pred_mask, zero)
+        terms = {**out.terms, "r_pred": torch.where(done_mask(out.outcome), zero, pred)}
+        return RewardOutput(reward=sum(terms.values()), terms=terms, outcome=out.outcome,
+                            potential=out.potential)
 
     def _danger_distance(
         self,

@@ -12,6 +12,7 @@ from crowdrl.rewards.terms import DISC_SHAPES, POT_SHAPES
 
 DISC_AMPLITUDES = ("code", "paper")
 DANGER_ZONES = ("circle", "warning")
+PRED_TIMINGS = ("auto", "pre_move", "post_move")
 
 
 @dataclass
@@ -36,6 +37,10 @@ class RewardConfig:
 
     r_pred: ``use_pred``; hit radius ``pred_radius`` (0.6 centre distance); penalty
       ``r_col / 2^(k + pred_exponent_offset)``, offset 1 = reference code, 0 = eq. 5 as printed.
+      ``r_pred_timing``: "pre_move" (the pre-move robot against the previous observation's
+      predictions: the reference env, Truth / Const vel), "post_move" (the moved robot against
+      the fresh predictions, 0 on done steps: the reference's GST wrapper) or "auto" (the
+      reference's choice per predictor: post_move for GST, pre_move otherwise).
 
     Unicycle only: ``spin_factor`` (r_spin = -factor dtheta^2), ``back_factor`` (r_back).
 
@@ -67,6 +72,7 @@ class RewardConfig:
     use_pred: bool = True
     pred_radius: float = 0.6
     pred_exponent_offset: int = 1
+    r_pred_timing: str = "auto"
     spin_factor: float = 4.5
     back_factor: float = 2.0
     provenance: str = "custom"
@@ -90,6 +96,7 @@ class RewardConfig:
             ("pot_shape", POT_SHAPES),
             ("disc_amplitude", DISC_AMPLITUDES),
             ("danger_zone", DANGER_ZONES),
+            ("r_pred_timing", PRED_TIMINGS),
         ):
             value = getattr(self, name)
             if value not in allowed:

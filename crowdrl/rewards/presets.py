@@ -7,16 +7,22 @@
   r_col (-2.5, -1.25, ..., -0.15625).
 - ``liu``: GST + HH Attn [13] ("Without TGRF", CN++ config): linear r_disc below 0.25 m,
   factor 10 * dt (range [-0.625, 0)), k_pot 2 (3 unicycle), r_pred -5 ... -0.3125.
+- ``liu_fork``: the TGRF fork's own "previous paper" mode (``danger_zone_type='future'``), which
+  keeps the shared TGRF config: r_col -10, linear r_disc below 0.5 m, factor 10 * dt (range
+  [-1.25, 0)), r_pot 1.5 * dD (the line shared with the TGRF mode), r_pred -2.5 ... -0.15625. A
+  sensitivity check for what "[13]" means in the paper; ``liu`` fits its "nine-fold" remark.
 - ``dsrnn``: DS-RNN [17] (DSRNN config): as ``liu`` without r_pred, k_pot 2, spin factor 2.
 - ``scan`` [16] and ``camrl`` [31]: **reconstructions** (their published reward formulas could not
   be retrieved here); see each ``provenance`` string and docs/rewards.md.
 
-Use `get_preset` (it returns a validated copy); treat `PRESETS` as read-only.
+Use `get_preset` (it returns a validated copy); treat `PRESETS` as read-only. The Hydra group
+``conf/reward/*.yaml`` is generated from `PRESETS`: ``python -m crowdrl.rewards.write_conf``.
 """
 
 from __future__ import annotations
 
-from dataclasses import replace
+from dataclasses import asdict, replace
+from pathlib import Path
 
 from crowdrl.rewards.config import RewardConfig
 
@@ -38,6 +44,20 @@ PRESETS: dict[str, RewardConfig] = {
         provenance=(
             "published: Liu et al. 2023 [13] (GST + HH Attn), CrowdNav_Prediction_AttnGraph "
             "config.py / crowd_sim_pred.py"
+        ),
+    ),
+    "liu_fork": RewardConfig(
+        d_disc=0.5,
+        disc_shape="linear",
+        disc_factor=10.0,
+        provenance=(
+            "published: the 'previous paper' reward of JinnnK/TGRF (reward.danger_zone_type="
+            "'future', README.md:67-69) with its shared config: crowd_nav/configs/config.py:31-32,"
+            "47 (r_goal 10, r_col -10, discomfort_dist 0.5); crowd_sim/envs/crowd_sim_var_num.py:"
+            "509-510,565-571 (danger d_min < 0.5 in training, r_disc 10 * (d_min - 0.5) * dt), "
+            ":573-580 (r_pot 1.5 * dD, shared with 'gaussian'), :586-596 (r_spin, r_back); "
+            "crowd_sim_pred.py:224-236 and rl/vec_env/vec_pretext_normalize.py:148-183 (r_pred "
+            "r_col / 2^(k+1))"
         ),
     ),
     "dsrnn": RewardConfig(
@@ -102,3 +122,23 @@ def get_preset(name: str, **overrides: object) -> RewardConfig:
     if unknown:
         raise ValueError(f"unknown RewardConfig field(s) {sorted(unknown)} for preset {name!r}")
     return replace(PRESETS[name], **overrides).validate()
+
+
+def preset_yaml(name: str) -> str:
+    """The text of ``conf/reward/<name>.yaml``: preset ``name`` as a Hydra config-group option."""
+    import yaml
+
+    header = (f"# Generated from crowdrl.rewards.PRESETS (preset {name!r}); "
+              "tests/test_config.py checks they agree.\n")
+    return header + yaml.safe_dump({"name": name, **asdict(PRESETS[name])}, sort_keys=False)
+
+
+def write_preset_yamls(conf_dir: str | Path) -> list[Path]:
+    """Write every preset's ``<conf_dir>/<name>.yaml``; returns the paths written."""
+    paths = []
+    for name in PRESETS:
+        path = Path(conf_dir) / f"{name}.yaml"
+        path.write_text(preset_yaml(name))
+        paths.append(path)
+    return paths
+

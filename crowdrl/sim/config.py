@@ -17,6 +17,7 @@ STEP_ORDERS = ("reference", "post_move")
 TIMEOUTS = ("reference", "exact")
 START_NOISES = ("reference", "centered")
 ARRIVALS = ("auto", "respawn", "new_goal")
+DEFAULT_SPAWN_CLEARANCE = 0.25  # CN++'s discomfort_dist: a "from the reward" clearance w/o reward
 
 
 @dataclass
@@ -31,7 +32,9 @@ class SimConfig:
     square_width: float = 10.0  # square crossing (CrowdNav)
     robot_goal_min_dist: float = 8.0  # holonomic start-goal distance (reference var_num)
     unicycle_goal_min_dist: float = 4.0  # unicycle: start on the arena circle, goal >= 4 m away
-    spawn_clearance: float = 0.25  # discomfort_dist added to r_i + r_j in spawn checks
+    # discomfort_dist added to r_i + r_j in spawn / goal-change checks; < 0: the reward's d_disc
+    # (CrowdNavEnv fills it in, as the reference reads reward.discomfort_dist), else 0.25
+    spawn_clearance: float = -1.0
     start_noise: str = "reference"  # "reference": U(0, 2) per axis (biased, as CN++); "centered"
     random_goal_changing: bool = True
     goal_change_interval: float = 5.0
@@ -94,6 +97,17 @@ class SimConfig:
         return self.robot_radius if self.kinematics == "holonomic" else 0.6
 
     @property
+    def effective_spawn_clearance(self) -> float:
+        """The clearance the spawn / goal-change checks use (``DEFAULT_SPAWN_CLEARANCE`` while it
+        is still "from the reward", i.e. for a simulator used without a reward)."""
+        return self.spawn_clearance if self.spawn_clearance >= 0 else DEFAULT_SPAWN_CLEARANCE
+
+    def with_reward_clearance(self, d_disc: float) -> SimConfig:
+        """This config with a "from the reward" (< 0) ``spawn_clearance`` set to the reward's
+        ``d_disc``; an explicit clearance is kept."""
+        return self if self.spawn_clearance >= 0 else replace(self, spawn_clearance=float(d_disc))
+
+    @property
     def goal_change_every(self) -> int:
         """Goal changes happen every this many steps (reference: ``global_time % 5 == 0``)."""
         return max(1, round(self.goal_change_interval / self.dt))
@@ -116,7 +130,7 @@ class SimConfig:
         for name in positive:
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
-        nonneg = ("sensor_range", "spawn_clearance", "robot_goal_min_dist", "orca_safety_space",
+        nonneg = ("sensor_range", "robot_goal_min_dist", "orca_safety_space",
                   "unicycle_goal_min_dist", "unicycle_dtheta_max")
         for name in nonneg:
             if not getattr(self, name) >= 0:

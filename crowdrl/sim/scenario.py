@@ -200,7 +200,8 @@ def place_humans(
             centered=mode == "goal" or cfg.start_noise == "centered",
             unicycle=cfg.kinematics == "unicycle", circle_radius=cfg.circle_radius,
             square_width=cfg.square_width, robot_radius=cfg.robot_radius,
-            spawn_clearance=cfg.spawn_clearance, candidates=CANDIDATES, max_rounds=MAX_ROUNDS)
+            spawn_clearance=cfg.effective_spawn_clearance, candidates=CANDIDATES,
+            max_rounds=MAX_ROUNDS)
     return _place_humans_torch(rng, idx, cfg, slot, todo, pos, goal, radius, v_pref, robot_pos,
                                robot_goal, mode=mode)
 
@@ -222,9 +223,10 @@ def _place_humans_torch(
     pending = todo.clone()
     humans = torch.arange(n, device=dev)
     lower = torch.ones(n, n, dtype=torch.bool, device=dev).tril(-1)  # j < i
-    min_hh = radius.unsqueeze(-1) + radius.unsqueeze(-2) + cfg.spawn_clearance  # [b, N, N]
+    clearance = cfg.effective_spawn_clearance
+    min_hh = radius.unsqueeze(-1) + radius.unsqueeze(-2) + clearance  # [b, N, N]
     min_hh2 = min_hh * min_hh
-    min_hr = radius + cfg.robot_radius + cfg.spawn_clearance  # [b, N]
+    min_hr = radius + cfg.robot_radius + clearance  # [b, N]
     robot_pts = (robot_pos, robot_goal)  # [b, 2] each
     pairs = _clearance_pairs(cfg, mode)
     noise = "centered" if mode == "goal" else cfg.start_noise
@@ -314,7 +316,8 @@ def resample_humans(
             centered=mode == "goal" or cfg.start_noise == "centered",
             unicycle=cfg.kinematics == "unicycle", circle_radius=cfg.circle_radius,
             square_width=cfg.square_width, robot_radius=cfg.robot_radius,
-            spawn_clearance=cfg.spawn_clearance, candidates=CANDIDATES, max_rounds=MAX_ROUNDS):
+            spawn_clearance=cfg.effective_spawn_clearance, candidates=CANDIDATES,
+            max_rounds=MAX_ROUNDS):
         return  # one native call, in place (the same draws and decisions)
     env_idx = torch.nonzero(which.any(-1)).squeeze(-1)
     if env_idx.numel() == 0:

@@ -1,0 +1,36 @@
+# Generated from crowdrl.rewards.PRESETS (preset 'liu_fork'); tests/test_config.py checks they agree.
+name: liu_fork
+r_goal: 10.0
+r_col: -10.0
+r_timeout: 0.0
+d_disc: 0.5
+disc_shape: linear
+disc_amplitude: code
+w_disc: 0.25
+mu_disc: 0.0
+sigma_disc: 0.2
+disc_factor: 10.0
+danger_zone: circle
+zone_speed_gain: 0.0
+zone_sector: false
+robot_radius: 0.3
+pot_shape: tgrf
+pot_factor: 2.0
+pot_factor_unicycle: 3.0
+w_pot: 1.5
+mu_pot: 0.0
+sigma_pot: 1000.0
+freeze_potential_in_danger: true
+use_pred: true
+pred_radius: 0.6
+pred_exponent_offset: 1
+r_pred_timing: auto
+spin_factor: 4.5
+back_factor: 2.0
+provenance: 'published: the ''previous paper'' reward of JinnnK/TGRF (reward.danger_zone_type=''future'',
+  README.md:67-69) with its shared config: crowd_nav/configs/config.py:31-32,47 (r_goal
+  10, r_col -10, discomfort_dist 0.5); crowd_sim/envs/crowd_sim_var_num.py:509-510,565-571
+  (danger d_min < 0.5 in training, r_disc 10 * (d_min - 0.5) * dt), :573-580 (r_pot
+  1.5 * dD, shared with ''gaussian''), :586-596 (r_spin, r_back); crowd_sim_pred.py:224-236
+  and rl/vec_env/vec_pretext_normalize.py:148-183 (r_pred r_col / 2^(k+1))'
+is_reconstruction: false
