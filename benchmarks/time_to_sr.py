@@ -9,7 +9,8 @@ budget's last update: no late collapse), and the throughput. Prints one JSON doc
     python benchmarks/time_to_sr.py --seeds 0 1 2 [--json OUT] [--preset cpu] [--threads 2]
     python benchmarks/time_to_sr.py --seeds 0 1 2 --val   # validation cases (tuning), not tests
 
-``--val`` evaluates on cases 100000.. instead (disjoint from the 500 test cases): choose settings
+The evaluations skip the intrusion metrics (ITR needs each human's true future every step, ~1.5x
+the cost; SR does not depend on it). ``--val`` evaluates on cases 100000.. instead (disjoint from the 500 test cases): choose settings
 there, then report them on the test cases. ``--set key=value`` overrides preset fields.
 """
 
@@ -58,6 +59,7 @@ def run_seed(seed: int, args: argparse.Namespace, overrides: dict, out: Path) ->
     cfg = preset(args.preset, eval_every=args.eval_every, eval_cases=args.cases,
                  eval_batch=min(args.cases, 500), checkpoint_series=0, checkpoint_series_every=0,
                  eval_case_offset=VAL_OFFSET if args.val else 0, progress=False,
+                 eval_intrusion=False,
                  **overrides)
     spec = RunSpec(method=args.method, humans=args.humans, reward=args.reward, seed=seed,
                    device=args.device)

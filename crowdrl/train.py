@@ -71,6 +71,9 @@ class TrainConfig:
     # first case of the learning-curve evaluations: 0 = the test cases; a range far above them
     # (e.g. 100000) = validation cases for choosing hyperparameters without touching the tests
     eval_case_offset: int = 0
+    # the curve's intrusion metrics (ITR, SD) need each human's true 5-step future every step,
+    # ~1.5x the evaluation's cost; off = SR / CR / TR / NT / PL only (e.g. time-to-SR tuning)
+    eval_intrusion: bool = True
     threads: int = 0  # torch intra-op threads (0 = leave torch's default)
     progress: bool = True
 
@@ -159,7 +162,7 @@ TRAIN_PRESETS: dict[str, TrainConfig] = {
 # fields that may differ between a checkpoint and a resumed run (bookkeeping / budget only)
 RESUME_FREE_FIELDS = {"total_env_steps", "checkpoint_every", "log_every", "eval_every",
                       "eval_cases", "eval_batch", "progress", "threads", "checkpoint_series",
-                      "checkpoint_series_every", "eval_case_offset"}
+                      "checkpoint_series_every", "eval_case_offset", "eval_intrusion"}
 
 
 @dataclass
@@ -625,14 +628,16 @@ def learning_curve_point(spec: RunSpec, cfg: TrainConfig, ac, update: int, frame
     was_training = ac.training
     ac.eval()
     rng = torch.get_rng_state()
-    res = evaluate(policy, lambda n: make_env(spec, n, phase="test", compute_intrusion=True),
+    res = evaluate(policy, lambda n: make_env(spec, n, phase="test",
+                                              compute_intrusion=cfg.eval_intrusion),
                    num_cases=cfg.eval_cases, batch_size=min(cfg.eval_batch, cfg.eval_cases),
                    case_offset=cfg.eval_case_offset, device=spec.device, progress=False)
     torch.set_rng_state(rng)
     ac.train(was_training)
     s = res.summary
     return {"update": update, "frames": frames, "episodes": episodes,
-            **{k: s[k] for k in ("SR", "CR", "TR", "NT", "PL", "ITR", "SD") if k in s}}
+            **{k: s[k] for k in ("SR", "CR", "TR", "NT", "PL", "ITR", "SD")
+               if k in s and (cfg.eval_intrusion or k not in ("ITR", "SD"))}}
 
 
 def preset(name: str, **overrides: Any) -> TrainConfig:

@@ -25,5 +25,7 @@ log_every: 5
 eval_every: 50
 eval_cases: 50
 eval_batch: 50
+eval_case_offset: 0
+eval_intrusion: true
 threads: 0
 progress: true

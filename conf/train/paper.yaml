@@ -25,5 +25,7 @@ log_every: 20
 eval_every: 0
 eval_cases: 100
 eval_batch: 100
+eval_case_offset: 0
+eval_intrusion: true
 threads: 0
 progress: true

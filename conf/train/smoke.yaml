@@ -25,5 +25,7 @@ log_every: 1
 eval_every: 2
 eval_cases: 4
 eval_batch: 4
+eval_case_offset: 0
+eval_intrusion: true
 threads: 0
 progress: false
