@@ -157,32 +157,74 @@ class ResolvedRun:
     record: dict[str, Any]  # the resolved config as plain data (written to config.yaml)
 
 
+class ConfigError(ValueError):
+    """A config value that cannot run; the message names the dotted key (``train.lr ...``)."""
+
+
+def _in_group(group: str, check: Any) -> Any:
+    """Run ``check()``; re-raise its ``ValueError`` as a `ConfigError` whose message starts with
+    the group's dotted key (``lr must be > 0`` -> ``train.lr must be > 0``)."""
+    try:
+        return check()
+    except ConfigError:
+        raise
+    except ValueError as e:
+        msg = str(e)
+        for prefix in ("RewardConfig.", "TrainConfig.", "SimConfig.", f"{group}."):
+            msg = msg.removeprefix(prefix)
+        raise ConfigError(f"{group}.{msg}") from e
+
+
+DEVICE_PREFIXES = ("cpu", "cuda", "mps")
+MAX_FOV = 2.0 * math.pi
+
+
+def check_run_fields(data: dict[str, Any]) -> None:
+    """The top-level fields and the checks the group schemas cannot express (``ConfigError``)."""
+    if int(data["seed"]) < 0:
+        raise ConfigError(f"seed must be >= 0, got {data['seed']}")
+    dev = str(data["device"])
+    if dev.split(":")[0] not in DEVICE_PREFIXES or (":" in dev and not dev.split(":")[1].isdigit()):
+        raise ConfigError(f"device={dev!r} is not one of cpu, cuda, cuda:<index>, mps")
+    fov = data["env"]["fov"]
+    if not 0 < fov <= MAX_FOV + 1e-9:
+        raise ConfigError(f"env.fov is in radians, in (0, 2*pi]; got {fov}"
+                          + (" (degrees? use e.g. env.fov=1.745 for 100 degrees)"
+                             if fov > MAX_FOV else ""))
+    for key in ("num_cases", "batch_size"):
+        if int(data["eval"][key]) < 1:
+            raise ConfigError(f"eval.{key} must be >= 1, got {data['eval'][key]}")
+
+
 def resolve(cfg: DictConfig) -> ResolvedRun:
-    """Semantic validation of a composed config; raises ``ValueError`` naming the problem."""
+    """Semantic validation of a composed config, before anything is written or computed; raises
+    `ConfigError` (a ``ValueError``) whose message names the dotted key."""
     from crowdrl.methods import get_method
     from crowdrl.predict.base import PREDICTOR_NAMES
     from crowdrl.sim.config import SimConfig
     from crowdrl.train import RunSpec
 
     data = OmegaConf.to_container(cfg, resolve=True)
-    method = get_method(data["method"]["name"])
-    check_method_options(data["method"])
+    check_run_fields(data)
+    method = _in_group("method", lambda: get_method(data["method"]["name"]))
+    _in_group("method", lambda: check_method_options(data["method"]))
     if data["method"].get("budget_factor") is None:
         data["method"]["budget_factor"] = method.budget_factor
     if method.predictor not in PREDICTOR_NAMES:
         raise ValueError(f"method {method.name} uses unknown predictor {method.predictor}")
     humans = data["humans"]["model"]
     env_over = {k: data["env"][k] for k in ENV_FIELDS}
-    SimConfig().replace(human_model=humans, kinematics=data["env"]["kinematics"],
-                        **env_over).validate()
+    if humans not in ("orca", "sf"):
+        raise ConfigError(f"humans.model={humans!r} is not one of ('orca', 'sf')")
+    _in_group("env", lambda: SimConfig().replace(
+        human_model=humans, kinematics=data["env"]["kinematics"], **env_over).validate())
     reward = {k: v for k, v in data["reward"].items() if k != "name"}
-    RewardConfig(**reward).validate()
-    train = TrainConfig(**{k: v for k, v in data["train"].items() if k != "name"}).validate()
+    _in_group("reward", lambda: RewardConfig(**reward).validate())
+    train = _in_group("train", lambda: TrainConfig(
+        **{k: v for k, v in data["train"].items() if k != "name"}).validate())
     # the method's budget (paper §IV-A: DS-RNN 2e7, the others 1e7); the checkpoint series
     # spacing follows the scaled budget
     train.total_env_steps = round(train.total_env_steps * data["method"]["budget_factor"])
-    if data["eval"]["num_cases"] < 1 or data["eval"]["batch_size"] < 1:
-        raise ValueError("eval.num_cases and eval.batch_size must be >= 1")
     if method.policy == "dsrnn" and data["reward"].get("use_pred"):
         print(f"[crowdrl] method {method.name} has no predictions: r_pred is zeroed")
     if method.predictor == "gst":
@@ -190,13 +232,13 @@ def resolve(cfg: DictConfig) -> ResolvedRun:
 
         path = gst_weights_path(data["method"]["gst_weights"])
         if not path.exists():
-            raise ValueError(f"method.gst_weights={data['method']['gst_weights']}: {path} is "
+            raise ConfigError(f"method.gst_weights={data['method']['gst_weights']}: {path} is "
                              "missing (train them with python -m crowdrl.predict.train_gst)")
     if data["device"].startswith("cuda"):
         import torch
 
         if not torch.cuda.is_available():
-            raise ValueError(f"device={data['device']} but CUDA is not available")
+            raise ConfigError(f"device={data['device']} but CUDA is not available")
     from crowdrl.methods import method_options
 
     spec = RunSpec(method=method.name, humans=humans, reward=data["reward"]["name"],

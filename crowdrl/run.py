@@ -24,7 +24,7 @@ import yaml
 from hydra.experimental.callback import Callback
 from omegaconf import DictConfig
 
-from crowdrl.config import ResolvedRun, register_configs, resolve
+from crowdrl.config import ConfigError, ResolvedRun, register_configs, resolve
 
 COMPLETE = "COMPLETE"
 # fields of a run's config that may change between a run and its resumption
@@ -224,11 +224,27 @@ class ReportCallback(Callback):
 register_configs()
 
 
+def _debug() -> bool:
+    return os.environ.get("HYDRA_FULL_ERROR") == "1" or os.environ.get("CROWDRL_DEBUG") == "1"
+
+
 @hydra.main(version_base="1.3", config_path="../conf", config_name="config")
 def main(cfg: DictConfig) -> None:
+    import sys
+
     from hydra.core.hydra_config import HydraConfig
 
-    run = resolve(cfg)
+    try:
+        run = resolve(cfg)
+    except ConfigError as e:
+        if _debug():
+            raise
+        # one line naming the key, no traceback (HYDRA_FULL_ERROR=1 or CROWDRL_DEBUG=1 keep it);
+        # in a multirun the other runs go on (Hydra records this job as failed)
+        print(f"crowdrl.run: error: {e}", file=sys.stderr)
+        if HydraConfig.get().mode.name != "MULTIRUN":
+            sys.exit(2)
+        raise
     execute(run)
     multirun = HydraConfig.get().mode.name == "MULTIRUN"
     if cfg.report and not multirun:

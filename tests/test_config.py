@@ -86,8 +86,41 @@ def test_semantic_checks_before_compute():
         resolve(_compose("train.rollout_len=0"))
     with pytest.raises(ValueError, match="sensor_range"):
         resolve(_compose("env.sensor_range=-1"))
-    with pytest.raises(ValueError, match="human_model"):
+    with pytest.raises(ValueError, match="humans.model"):
         resolve(_compose("humans.model=rvo"))
+
+
+@pytest.mark.parametrize("override,message", [
+    ("train.lr=-1", "train.lr must be > 0, got -1.0"),
+    ("reward.sigma_disc=-1", "reward.sigma_disc must be > 0"),
+    ("env.sensor_range=-1", "env.sensor_range must be >= 0"),
+    ("seed=-1", "seed must be >= 0, got -1"),
+    ("device=tpu", "device='tpu' is not one of"),
+    ("env.fov=100", "env.fov is in radians"),
+    ("eval.num_cases=0", "eval.num_cases must be >= 1"),
+    ("method.velocity=x", "method.velocity='x' is not one of"),
+])
+def test_config_errors_name_the_dotted_key(override, message):
+    from crowdrl.config import ConfigError
+
+    with pytest.raises(ConfigError) as e:
+        resolve(_compose(override))
+    assert str(e.value).startswith(message), str(e.value)
+
+
+def test_cli_config_error_is_one_line_and_writes_nothing(tmp_path):
+    import subprocess
+    import sys
+
+    root = Path(__file__).resolve().parents[1]
+    env = {k: v for k, v in __import__("os").environ.items()
+           if k not in ("HYDRA_FULL_ERROR", "CROWDRL_DEBUG")}
+    out = subprocess.run([sys.executable, "-m", "crowdrl.run", "train.lr=-1",
+                          f"results_dir={tmp_path}"], capture_output=True, text=True, cwd=root,
+                         env=env, timeout=120)
+    assert out.returncode == 2
+    assert out.stderr.strip() == "crowdrl.run: error: train.lr must be > 0, got -1.0"
+    assert list(tmp_path.iterdir()) == []
 
 
 def test_resolve_builds_run_spec_and_dir(tmp_path):
