@@ -9,9 +9,10 @@ budget's last update: no late collapse), and the throughput. Prints one JSON doc
     python benchmarks/time_to_sr.py --seeds 0 1 2 [--json OUT] [--preset cpu] [--threads 2]
     python benchmarks/time_to_sr.py --seeds 0 1 2 --val   # validation cases (tuning), not tests
 
-The evaluations skip the intrusion metrics (ITR needs each human's true future every step, ~1.5x
-the cost; SR does not depend on it). ``--val`` evaluates on cases 100000.. instead (disjoint from the 500 test cases): choose settings
-there, then report them on the test cases. ``--set key=value`` overrides preset fields.
+The evaluations skip the intrusion metrics (ITR needs each human's true future every step,
+~1.5x the cost; SR does not depend on it). ``--val`` evaluates on cases 100000.. instead
+(disjoint from the 500 test cases): choose settings there, then report them on the test cases.
+``--set key=value`` overrides preset fields.
 """
 
 from __future__ import annotations

@@ -13,7 +13,6 @@ from __future__ import annotations
 import json
 import math
 import os
-import tempfile
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -24,6 +23,7 @@ import torch
 from tensordict import TensorDict, TensorDictBase
 from torchrl.envs.utils import ExplorationType, set_exploration_type, step_mdp
 
+from crowdrl.io import write_text_atomic
 from crowdrl.metrics import (
     METRIC_DOCS,
     MOVE_EPS,
@@ -181,23 +181,6 @@ class _Accumulators:
 
 
 # ---------------------------------------------------------------------------- result
-def _atomic_write(path: Path, text: str) -> None:
-    """Write ``text`` to ``path`` via a temp file in the same folder and ``os.replace``."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w") as f:
-            f.write(text)
-            f.flush()
-            os.fsync(f.fileno())
-        os.chmod(tmp, 0o644)  # mkstemp creates 0600
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-
-
 @dataclass
 class EvalResult:
     """Evaluation output: ``summary`` (the ``eval.json`` content) and one row per case."""
@@ -208,9 +191,9 @@ class EvalResult:
     def write(self, out_dir: str | os.PathLike) -> Path:
         """Write ``eval.json`` and ``episodes.csv`` into ``out_dir`` (atomically); returns it."""
         out = Path(out_dir)
-        _atomic_write(out / "eval.json",
+        write_text_atomic(out / "eval.json",
                       json.dumps(self.summary, indent=2, allow_nan=False) + "\n")
-        _atomic_write(out / "episodes.csv", self.episodes.to_csv(index=False))
+        write_text_atomic(out / "episodes.csv", self.episodes.to_csv(index=False))
         return out
 
 

@@ -19,6 +19,8 @@ import numpy as np  # noqa: E402
 import torch  # noqa: E402
 from matplotlib.patches import Circle  # noqa: E402
 
+from crowdrl.io import atomic_write
+
 
 def snapshot(env: Any, i: int = 0) -> dict[str, np.ndarray]:
     """Copy what a frame needs of env ``i`` to numpy (rendering is off the hot path)."""
@@ -85,11 +87,10 @@ def save_episode(snaps: list[dict[str, np.ndarray]], cfg: Any, out: str | Path,
     fig, ax = plt.subplots(figsize=(5, 5), dpi=80)
     anim = FuncAnimation(fig, lambda k: draw(ax, snaps[k], cfg), frames=len(snaps))
     writer = FFMpegWriter(fps=fps) if out.suffix == ".mp4" else PillowWriter(fps=fps)
-    tmp = out.with_name(out.stem + ".tmp" + out.suffix)
-    anim.save(tmp, writer=writer)
-    plt.close(fig)
-    tmp.replace(out)
-    return out
+    try:
+        return atomic_write(out, lambda tmp: anim.save(tmp, writer=writer))
+    finally:
+        plt.close(fig)
 
 
 def record_episode(env: Any, policy: Any = None, max_steps: int = 200,

@@ -14,7 +14,6 @@ from __future__ import annotations
 import json
 import os
 import platform
-import subprocess
 import time
 from pathlib import Path
 from typing import Any
@@ -25,6 +24,7 @@ from hydra.experimental.callback import Callback
 from omegaconf import DictConfig
 
 from crowdrl.config import ConfigError, ResolvedRun, register_configs, resolve
+from crowdrl.io import code_commit, write_text_atomic
 
 COMPLETE = "COMPLETE"
 # fields of a run's config that may change between a run and its resumption
@@ -34,12 +34,6 @@ BUDGET_FIELDS = {"total_env_steps", "checkpoint_every", "log_every", "eval_every
 SERIES_CSV = "checkpoint_evals.csv"
 SERIES_COLUMNS = ("update", "frames", "cases", "SR", "CR", "TR", "NT", "PL", "PL_ref", "ITR",
                   "SD")
-
-
-def _atomic_write(path: Path, text: str) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
 
 
 def _comparable(record: dict[str, Any]) -> dict[str, Any]:
@@ -61,20 +55,8 @@ def _diff(a: Any, b: Any, prefix: str = "") -> list[str]:
     return [] if a == b else [f"{prefix[:-1]}: existing {a!r} != requested {b!r}"]
 
 
-def _git_commit() -> str | None:
-    """HEAD of the checkout holding this package, ``+dirty`` if tracked files differ from it."""
-    cwd = Path(__file__).parent
-    try:
-        head = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True,
-                              check=True, cwd=cwd).stdout.strip()
-        dirty = subprocess.run(["git", "diff", "--quiet", "HEAD", "--"], cwd=cwd).returncode
-    except (OSError, subprocess.CalledProcessError):
-        return None
-    return head + ("+dirty" if dirty else "")
-
-
 # the code this process runs: taken at import, since a long sweep may outlive later commits
-CODE_COMMIT = _git_commit()
+CODE_COMMIT = code_commit()
 
 
 def prepare_run_dir(run: ResolvedRun) -> str:
@@ -99,7 +81,7 @@ def prepare_run_dir(run: ResolvedRun) -> str:
         probe.unlink()
     except OSError as e:
         raise PermissionError(f"results directory {d} is not writable: {e}") from e
-    _atomic_write(cfg_path, yaml.safe_dump(run.record, sort_keys=False))
+    write_text_atomic(cfg_path, yaml.safe_dump(run.record, sort_keys=False))
     return "new"
 
 
@@ -139,7 +121,7 @@ def execute(run: ResolvedRun) -> dict[str, Any]:
               "native": native_status(),
               "summary": {k: ev.summary[k] for k in ("SR", "CR", "TR", "NT", "PL", "ITR")
                           if k in ev.summary}}
-    _atomic_write(run.run_dir / COMPLETE, json.dumps(marker, indent=2))
+    write_text_atomic(run.run_dir / COMPLETE, json.dumps(marker, indent=2))
     s = marker["summary"]
     print(f"[crowdrl] {run.run_dir.name}: SR {s.get('SR', float('nan')):.3f} "
           f"NT {s.get('NT', float('nan')):.2f} PL {s.get('PL', float('nan')):.2f} "
@@ -201,7 +183,7 @@ def _write_series(path: Path, rows: dict[int, dict[str, Any]]) -> None:
     for u in sorted(rows):
         w.writerow({k: ("" if rows[u].get(k) is None else rows[u].get(k))
                     for k in SERIES_COLUMNS})
-    _atomic_write(path, buf.getvalue())
+    write_text_atomic(path, buf.getvalue())
 
 
 class ReportCallback(Callback):

@@ -13,10 +13,7 @@ from ``checkpoints/last.pt``; on the CPU a resumed run reproduces the uninterrup
 
 from __future__ import annotations
 
-import csv
 import math
-import os
-import shutil
 import time
 from collections import deque
 from dataclasses import asdict, dataclass, fields, replace
@@ -30,6 +27,7 @@ from torchrl.objectives import ClipPPOLoss
 from torchrl.objectives.value.functional import generalized_advantage_estimate
 
 from crowdrl.envs import CrowdNavEnv
+from crowdrl.io import append_csv, copy_atomic, save_torch_atomic, truncate_csv
 from crowdrl.methods import Method, get_method
 from crowdrl.sim.outcome import Outcome
 
@@ -320,65 +318,9 @@ class EpisodeStats:
 
 
 # ---------------------------------------------------------------------------------- I/O
-def _atomic_save(obj: Any, path: Path) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    torch.save(obj, tmp)
-    os.replace(tmp, path)
-
-
 def series_path(run_dir: Path, update: int) -> Path:
     """Where the checkpoint series keeps the copy of update ``update``."""
     return Path(run_dir) / "checkpoints" / f"u{update:06d}.pt"
-
-
-def keep_copy(src: Path, dst: Path) -> None:
-    """Copy ``src`` to ``dst`` atomically (a partial copy never has the final name)."""
-    tmp = dst.with_name(dst.name + ".tmp")
-    shutil.copyfile(src, tmp)
-    os.replace(tmp, dst)
-
-
-def _append_csv(path: Path, row: dict[str, Any]) -> None:
-    """Append a row; if it brings new columns, rewrite the file with the union of columns
-    (atomically), so every row stays aligned with the header."""
-    header: list[str] = []
-    if path.exists():
-        with path.open(newline="") as f:
-            header = next(csv.reader(f), [])
-    new_cols = [k for k in row if k not in header]
-    if header and new_cols:
-        with path.open(newline="") as f:
-            rows = list(csv.DictReader(f))
-        header = header + new_cols
-        tmp = path.with_name(path.name + ".tmp")
-        with tmp.open("w", newline="") as f:
-            w = csv.DictWriter(f, fieldnames=header, restval="")
-            w.writeheader()
-            w.writerows(rows)
-        os.replace(tmp, path)
-    with path.open("a", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=header or list(row), restval="")
-        if not header:
-            w.writeheader()
-        w.writerow(row)
-
-
-def _truncate_csv(path: Path, max_update: int) -> None:
-    """Drop rows logged after the checkpoint we resume from (they will be logged again)."""
-    if not path.exists():
-        return
-    with path.open(newline="") as f:
-        rows = list(csv.DictReader(f))
-    if not rows:
-        return
-    keep = [r for r in rows if int(float(r["update"])) <= max_update]
-    tmp = path.with_name(path.name + ".tmp")
-    with tmp.open("w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=list(rows[0]))
-        w.writeheader()
-        w.writerows(keep)
-    os.replace(tmp, path)
 
 
 def _config_record(spec: RunSpec, cfg: TrainConfig) -> dict[str, Any]:
@@ -456,15 +398,15 @@ def train(spec: RunSpec, cfg: TrainConfig, run_dir: str | Path, *,
         torch.set_rng_state(saved["torch_rng"])
         td = TensorDict(saved["td"], batch_size=[cfg.num_envs]).to(device)
         update, frames, wall0 = saved["update"], saved["frames"], saved["wall_s"]
-        _truncate_csv(run_dir / "progress.csv", update)
-        _truncate_csv(run_dir / "curve.csv", update)
+        truncate_csv(run_dir / "progress.csv", update)
+        truncate_csv(run_dir / "curve.csv", update)
     else:
         run_dir.mkdir(parents=True, exist_ok=True)
         env.set_seed(spec.seed)
         td = collect_env.reset()
 
     def checkpoint() -> None:
-        _atomic_save({
+        save_torch_atomic({
             "version": CHECKPOINT_VERSION, "config": _config_record(spec, cfg),
             "model": ac.state_dict(), "optim": optim.state_dict(), "env": env.get_state(),
             "stats": stats.state_dict(), "torch_rng": torch.get_rng_state(),
@@ -503,17 +445,17 @@ def train(spec: RunSpec, cfg: TrainConfig, run_dir: str | Path, *,
                         "rollout_s": t1 - t0, "sim_s": t_sim, "predict_s": t_pred,
                         "update_s": t2 - t1, **t_update,
                         "lr": optim.param_groups[0]["lr"], **losses, **stats.summary()}
-                _append_csv(run_dir / "progress.csv", last)
+                append_csv(run_dir / "progress.csv", last)
             if cfg.eval_every and (update % cfg.eval_every == 0 or update == cfg.num_updates):
                 row = learning_curve_point(spec, cfg, ac, update, frames, stats.total_episodes)
                 # training wall time so far, this and earlier evaluations included
                 row["wall_s"] = wall0 + time.perf_counter() - t_start
-                _append_csv(run_dir / "curve.csv", row)
+                append_csv(run_dir / "curve.csv", row)
             if (update % cfg.checkpoint_every == 0 or update == cfg.num_updates
                     or update in series):
                 checkpoint()
             if update in series:
-                keep_copy(ckpt_path, series_path(run_dir, update))
+                copy_atomic(ckpt_path, series_path(run_dir, update))
             if pbar is not None:
                 pbar.update(1)
                 s = stats.summary()
@@ -528,7 +470,7 @@ def train(spec: RunSpec, cfg: TrainConfig, run_dir: str | Path, *,
         if pbar is not None:
             pbar.close()
     if not interrupted:
-        _atomic_save({"model": ac.state_dict(), "config": _config_record(spec, cfg)},
+        save_torch_atomic({"model": ac.state_dict(), "config": _config_record(spec, cfg)},
                      run_dir / "model.pt")
     return TrainResult(run_dir, update, frames, stats.total_episodes,
                        wall0 + time.perf_counter() - t_start, interrupted, last)

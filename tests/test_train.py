@@ -143,7 +143,8 @@ def test_rollout_carries_the_recurrent_state():
 
 
 def test_progress_csv_stays_aligned_when_columns_appear(tmp_path):
-    from crowdrl.train import _append_csv, _truncate_csv
+    from crowdrl.io import append_csv as _append_csv
+    from crowdrl.io import truncate_csv as _truncate_csv
 
     path = tmp_path / "p.csv"
     _append_csv(path, {"update": 1, "loss": 0.5})

@@ -39,6 +39,7 @@ from tensordict import TensorDictBase
 from torch import Tensor
 from tqdm import tqdm
 
+from crowdrl.io import save_torch_atomic
 from crowdrl.predict.base import HISTORY_STEPS, PRED_STEPS
 from crowdrl.predict.gst import build_rel_mask, observed_displacements
 
@@ -154,12 +155,7 @@ def collect(humans: str, envs: int, steps: int, seed: int = 0, *,
 
 def save_data(data: dict[str, Any], path: str | Path) -> Path:
     """``torch.save`` the dataset (atomically: temporary file, then rename)."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    torch.save(data, tmp)
-    tmp.replace(path)
-    return path
+    return save_torch_atomic(data, path)
 
 
 def load_data(path: str | Path) -> dict[str, Any]:

@@ -29,6 +29,7 @@ import torch
 from torch import Tensor
 from tqdm import tqdm
 
+from crowdrl.io import save_torch_atomic
 from crowdrl.predict.collect import (
     TrainBatch,
     WindowDataset,
@@ -217,12 +218,6 @@ def train_epoch(model: GST, opt: torch.optim.Optimizer, ds: WindowDataset, batch
 # --------------------------------------------------------------------------------------------
 # run
 # --------------------------------------------------------------------------------------------
-def _atomic_save(obj: Any, path: Path) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    torch.save(obj, tmp)
-    tmp.replace(path)
-
-
 def write_log(path: Path, history: list[dict[str, Any]]) -> None:
     """Rewrite the CSV log from the checkpoint's history (so it always matches the checkpoint)."""
     with path.open("w", newline="") as f:
@@ -368,7 +363,7 @@ def train(cfg: TrainConfig) -> dict[str, Any]:
             ckpt["best_state"] = {k: v.detach().clone() for k, v in model.state_dict().items()}
         ckpt.update(epoch=epoch, model=model.state_dict(), optimizer=opt.state_dict(),
                     scheduler=sched.state_dict(), rng=torch.get_rng_state())
-        _atomic_save(ckpt, ckpt_path)
+        save_torch_atomic(ckpt, ckpt_path)
         write_log(run_dir / LOG, ckpt["history"])
         done_now += 1
         print(f"epoch {epoch}: train {train_loss:.3f} val nll {val['nll']:.3f} pos "

@@ -11,7 +11,6 @@
 from __future__ import annotations
 
 import math
-import os
 from pathlib import Path
 
 import numpy as np
@@ -19,6 +18,7 @@ import pandas as pd
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
+from crowdrl.io import atomic_write
 from crowdrl.report.collect import (
     CHECKPOINT_FILE,
     ID_COLUMNS,
@@ -27,7 +27,7 @@ from crowdrl.report.collect import (
     reward_label,
 )
 from crowdrl.report.stats import bootstrap_ci
-from crowdrl.report.tables import BALANCE_TERMS, reward_groups, temp_path
+from crowdrl.report.tables import BALANCE_TERMS, reward_groups
 
 CURVE_BOOT = 2000
 REWARD_COLORS = {"tgrf": "C0", "liu": "C1", "scan": "C2", "camrl": "C3", "dsrnn": "C4",
@@ -47,22 +47,11 @@ NOT_HISTOGRAMMED = {*ID_COLUMNS, "case_id", "outcome", "outcome_name"}
 
 
 def save_figure(fig: Figure, base: Path, formats: tuple[str, ...] = ("png", "pdf")) -> list[Path]:
-    """Save ``fig`` as ``base``.png and ``base``.pdf, each through a temp file + ``os.replace``."""
-    base.parent.mkdir(parents=True, exist_ok=True)
+    """Save ``fig`` as ``base``.png and ``base``.pdf, each atomically (`crowdrl.io`)."""
     FigureCanvasAgg(fig)
-    out = []
-    for ext in formats:
-        path = base.with_name(f"{base.name}.{ext}")
-        tmp = temp_path(path)
-        try:
-            fig.savefig(tmp, format=ext, dpi=100)
-            os.replace(tmp, path)
-        except BaseException:
-            if os.path.exists(tmp):
-                os.unlink(tmp)
-            raise
-        out.append(path)
-    return out
+    return [atomic_write(base.with_name(f"{base.name}.{ext}"),
+                         lambda tmp, ext=ext: fig.savefig(tmp, format=ext, dpi=100))
+            for ext in formats]
 
 
 def reward_style(reward: str, reconstruction: bool, index: int) -> dict[str, object]:

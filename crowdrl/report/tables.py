@@ -8,8 +8,6 @@ and written as Markdown and LaTeX (booktabs) by hand, so no optional pandas depe
 from __future__ import annotations
 
 import math
-import os
-import uuid
 from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
@@ -17,6 +15,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from crowdrl.io import write_text_atomic
 from crowdrl.report.collect import (
     TABLE_NUMBERS,
     humans_label,
@@ -45,26 +44,6 @@ BALANCE_TERMS = ("r_disc", "r_pred", "r_pot")
 
 
 # ---------------------------------------------------------------------------- I/O
-def temp_path(path: Path) -> Path:
-    """A fresh hidden temp name next to ``path`` (created with the normal umask on open)."""
-    return path.with_name(f".{path.name}.{os.getpid()}.{uuid.uuid4().hex[:8]}.tmp")
-
-
-def write_text_atomic(path: Path, text: str) -> Path:
-    """Write ``text`` to ``path`` through a temp file in the same folder and ``os.replace``."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = temp_path(path)
-    try:
-        with open(tmp, "x", encoding="utf-8") as f:
-            f.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-    return path
-
-
 def write_table(df: pd.DataFrame, base: Path, *, markdown: str, latex: str | None = None
                 ) -> list[Path]:
     """Write ``base``.csv (``df``), ``base``.md and optionally ``base``.tex; returns the paths."""

@@ -1,0 +1,112 @@
+"""File writes that never leave a half-written file under the final name, and the code commit.
+
+Every run output goes through `atomic_write`: the content is written to a fresh hidden temp file
+in the destination folder, then ``os.replace``'d onto the name (atomic on POSIX), and the temp
+file is removed if anything fails. A crash or Ctrl-C leaves the old file or the new one, never a
+truncated one.
+"""
+
+from __future__ import annotations
+
+import csv
+import os
+import shutil
+import subprocess
+import uuid
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+
+def temp_path(path: Path) -> Path:
+    """A fresh hidden temp name next to ``path`` (same folder, so the rename is atomic)."""
+    return path.with_name(f".{path.stem}.{os.getpid()}.{uuid.uuid4().hex[:8]}.tmp{path.suffix}")
+
+
+def atomic_write(path: str | os.PathLike, write: Callable[[Path], Any]) -> Path:
+    """Call ``write(tmp)`` to create a temp file, then move it onto ``path``; returns ``path``."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = temp_path(path)
+    try:
+        write(tmp)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+    return path
+
+
+def write_text_atomic(path: str | os.PathLike, text: str) -> Path:
+    """Write ``text`` (UTF-8) to ``path`` atomically."""
+    def write(tmp: Path) -> None:
+        with open(tmp, "x", encoding="utf-8") as f:
+            f.write(text)
+    return atomic_write(path, write)
+
+
+def save_torch_atomic(obj: Any, path: str | os.PathLike) -> Path:
+    """``torch.save(obj)`` to ``path`` atomically."""
+    import torch
+
+    return atomic_write(path, lambda tmp: torch.save(obj, tmp))
+
+
+def copy_atomic(src: str | os.PathLike, dst: str | os.PathLike) -> Path:
+    """Copy ``src`` to ``dst`` atomically (a partial copy never has the final name)."""
+    return atomic_write(dst, lambda tmp: shutil.copyfile(src, tmp))
+
+
+def _read_rows(path: Path) -> list[dict[str, str]]:
+    with path.open(newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def _write_rows(path: Path, header: list[str], rows: list[dict[str, Any]]) -> None:
+    def write(tmp: Path) -> None:
+        with tmp.open("x", newline="") as f:
+            w = csv.DictWriter(f, fieldnames=header, restval="")
+            w.writeheader()
+            w.writerows(rows)
+    atomic_write(path, write)
+
+
+def append_csv(path: Path, row: dict[str, Any]) -> None:
+    """Append a row; if it brings new columns, rewrite the file with the union of columns
+    (atomically), so every row stays aligned with the header."""
+    header: list[str] = []
+    if path.exists():
+        with path.open(newline="") as f:
+            header = next(csv.reader(f), [])
+    new_cols = [k for k in row if k not in header]
+    if header and new_cols:
+        header = header + new_cols
+        _write_rows(path, header, _read_rows(path))
+    with path.open("a", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=header or list(row), restval="")
+        if not header:
+            w.writeheader()
+        w.writerow(row)
+
+
+def truncate_csv(path: Path, max_update: int) -> None:
+    """Drop rows logged after update ``max_update`` (a resumed run logs them again)."""
+    if not path.exists():
+        return
+    rows = _read_rows(path)
+    if rows:
+        _write_rows(path, list(rows[0]), [r for r in rows if int(float(r["update"])) <= max_update])
+
+
+def code_commit() -> str | None:
+    """HEAD of the checkout holding this package, ``+dirty`` if tracked files differ from it
+    (None outside a git checkout)."""
+    cwd = Path(__file__).parent
+    try:
+        head = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True,
+                              check=True, cwd=cwd).stdout.strip()
+        dirty = subprocess.run(["git", "diff", "--quiet", "HEAD", "--"], cwd=cwd).returncode
+    except (OSError, subprocess.CalledProcessError):
+        return None
+    return head + ("+dirty" if dirty else "")
