@@ -1,18 +1,31 @@
 """Shared lazy loader of crowdrl's native (C++) extensions.
 
-Each extension (``crowdrl/sim/csrc/orca.cpp``, ``crowdrl/predict/csrc/gst.cpp``) is compiled on
-first use with ``torch.utils.cpp_extension.load`` (needs a C++ compiler and ``ninja``; tens of
-seconds once, then cached in torch's extensions directory, ``$TORCH_EXTENSIONS_DIR`` or
-``~/.cache/torch_extensions``). Nothing is built at import. The build runs once per process under
-a lock; if it fails, :meth:`NativeExtension.available` is False and :attr:`NativeExtension.error`
-keeps the reason (a warning is logged). ``CROWDRL_<NAME>_NATIVE=0`` disables an extension.
+Each extension (``crowdrl/sim/csrc/orca.cpp``, ``crowdrl/predict/csrc/gst.cpp``, ...) is compiled
+on first use with ``torch.utils.cpp_extension`` (needs a C++ compiler and ``ninja``; tens of
+seconds once) and cached under a key of its sources, the shared headers (``crowdrl/csrc``), the
+flags and the torch / Python versions: ``<cache>/<name>-<key>/``, with ``<cache>`` =
+``$CROWDRL_NATIVE_CACHE``, else ``$TORCH_EXTENSIONS_DIR/crowdrl``, else
+``~/.cache/crowdrl/native``. Two checkouts or virtualenvs with the same code and torch share a
+build; different ones never rebuild each other's.
+
+A build runs in a private temporary folder that is renamed into place when it succeeds, so
+nothing ever waits on a lock: a build interrupted by Ctrl-C or a kill leaves only a stale
+``.build-*`` folder (removed later), and two processes building at once both succeed (the first
+rename wins). Nothing is built at import. If a build fails, :meth:`NativeExtension.available` is
+False and :attr:`NativeExtension.error` keeps the reason (a warning is logged).
+``CROWDRL_<NAME>_NATIVE=0`` disables an extension.
 """
 
 from __future__ import annotations
 
+import hashlib
 import logging
 import os
+import shutil
+import sys
+import tempfile
 import threading
+import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
@@ -26,6 +39,41 @@ _REGISTRY: dict[str, NativeExtension] = {}
 
 _log = logging.getLogger(__name__)
 _MAX_ERROR = 2000  # characters of a build error kept
+_HEADERS = Path(__file__).resolve().parent / "csrc"  # shared headers, part of every key
+_STALE_S = 3600.0  # a .build-* folder this old belongs to a build that died
+
+
+def cache_root() -> Path:
+    """Where built extensions live (see the module docstring)."""
+    if os.environ.get("CROWDRL_NATIVE_CACHE"):
+        return Path(os.environ["CROWDRL_NATIVE_CACHE"])
+    if os.environ.get("TORCH_EXTENSIONS_DIR"):
+        return Path(os.environ["TORCH_EXTENSIONS_DIR"]) / "crowdrl"
+    return Path.home() / ".cache" / "crowdrl" / "native"
+
+
+def build_key(sources: Sequence[str | Path], flags: Sequence[str]) -> str:
+    """16 hex digits of SHA-256 over the sources, the shared headers, the flags and the torch
+    and Python versions: any change gives a new build folder."""
+    import torch
+
+    h = hashlib.sha256()
+    files = [Path(s) for s in sources] + sorted(_HEADERS.glob("*.h"))
+    for f in files:
+        h.update(f.name.encode() + b"\0" + f.read_bytes() + b"\0")
+    h.update("\0".join([*flags, torch.__version__, sys.version]).encode())
+    return h.hexdigest()[:16]
+
+
+def _remove_stale_builds(root: Path, now: float | None = None) -> None:
+    """Best effort: delete ``.build-*`` folders of builds that died more than an hour ago."""
+    now = time.time() if now is None else now
+    for d in root.glob(".build-*"):
+        try:
+            if now - d.stat().st_mtime > _STALE_S:
+                shutil.rmtree(d, ignore_errors=True)
+        except OSError:
+            pass
 
 
 class NativeExtension:
@@ -68,17 +116,7 @@ class NativeExtension:
                 self.error = f"disabled by {self.env_var}=0"
             else:
                 try:
-                    from torch.utils import cpp_extension
-
-                    _log.info("loading the %s (first build: up to a minute)", self.what)
-                    cpp_extension.load(
-                        name=f"crowdrl_{self.name}_native",
-                        sources=self.sources,
-                        extra_cflags=self.extra_cflags,
-                        extra_ldflags=self.extra_ldflags,
-                        is_python_module=False,
-                        verbose=False,
-                    )
+                    self._load_library()
                     self.op = self.resolve()
                 except Exception as exc:  # no compiler, no ninja, build error, ...
                     msg = str(exc).strip()
@@ -89,6 +127,46 @@ class NativeExtension:
                     _log.warning("%s unavailable, using torch: %s", self.what, self.error)
             self.tried = True
         return self.op
+
+    @property
+    def library_name(self) -> str:
+        return f"crowdrl_{self.name}_native"
+
+    def build_dir(self) -> Path:
+        """The final folder of this extension's build for the current sources and torch."""
+        flags = [*self.extra_cflags, "|", *self.extra_ldflags]
+        return cache_root() / f"{self.name}-{build_key(self.sources, flags)}"
+
+    def _load_library(self) -> None:
+        """Load the cached library, building it first (privately, then renamed) if needed."""
+        import torch
+
+        final = self.build_dir()
+        lib = final / f"{self.library_name}.so"
+        if lib.exists():
+            torch.ops.load_library(str(lib))
+            return
+        from torch.utils import cpp_extension
+
+        root = final.parent
+        root.mkdir(parents=True, exist_ok=True)
+        _remove_stale_builds(root)
+        tmp = Path(tempfile.mkdtemp(prefix=f".build-{self.name}-", dir=root))
+        t0 = time.perf_counter()
+        print(f"[crowdrl] building the {self.what} (once per code version, ~1 min)",
+              file=sys.stderr, flush=True)
+        try:
+            cpp_extension.load(name=self.library_name, sources=self.sources,
+                               extra_cflags=self.extra_cflags, extra_ldflags=self.extra_ldflags,
+                               build_directory=str(tmp), is_python_module=False, verbose=False)
+            try:
+                os.rename(tmp, final)  # atomic; fails if another process got there first
+            except OSError:
+                shutil.rmtree(tmp, ignore_errors=True)
+        except BaseException:
+            shutil.rmtree(tmp, ignore_errors=True)
+            raise
+        _log.info("built the %s in %.0f s", self.what, time.perf_counter() - t0)
 
     def module_getattr(self, module: str) -> Callable[[str], Any]:
         """A module-level ``__getattr__`` serving ``native_error``: this extension's

@@ -214,8 +214,11 @@ def make_summary(episodes: pd.DataFrame, *, env_info: dict[str, Any], term_names
     """The ``eval.json`` object of a per-case table."""
     cols = {c: episodes[c].to_numpy() for c in episodes.columns if c != "outcome_name"}
     metrics = summarize(cols, time_limit=env_info["time_limit"], term_names=term_names)
+    from crowdrl._native import native_status
+
     return {"schema_version": SCHEMA_VERSION, "num_cases": len(episodes),
             "case_offset": int(case_offset), **metrics, "env": env_info,
+            "native": native_status(build=False),
             "metrics": dict(METRIC_DOCS), "episode_columns": dict(EPISODE_COLUMNS)}
 
 
