@@ -47,6 +47,15 @@ OPTION_TAGS = {("velocity", "latest"): ("latest", "latest-displacement const vel
                ("gst_weights", "sf"): ("sfgst", "SF-trained GST")}
 
 
+def with_legacy_options(method: dict, humans: str) -> dict:
+    """A method record written before the options existed, with what such runs used: the
+    latest-displacement const vel and the GST trained on the run's own human model. Records
+    that have the options are returned as they are."""
+    if "velocity" in method or "gst_weights" in method:
+        return method
+    return {**method, "velocity": VELOCITY_RULES[1], "gst_weights": humans}
+
+
 def method_options(method: dict) -> dict[str, str]:
     """The options of a method record (``config.yaml``'s ``method``) that apply to its predictor,
     with defaults filled in (records written before the option existed have the default)."""

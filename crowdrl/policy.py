@@ -14,7 +14,7 @@ from typing import Any
 import torch
 from tensordict import TensorDictBase
 
-from crowdrl.methods import get_method
+from crowdrl.methods import get_method, with_legacy_options
 from crowdrl.train import RunSpec, TrainConfig, make_actor_critic, make_env
 
 
@@ -51,7 +51,8 @@ class LoadedPolicy:
 def _spec_from(record: dict[str, Any], device: str | None) -> tuple[RunSpec, TrainConfig]:
     spec_d = dict(record["spec"])
     if "method_options" not in spec_d:  # saved before the options existed: what ran then
-        spec_d["method_options"] = {"velocity": "latest", "gst_weights": spec_d["humans"]}
+        legacy = with_legacy_options({"name": spec_d["method"]}, spec_d["humans"])
+        spec_d["method_options"] = {k: v for k, v in legacy.items() if k != "name"}
     spec = RunSpec(**spec_d, device=device or "cpu")
     known = {f.name for f in fields(TrainConfig)}
     cfg = TrainConfig(**{k: v for k, v in record["train"].items() if k in known})

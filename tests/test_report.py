@@ -57,7 +57,7 @@ def make_run(root: Path, method: str, reward: str, seed: int, sr: float, *, huma
     """
     d = root / SWEEP / (name or f"{method}-{reward}-{humans}-s{seed}")
     d.mkdir(parents=True)
-    cfg = {"method": method_cfg or {"name": method},
+    cfg = {"method": method_cfg or {"name": method, "velocity": "previous", "gst_weights": "orca"},
            "reward": {"name": reward, "is_reconstruction": reconstruction,
                       "provenance": "test", "w_disc": 0.25},
            "humans": {"model": humans}, "env": {"kinematics": "holonomic"},
@@ -447,3 +447,18 @@ def test_format_paper_table_direct():
     assert shown["PL_ref (m), seed mean, n=2"].tolist() == ["26.50"]
     assert "| With TGRF (Ours) | GST + HH Attn |" in markdown_table(shown, "Reward")
     assert aggregates_frame(summary)["ci_lo"].notna().all()
+
+
+def test_runs_from_before_the_method_options_keep_what_they_ran():
+    """A config without method.velocity / gst_weights was made when const vel used the latest
+    displacement and GST its own human model's weights: labelled so, not as the new default."""
+    from crowdrl.report.collect import parse_config
+
+    def key(method, humans):
+        cfg = {"method": {"name": method}, "reward": {"name": "tgrf"},
+               "humans": {"model": humans}, "seed": 0}
+        return parse_config(cfg)["method"]
+
+    assert key("constvel", "orca") == "constvel+latest"
+    assert key("gst", "orca") == "gst" and key("gst", "sf") == "gst+sfgst"
+    assert key("truth", "orca") == "truth"

@@ -30,7 +30,13 @@ from typing import Any
 import pandas as pd
 import yaml
 
-from crowdrl.methods import METHODS, OPTION_TAGS, variant_key, variant_label
+from crowdrl.methods import (
+    METHODS,
+    OPTION_TAGS,
+    variant_key,
+    variant_label,
+    with_legacy_options,
+)
 
 RUN_FILES = ("config.yaml", "COMPLETE", "eval.json", "curve.csv", "checkpoint_evals.csv",
              "progress.csv", "episodes.csv")
@@ -214,7 +220,8 @@ def parse_config(cfg: dict[str, Any]) -> dict[str, Any]:
         out["seed"] = int(_get(cfg, "seed"))
     except (TypeError, ValueError):
         raise LoadError(f"config.yaml: seed {cfg.get('seed')!r} is not an integer") from None
-    out["method"] = method_key(cfg["method"])
+    # runs made before the method options existed ran the latest-displacement const vel
+    out["method"] = method_key(with_legacy_options(cfg["method"], out["humans"]))
     rec = cfg["reward"].get("is_reconstruction", False)
     if not isinstance(rec, bool):
         raise LoadError(f"config.yaml: reward.is_reconstruction {rec!r} is not a boolean")
