@@ -221,3 +221,28 @@ def test_checkpoint_series_keeps_copies(tmp_path):
     mid = torch.load(series_path(tmp_path, 2), weights_only=True)
     assert mid["update"] == 2
     assert any(not torch.equal(final[k], mid["model"][k]) for k in final)
+
+
+@pytest.mark.parametrize("humans,weights", [("sf", "orca"), ("sf", "sf"), ("orca", "orca")])
+def test_gst_weights_option_loads_that_file(humans, weights):
+    """method.gst_weights picks the shipped file whatever the human model (the reference ran its
+    ORCA-trained GST on SF humans too); the default is orca."""
+    from crowdrl.predict.gst import load_gst
+    from crowdrl.predict.gst_predictor import gst_weights_path
+    from crowdrl.train import make_env
+
+    opts = {} if weights == "orca" and humans == "orca" else {"gst_weights": weights}
+    env = make_env(RunSpec(method="gst", humans=humans, method_options=opts), 1)
+    got = env.predictor.inner.model.state_dict()
+    want = load_gst(gst_weights_path(weights), "cpu").state_dict()
+    assert got.keys() == want.keys() and all(torch.equal(got[k], want[k]) for k in got)
+    other = load_gst(gst_weights_path("sf" if weights == "orca" else "orca"), "cpu").state_dict()
+    assert any(not torch.equal(got[k], other[k]) for k in got)
+
+
+def test_velocity_option_reaches_the_predictor():
+    from crowdrl.train import make_env
+
+    assert make_env(RunSpec(method="constvel"), 1).predictor.velocity == "previous"
+    env = make_env(RunSpec(method="constvel", method_options={"velocity": "latest"}), 1)
+    assert env.predictor.velocity == "latest" and "seen_vel" not in env.state
