@@ -218,6 +218,25 @@ def test_gymnasium_checker():
     assert set(obs2) == set(obs)
 
 
+def test_gymnasium_test_cases_bounds_and_time_limit():
+    """reset(options={"case_id": k}) in the test phase is test case k of crowdrl.evaluate (same
+    start), the action space is the v_pref box, and the registration has a TimeLimit."""
+    from tensordict import TensorDict
+
+    env = gym.make("crowdrl/CrowdNav-v0", num_humans=5, phase="test")
+    assert env.spec.max_episode_steps == 200
+    assert np.allclose(env.action_space.low, -1.0) and np.allclose(env.action_space.high, 1.0)
+    obs, info = env.reset(options={"case_id": 7})
+    ref = CrowdNavEnv(1, num_humans=5, phase="test")
+    td = ref.reset(TensorDict({"case_id": torch.tensor([7])}, batch_size=[1]))
+    assert info["case_id"] == 7
+    np.testing.assert_array_equal(obs["robot_node"], td["robot_node"][0].numpy())
+    obs_b, _ = env.reset(options={"case_id": 8})
+    assert not np.array_equal(obs_b["robot_node"], obs["robot_node"])
+    with pytest.raises(ValueError, match="unknown reset option"):
+        env.reset(options={"case": 1})
+
+
 def test_respawn_clears_that_humans_history():
     env = CrowdNavEnv(1, predictor="const_vel", phase="test", humans="sf", num_humans=4,
                       sensor_range=100.0, random_goal_changing=False)

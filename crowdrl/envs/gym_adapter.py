@@ -2,7 +2,15 @@
 
 Wraps a ``CrowdNavEnv`` with ``num_envs=1`` on the CPU and exposes numpy dict observations
 (the reference observation layout). Seeding through ``reset(seed=...)`` restarts the train
-stream of that seed, so the same seed gives the same episodes.
+stream of that seed, so the same seed gives the same episodes. ``reset(options={"case_id": k})``
+starts case ``k`` of the env's phase: with ``gymnasium.make("crowdrl/CrowdNav-v0", phase="test")``
+that is test case ``k`` of the 500-case protocol, the same episode ``crowdrl.evaluate`` runs.
+
+Actions: ``Box(-v_pref, v_pref, (2,))``, the robot's (vx, vy) in m/s. Like the reference, the env
+rescales an action longer than ``v_pref`` to that length (the disc inside the box), so a policy
+may also send unbounded values. Episodes end by themselves (the reference's timeout: at most 197
+steps of 0.25 s); the registration adds gymnasium's ``TimeLimit`` at
+``crowdrl.GYM_MAX_EPISODE_STEPS`` (200) as a safety net.
 """
 
 from __future__ import annotations
@@ -38,7 +46,8 @@ class CrowdNavGymEnv(gym.Env):
             "visible_masks": spaces.MultiBinary(n),
             "detected_human_num": spaces.Box(1, n, (1,), np.int64),
         })
-        self.action_space = spaces.Box(-inf, inf, (2,), np.float32)
+        v = np.float32(self.env.cfg.robot_v_pref)
+        self.action_space = spaces.Box(-v, v, (2,), np.float32)
         self._td = None
 
     def _obs(self, td) -> dict[str, np.ndarray]:
@@ -58,13 +67,25 @@ class CrowdNavGymEnv(gym.Env):
         super().reset(seed=seed)
         if seed is not None:
             self.env.set_seed(seed)
-        self._td = self.env.reset()
+        options = dict(options or {})
+        case_id = options.pop("case_id", None)
+        if options:
+            raise ValueError(f"unknown reset option(s) {sorted(options)}; valid: ['case_id']")
+        if case_id is None:
+            self._td = self.env.reset()
+        else:
+            if int(case_id) < 0:
+                raise ValueError(f"case_id must be >= 0, got {case_id}")
+            from tensordict import TensorDict
+
+            ids = torch.tensor([int(case_id)], dtype=torch.int64)
+            self._td = self.env.reset(TensorDict({"case_id": ids}, batch_size=[1]))
         return self._obs(self._td), self._info(self._td)
 
     def _info(self, td) -> dict[str, Any]:
         info = td.get("info")
         return {"outcome": int(info["outcome"][0]), "d_min": float(info["d_min"][0]),
-                "time": float(info["time"][0])}
+                "time": float(info["time"][0]), "case_id": int(td.get("case_id")[0])}
 
     def step(self, action):
         a = torch.as_tensor(np.asarray(action, dtype=np.float32).reshape(1, 2))
