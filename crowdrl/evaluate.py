@@ -376,7 +376,10 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         ap.error(f"{args.out / 'eval.json'} exists; pass --overwrite to replace it")
     if args.threads:
         torch.set_num_threads(args.threads)
-    pol = load(args.run, device=args.device)
+    try:
+        pol = load(args.run, device=args.device)
+    except (ValueError, FileNotFoundError) as e:
+        ap.exit(2, f"python -m crowdrl.evaluate: error: {e}\n")
     res = evaluate(pol.step, lambda n: pol.make_env(n), num_cases=args.cases,
                    batch_size=args.batch, case_offset=args.case_offset, device=args.device,
                    progress=not args.no_progress, out_dir=args.out)

@@ -110,3 +110,23 @@ def code_commit() -> str | None:
     except (OSError, subprocess.CalledProcessError):
         return None
     return head + ("+dirty" if dirty else "")
+
+
+class UnreadableFile(ValueError):
+    """A torch file that cannot be loaded; the message names it and what to do."""
+
+
+def load_torch(path: str | os.PathLike, *, map_location: Any = "cpu", fix: str = "") -> Any:
+    """``torch.load(path, weights_only=True)``, or `UnreadableFile` with one line: the file, the
+    first line of torch's reason (without its hints about ``weights_only``) and ``fix``."""
+    import torch
+
+    try:
+        return torch.load(path, map_location=map_location, weights_only=True)
+    except Exception as exc:  # truncated, not a torch file, unsafe pickle, ...
+        reason = (str(exc).strip().splitlines() or [""])[0]
+        for cut in (" Please file an issue", " (1) ", " In PyTorch 2.6"):
+            reason = reason.split(cut)[0]
+        reason = reason[:200].rstrip(" .:")
+        raise UnreadableFile(f"{path} is unreadable ({type(exc).__name__}: {reason})"
+                             + (f"; {fix}" if fix else "")) from None

@@ -14,6 +14,7 @@ from typing import Any
 import torch
 from tensordict import TensorDictBase
 
+from crowdrl.io import load_torch
 from crowdrl.methods import get_method, with_legacy_options
 from crowdrl.train import RunSpec, TrainConfig, make_actor_critic, make_env
 
@@ -71,11 +72,10 @@ def load(run_dir: str | Path, *, device: str | None = None) -> LoadedPolicy:
             path = run_dir / "checkpoints" / "last.pt"
         if not path.exists():
             raise FileNotFoundError(f"no model.pt or checkpoints/last.pt in {run_dir}")
-    try:
-        saved = torch.load(path, map_location=device or "cpu", weights_only=True)
-    except Exception as exc:  # truncated, not a torch file, unsafe pickle, ...
-        raise ValueError(f"{path} is not a readable crowdrl model or checkpoint: "
-                         f"{type(exc).__name__}: {exc}") from exc
+    if device is not None and str(device).startswith("cuda") and not torch.cuda.is_available():
+        raise ValueError(f"device={device} but CUDA is not available on this machine")
+    saved = load_torch(path, map_location=device or "cpu",
+                       fix="not a crowdrl model or checkpoint, or a damaged one")
     if not isinstance(saved, dict) or "config" not in saved or "model" not in saved:
         raise ValueError(f"{path} is not a crowdrl model or checkpoint (no 'config' / 'model')")
     spec, cfg = _spec_from(saved["config"], device)

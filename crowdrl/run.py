@@ -24,7 +24,7 @@ from hydra.experimental.callback import Callback
 from omegaconf import DictConfig
 
 from crowdrl.config import ConfigError, ResolvedRun, register_configs, resolve
-from crowdrl.io import code_commit, write_text_atomic
+from crowdrl.io import UnreadableFile, code_commit, write_text_atomic
 
 COMPLETE = "COMPLETE"
 # fields of a run's config that may change between a run and its resumption
@@ -62,8 +62,8 @@ CODE_COMMIT = code_commit()
 def prepare_run_dir(run: ResolvedRun) -> str:
     """Check the run directory: ``"done"`` (finished, same config), ``"resume"`` or ``"new"``.
 
-    Raises ``ValueError`` when the directory holds a run of a different config, and
-    ``PermissionError`` when it cannot be written.
+    Raises `ConfigError` (a ``ValueError``) when the directory holds a run of a different
+    config, and ``PermissionError`` when it cannot be written.
     """
     d = run.run_dir
     cfg_path = d / "config.yaml"
@@ -71,8 +71,9 @@ def prepare_run_dir(run: ResolvedRun) -> str:
         existing = yaml.safe_load(cfg_path.read_text())
         diffs = _diff(_comparable(existing), _comparable(run.record))
         if diffs:
-            raise ValueError(f"{d} holds a run made by a different config ({'; '.join(diffs)}); "
-                             "use another sweep= name or remove that directory")
+            raise ConfigError(f"{d} holds a run made by a different config "
+                              f"({'; '.join(diffs)}); use another sweep= name or remove that "
+                              "directory")
         return "done" if (d / COMPLETE).exists() else "resume"
     try:
         d.mkdir(parents=True, exist_ok=True)
@@ -218,16 +219,17 @@ def main(cfg: DictConfig) -> None:
 
     try:
         run = resolve(cfg)
-    except ConfigError as e:
+        execute(run)
+    except (ConfigError, UnreadableFile, PermissionError) as e:
+        # a bad config, a damaged checkpoint, a run folder made by another config or not
+        # writable: one line saying what and what to do, no traceback (HYDRA_FULL_ERROR=1 or
+        # CROWDRL_DEBUG=1 keep it); in a multirun the other runs go on (Hydra records the failure)
         if _debug():
             raise
-        # one line naming the key, no traceback (HYDRA_FULL_ERROR=1 or CROWDRL_DEBUG=1 keep it);
-        # in a multirun the other runs go on (Hydra records this job as failed)
         print(f"crowdrl.run: error: {e}", file=sys.stderr)
         if HydraConfig.get().mode.name != "MULTIRUN":
             sys.exit(2)
         raise
-    execute(run)
     multirun = HydraConfig.get().mode.name == "MULTIRUN"
     if cfg.report and not multirun:
         from crowdrl.report.cli import build_report

@@ -27,7 +27,7 @@ from torchrl.objectives import ClipPPOLoss
 from torchrl.objectives.value.functional import generalized_advantage_estimate
 
 from crowdrl.envs import CrowdNavEnv
-from crowdrl.io import append_csv, copy_atomic, save_torch_atomic, truncate_csv
+from crowdrl.io import append_csv, copy_atomic, load_torch, save_torch_atomic, truncate_csv
 from crowdrl.methods import Method, get_method
 from crowdrl.sim.outcome import Outcome
 
@@ -368,7 +368,8 @@ def train(spec: RunSpec, cfg: TrainConfig, run_dir: str | Path, *,
     ckpt_path = run_dir / "checkpoints" / "last.pt"
     saved = None
     if resume and ckpt_path.exists():
-        saved = torch.load(ckpt_path, map_location="cpu", weights_only=True)
+        saved = load_torch(ckpt_path, fix="delete it to start this run over (or restore a copy "
+                           "from checkpoints/u*.pt)")
         check_resume_compatible(saved["config"], spec, cfg)
     if cfg.threads:
         torch.set_num_threads(cfg.threads)

@@ -119,3 +119,32 @@ def test_submitit_local_launcher(tmp_path):
     run = tmp_path / "sub" / "constvel-tgrf-orca-s0"
     assert (run / "COMPLETE").exists() and (run / "eval.json").exists()
     assert (tmp_path / "sub" / "report" / "report.md").exists()
+
+
+def test_damaged_checkpoint_on_resume_is_one_line(tmp_path):
+    """A truncated checkpoint: the run stops before training with one line naming the file and
+    what to do, no traceback; the checkpoint is left alone."""
+    _run(*FAST, f"results_dir={tmp_path}", "report=false")
+    d = tmp_path / "default" / "constvel-tgrf-orca-s0"
+    ckpt = d / "checkpoints" / "last.pt"
+    ckpt.write_bytes(ckpt.read_bytes()[:100])
+    (d / "COMPLETE").unlink()
+    env = {k: v for k, v in os.environ.items() if k not in ("HYDRA_FULL_ERROR", "CROWDRL_DEBUG")}
+    out = subprocess.run([sys.executable, "-m", "crowdrl.run", *FAST, f"results_dir={tmp_path}",
+                          "report=false"], cwd=ROOT, env=env, capture_output=True, text=True,
+                         timeout=300)
+    assert out.returncode == 2
+    assert "Traceback" not in out.stderr
+    line = out.stderr.strip().splitlines()[-1]
+    assert line.startswith(f"crowdrl.run: error: {ckpt} is unreadable")
+    assert "delete it to start this run over" in line and "weights_only" not in line
+    assert len(ckpt.read_bytes()) == 100
+
+
+def test_evaluate_cli_errors_are_one_line(tmp_path):
+    bad = tmp_path / "bad.pt"
+    bad.write_text("not a checkpoint")
+    out = subprocess.run([sys.executable, "-m", "crowdrl.evaluate", str(bad), "--cases", "2"],
+                         cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert out.returncode == 2 and "Traceback" not in out.stderr
+    assert out.stderr.strip().startswith(f"python -m crowdrl.evaluate: error: {bad} is unreadable")
