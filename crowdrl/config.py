@@ -100,6 +100,7 @@ class Config:
     results_dir: str = "results"
     sweep: str = "default"
     report: bool = True  # single runs: rebuild the sweep's report at the end
+    logger: str = "csv"  # also log to "tensorboard" | "wandb" | "mlflow" (CSV files always)
 
 
 def register_configs() -> None:
@@ -155,6 +156,7 @@ class ResolvedRun:
     eval_batch: int
     run_dir: Path
     record: dict[str, Any]  # the resolved config as plain data (written to config.yaml)
+    logger: str = "csv"
 
 
 class ConfigError(ValueError):
@@ -186,6 +188,12 @@ def check_run_fields(data: dict[str, Any]) -> None:
     dev = str(data["device"])
     if dev.split(":")[0] not in DEVICE_PREFIXES or (":" in dev and not dev.split(":")[1].isdigit()):
         raise ConfigError(f"device={dev!r} is not one of cpu, cuda, cuda:<index>, mps")
+    from crowdrl.train import check_logger
+
+    try:
+        check_logger(data["logger"])
+    except ValueError as e:
+        raise ConfigError(str(e)) from None
     fov = data["env"]["fov"]
     if not 0 < fov <= MAX_FOV + 1e-9:
         raise ConfigError(f"env.fov is in radians, in (0, 2*pi]; got {fov}"
@@ -247,4 +255,4 @@ def resolve(cfg: DictConfig) -> ResolvedRun:
                    reward_overrides=reward, method_options=method_options(data["method"]))
     run_dir = Path(data["results_dir"]) / data["sweep"] / run_name(data)
     return ResolvedRun(spec, train, int(data["eval"]["num_cases"]),
-                       int(data["eval"]["batch_size"]), run_dir, data)
+                       int(data["eval"]["batch_size"]), run_dir, data, data["logger"])

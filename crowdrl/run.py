@@ -41,6 +41,7 @@ def _comparable(record: dict[str, Any]) -> dict[str, Any]:
     rec.pop("results_dir", None)
     rec.pop("report", None)
     rec.pop("device", None)
+    rec.pop("logger", None)
     for k in BUDGET_FIELDS:
         rec.get("train", {}).pop(k, None)
     return rec
@@ -102,7 +103,7 @@ def execute(run: ResolvedRun) -> dict[str, Any]:
     if status == "resume":
         print(f"[crowdrl] {run.run_dir}: resuming")
     t0 = time.time()
-    result = train(run.spec, run.train, run.run_dir, resume=True)
+    result = train(run.spec, run.train, run.run_dir, resume=True, logger=run.logger)
     if result.interrupted:
         raise KeyboardInterrupt
     policy = load(run.run_dir, device=run.spec.device)
@@ -111,8 +112,9 @@ def execute(run: ResolvedRun) -> dict[str, Any]:
                   device=run.spec.device, progress=run.train.progress)
     ev.write(run.run_dir)
     t_series = time.time()
-    evaluate_series(run, ev.summary)
+    series = evaluate_series(run, ev.summary)
     t_series = time.time() - t_series
+    log_series(run, series)
     marker = {"run": run.run_dir.name, "finished": time.strftime("%Y-%m-%dT%H:%M:%S"),
               "wall_s": time.time() - t0, "train_wall_s": result.wall_s,
               "series_eval_wall_s": t_series,
@@ -172,6 +174,20 @@ def evaluate_series(run: ResolvedRun, final: dict[str, Any]) -> list[dict[str, A
             print(f"[crowdrl] {run.run_dir.name}: checkpoint u{u}: SR {ev.summary['SR']:.3f}")
         _write_series(path, rows)
     return [rows[u] for u in sorted(rows)]
+
+
+def log_series(run: ResolvedRun, rows: list[dict[str, Any]]) -> None:
+    """Send the checkpoint evaluations to the run's experiment tracker (none for csv)."""
+    from crowdrl.train import close_tracker, make_tracker
+
+    tracker = make_tracker(run.logger, run.run_dir)
+    if tracker is None:
+        return
+    for r in rows:
+        for k in SERIES_COLUMNS[3:]:
+            if isinstance(r.get(k), int | float):
+                tracker.log_scalar(f"checkpoints/{k}", float(r[k]), step=int(r["frames"]))
+    close_tracker(tracker)
 
 
 def _write_series(path: Path, rows: dict[int, dict[str, Any]]) -> None:

@@ -359,9 +359,55 @@ def _td_to_cpu_dict(td: TensorDictBase) -> dict[str, Any]:
     return td.detach().cpu().to_dict()
 
 
+LOGGERS = ("csv", "tensorboard", "wandb", "mlflow")
+_LOGGER_PACKAGES = {"tensorboard": "tensorboard", "wandb": "wandb", "mlflow": "mlflow"}
+
+
+def check_logger(kind: str) -> None:
+    """Raise ``ValueError`` if ``kind`` is unknown or its package is not installed."""
+    if kind not in LOGGERS:
+        raise ValueError(f"logger={kind!r} is not one of {LOGGERS}")
+    if kind in _LOGGER_PACKAGES:
+        import importlib.util
+
+        if importlib.util.find_spec(_LOGGER_PACKAGES[kind]) is None:
+            raise ValueError(f"logger={kind} needs the {_LOGGER_PACKAGES[kind]} package "
+                             f"(pip install {_LOGGER_PACKAGES[kind]})")
+
+
+def make_tracker(kind: str, run_dir: Path):
+    """A torchrl logger writing into ``run_dir/<kind>/`` (None for ``csv``: the CSV files are
+    always written and stay the report's source). Scalars are stepped by env-steps."""
+    check_logger(kind)
+    if kind == "csv":
+        return None
+    from torchrl.record.loggers import get_logger
+
+    return get_logger(kind, logger_name=str(Path(run_dir) / kind),
+                      experiment_name=Path(run_dir).name)
+
+
+def close_tracker(tracker) -> None:
+    """Flush and close a tracker from `make_tracker` (None: nothing to do)."""
+    close = getattr(getattr(tracker, "experiment", None), "close", None)
+    if callable(close):
+        close()
+
+
+def _log_row(tracker, prefix: str, row: dict[str, Any]) -> None:
+    if tracker is None:
+        return
+    for k, v in row.items():
+        if k not in ("update", "frames") and isinstance(v, int | float) and math.isfinite(v):
+            tracker.log_scalar(f"{prefix}/{k}", float(v), step=int(row["frames"]))
+
+
 def train(spec: RunSpec, cfg: TrainConfig, run_dir: str | Path, *,
-          resume: bool = True) -> TrainResult:
-    """Train ``spec.method`` with PPO into ``run_dir`` (resuming from its last checkpoint)."""
+          resume: bool = True, logger: str = "csv") -> TrainResult:
+    """Train ``spec.method`` with PPO into ``run_dir`` (resuming from its last checkpoint).
+
+    ``logger`` also sends the ``progress.csv`` and ``curve.csv`` rows to TensorBoard / W&B /
+    MLflow (torchrl's loggers, in ``run_dir/<logger>/``)."""
     cfg.validate()
     method = get_method(spec.method)
     run_dir = Path(run_dir)
@@ -416,6 +462,7 @@ def train(spec: RunSpec, cfg: TrainConfig, run_dir: str | Path, *,
         }, ckpt_path)
 
     series = set(cfg.series_updates)
+    tracker = make_tracker(logger, run_dir)
     pbar = None
     if cfg.progress:
         from tqdm import tqdm
@@ -447,11 +494,13 @@ def train(spec: RunSpec, cfg: TrainConfig, run_dir: str | Path, *,
                         "update_s": t2 - t1, **t_update,
                         "lr": optim.param_groups[0]["lr"], **losses, **stats.summary()}
                 append_csv(run_dir / "progress.csv", last)
+                _log_row(tracker, "train", last)
             if cfg.eval_every and (update % cfg.eval_every == 0 or update == cfg.num_updates):
                 row = learning_curve_point(spec, cfg, ac, update, frames, stats.total_episodes)
                 # training wall time so far, this and earlier evaluations included
                 row["wall_s"] = wall0 + time.perf_counter() - t_start
                 append_csv(run_dir / "curve.csv", row)
+                _log_row(tracker, "eval", row)
             if (update % cfg.checkpoint_every == 0 or update == cfg.num_updates
                     or update in series):
                 checkpoint()
@@ -470,9 +519,10 @@ def train(spec: RunSpec, cfg: TrainConfig, run_dir: str | Path, *,
     finally:
         if pbar is not None:
             pbar.close()
+        close_tracker(tracker)
     if not interrupted:
         save_torch_atomic({"model": ac.state_dict(), "config": _config_record(spec, cfg)},
-                     run_dir / "model.pt")
+                          run_dir / "model.pt")
     return TrainResult(run_dir, update, frames, stats.total_episodes,
                        wall0 + time.perf_counter() - t_start, interrupted, last)
 

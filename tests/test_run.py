@@ -148,3 +148,26 @@ def test_evaluate_cli_errors_are_one_line(tmp_path):
                          cwd=ROOT, capture_output=True, text=True, timeout=120)
     assert out.returncode == 2 and "Traceback" not in out.stderr
     assert out.stderr.strip().startswith(f"python -m crowdrl.evaluate: error: {bad} is unreadable")
+
+
+def test_tensorboard_logger_writes_event_files(tmp_path):
+    """logger=tensorboard: progress, curve and checkpoint-series scalars in TensorBoard event
+    files (offline), stepped by env-steps; the CSV files are written as always."""
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    _run(*FAST, "train.checkpoint_series=2", "logger=tensorboard", f"results_dir={tmp_path}",
+         "report=false")
+    d = tmp_path / "default" / "constvel-tgrf-orca-s0"
+    assert (d / "progress.csv").exists() and (d / "checkpoint_evals.csv").exists()
+    tags, steps = set(), {}
+    for f in (d / "tensorboard").rglob("events.out.tfevents.*"):
+        acc = EventAccumulator(str(f))
+        acc.Reload()
+        for t in acc.Tags()["scalars"]:
+            tags.add(t)
+            steps.setdefault(t, []).extend(e.step for e in acc.Scalars(t))
+    assert {"train/SR", "train/loss_critic", "eval/SR", "checkpoints/SR"} <= tags
+    assert sorted(steps["train/SR"]) == [80, 160, 240]  # env-steps of updates 1, 2, 3
+    assert sorted(steps["checkpoints/SR"]) == [160, 240]  # updates round(1.5) = 2 and 3
+    out = _run("logger=neptune", f"results_dir={tmp_path}", check=False)
+    assert out.returncode == 2 and "logger='neptune' is not one of" in out.stderr
