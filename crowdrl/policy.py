@@ -26,6 +26,8 @@ class LoadedPolicy:
         self.spec, self.train_cfg = spec, train_cfg
         self.method = get_method(spec.method)
         probe = self.make_env(1)
+        # [N humans, edge dim]: 2 without predictions, 2 (K + 1) with them
+        self.edges_shape = (probe.cfg.num_humans, probe.edge_dim)
         self.ac = make_actor_critic(self.method, probe, train_cfg.net_size, spec.device)
         self.ac.load_state_dict(state_dict)
         self.ac.eval()
@@ -38,14 +40,26 @@ class LoadedPolicy:
                                                  if k in RunSpec.__dataclass_fields__}})
         return make_env(spec, num_envs, phase=phase, compute_intrusion=phase == "test")
 
+    def check_layout(self, td: TensorDictBase) -> None:
+        """Raise ``ValueError`` naming both layouts if ``td``'s observation is not this policy's
+        (e.g. a GST policy in an env without predictions), instead of a matmul shape error."""
+        got = tuple(td.get("spatial_edges").shape[-2:])
+        if got != self.edges_shape:
+            want, m = self.edges_shape, self.method
+            raise ValueError(
+                f"observation spatial_edges is [{got[0]} humans, {got[1]}] but this policy "
+                f"({m.label}, predictor {m.predictor}) was trained on [{want[0]} humans, "
+                f"{want[1]}] (2 = positions only, 12 = positions + 5 predicted steps); build the "
+                "env with policy.make_env(n)")
+
     @torch.no_grad()
     def __call__(self, td: TensorDictBase) -> torch.Tensor:
-        out = self.ac.act(td, deterministic=True)
-        return out["action"]
+        return self.step(td)["action"]
 
     @torch.no_grad()
     def step(self, td: TensorDictBase) -> TensorDictBase:
         """Like ``__call__`` but returns the TensorDict (action and next recurrent state)."""
+        self.check_layout(td)
         return self.ac.act(td, deterministic=True)
 
 

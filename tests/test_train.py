@@ -43,6 +43,11 @@ def test_ppo_smoke_loss_finite_and_parameters_change(tmp_path, method):
     pol = load(tmp_path / "run")
     td = pol.make_env(2).reset()
     assert pol(td).shape == (2, 2)
+    # an env whose observation does not fit (no predictions for a const vel policy, or the
+    # reverse for DS-RNN): an error naming both layouts, not a matmul shape error
+    other = pol.make_env(2, method="nopred" if method == "constvel" else "constvel").reset()
+    with pytest.raises(ValueError, match=r"spatial_edges is \[5 humans, (2|12)\] but this policy"):
+        pol(other)
     saved = torch.load(tmp_path / "run" / "model.pt", weights_only=True)["model"]
     from crowdrl.methods import get_method
     from crowdrl.train import make_actor_critic, make_env
