@@ -4,6 +4,9 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+# const_vel: the reference's rule (t-2 -> t-1 velocity) first, then the latest displacement
+from crowdrl.predict.base import VELOCITY_RULES
+
 
 @dataclass(frozen=True)
 class Method:
@@ -41,7 +44,6 @@ def get_method(name: str) -> Method:
 
 # method options (``method.<key>`` in the Hydra config): allowed values, the reference's choice
 # first (the default); a run with a non-default option is a variant with its own name and label
-VELOCITY_RULES = ("previous", "latest")  # const_vel: reference (t-2 -> t-1) | latest displacement
 GST_WEIGHTS = ("orca", "sf")  # which shipped GST: the reference ran the ORCA-trained one everywhere
 OPTION_TAGS = {("velocity", "latest"): ("latest", "latest-displacement const vel"),
                ("gst_weights", "sf"): ("sfgst", "SF-trained GST")}
