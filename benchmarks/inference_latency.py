@@ -17,6 +17,7 @@ import time
 import torch
 
 from crowdrl._native import native_status
+from crowdrl.machine import cpu_model
 from crowdrl.methods import get_method
 from crowdrl.train import RunSpec, make_actor_critic, make_env, with_recurrent_state
 
@@ -64,7 +65,7 @@ def main() -> None:
            "run": args.run, "batch": 1, "policy_ms_median": med(policy_ms[10:]),
            "predictor_ms_median": med(predictor_ms[10:]) if predictor_ms else 0.0,
            "torch": torch.__version__, "python": platform.python_version(),
-           "native": native_status(),
+           "native": native_status(), "cpu": cpu_model(),
            "threads": torch.get_num_threads()}
     out["per_action_ms"] = out["policy_ms_median"] + out["predictor_ms_median"]
     print(json.dumps(out, indent=2))

@@ -19,6 +19,7 @@ import time
 import torch
 
 from crowdrl._native import native_status
+from crowdrl.machine import cpu_model
 from crowdrl.sim import orca_native
 from crowdrl.sim.orca import BACKENDS, orca_velocities
 from crowdrl.sim.orca_native import native_available
@@ -136,7 +137,7 @@ def main() -> None:
                 "env_steps_per_s": round(b / median, 1),
                 "agent_steps_per_s": round(b * args.agents / median, 1),
                 "torch": torch.__version__,
-                "native": native_status(),
+                "native": native_status(), "cpu": cpu_model(),
             }), flush=True)
 
 

@@ -23,17 +23,8 @@ import torch
 
 import crowdrl
 from crowdrl._native import native_status
+from crowdrl.machine import cpu_model
 from crowdrl.predict.gst import GST, GSTConfig, load_gst, predict_positions
-
-
-def _cpu_name() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or platform.machine()
 
 
 def versions() -> dict[str, str]:
@@ -114,7 +105,7 @@ def run(args: argparse.Namespace) -> dict:
             })
             print(f"{backend:>6s} B={b:5d}: median {1e3 * med:9.3f} ms, min {1e3 * min(t):9.3f} "
                   f"ms, {b * args.humans / med:12.0f} predictions/s", file=sys.stderr)
-    machine = {"platform": platform.platform(), "cpu": _cpu_name(), "threads": args.threads,
+    machine = {"platform": platform.platform(), "cpu": cpu_model(), "threads": args.threads,
                "device": str(device)}
     if device.type == "cuda":
         machine["gpu"] = torch.cuda.get_device_name(device)

@@ -27,6 +27,7 @@ import torchrl
 
 from crowdrl._native import native_status
 from crowdrl.envs import CrowdNavEnv
+from crowdrl.machine import cpu_model
 from crowdrl.sim.heuristics import goal_seeking_action
 
 
@@ -113,7 +114,7 @@ def main() -> None:
         "baseline_rss_mb": rss0 / 1024,
         "torch": torch.__version__, "torchrl": torchrl.__version__, "native": native_status(),
         "tensordict": tensordict.__version__, "python": platform.python_version(),
-        "threads": torch.get_num_threads(), "cpu": platform.processor() or platform.machine(),
+        "threads": torch.get_num_threads(), "cpu": cpu_model(),
         "cuda": torch.cuda.get_device_name() if torch.cuda.is_available() else None,
     }, indent=2))
 

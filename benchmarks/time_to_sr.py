@@ -31,20 +31,10 @@ import torch
 import torchrl
 
 from crowdrl._native import native_status
+from crowdrl.machine import cpu_model
 from crowdrl.train import RunSpec, preset, train
 
 VAL_OFFSET = 100_000
-
-
-def cpu_model() -> str:
-    """The CPU's model name (benchmarks name the machine; CPUs differ ~1.5x between hosts)."""
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown"
 
 
 def _value(text: str):

@@ -24,6 +24,7 @@ import torch
 import torchrl
 
 from crowdrl._native import native_status
+from crowdrl.machine import cpu_model
 from crowdrl.train import RunSpec, preset, train
 
 _BATCH = ("num_envs", "rollout_len", "epochs", "minibatches", "lr", "net_size")
@@ -71,7 +72,7 @@ def main() -> None:
     res = [measure(s, args.method, args.humans, args.updates, args.device) for s in args.sizes]
     print(json.dumps({"benchmark": "train_throughput", "results": res,
                       "torch": torch.__version__, "torchrl": torchrl.__version__,
-                      "native": native_status(),
+                      "native": native_status(), "cpu": cpu_model(),
                       "python": platform.python_version(), "threads": torch.get_num_threads()},
                      indent=2))
 

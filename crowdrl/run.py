@@ -93,6 +93,7 @@ def execute(run: ResolvedRun) -> dict[str, Any]:
 
     from crowdrl._native import native_status
     from crowdrl.evaluate import evaluate
+    from crowdrl.machine import machine_info
     from crowdrl.policy import load
     from crowdrl.train import train
 
@@ -121,7 +122,7 @@ def execute(run: ResolvedRun) -> dict[str, Any]:
               "frames": result.frames, "updates": result.updates,
               "episodes": result.episodes, "torch": torch.__version__,
               "python": platform.python_version(), "commit": CODE_COMMIT,
-              "native": native_status(),
+              "native": native_status(), "machine": machine_info(),
               "summary": {k: ev.summary[k] for k in ("SR", "CR", "TR", "NT", "PL", "ITR")
                           if k in ev.summary}}
     write_text_atomic(run.run_dir / COMPLETE, json.dumps(marker, indent=2))
