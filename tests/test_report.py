@@ -462,3 +462,24 @@ def test_runs_from_before_the_method_options_keep_what_they_ran():
     assert key("constvel", "orca") == "constvel+latest"
     assert key("gst", "orca") == "gst" and key("gst", "sf") == "gst+sfgst"
     assert key("truth", "orca") == "truth"
+
+
+def test_paper_style_and_latex_alignment(results: Path, report: Path, tmp_path: Path):
+    """--style paper: single-column figures (narrower than the default ones, 200 dpi, same
+    files); LaTeX tables right-align their number columns, captions without file names."""
+    from PIL import Image
+
+    out = build_report(results, tmp_path / "paper", style="paper")
+    default_png = sorted((report / SWEEP / "figures").glob("fig8_*_frames.png")
+                         if (report / SWEEP).exists() else report.glob("figures/fig8_*_frames.png"))
+    paper_png = sorted(out.rglob("fig8_*_frames.png"))
+    assert default_png and len(paper_png) == len(default_png)
+    wd, wp = Image.open(default_png[0]).size[0], Image.open(paper_png[0]).size[0]
+    assert wp < 0.6 * wd and wp <= 1000  # ~3.5 in at 200 dpi, plus the legend's overhang
+    tex = next(out.rglob("table1_orca.tex")).read_text()
+    spec = tex.split(r"\begin{tabular}{@{}")[1].split("@{}}")[0]
+    assert spec.startswith("ll") and set(spec[2:]) == {"r"}
+    caption = tex.split(r"\caption{")[1].split(r"}\label")[0]
+    assert "csv" not in caption and "eval.json" not in caption
+    with pytest.raises(ValueError, match="unknown figure style"):
+        build_report(results, tmp_path / "x", style="poster")

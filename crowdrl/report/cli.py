@@ -84,7 +84,8 @@ def _tables_section(summary: pd.DataFrame, ckpts: pd.DataFrame, d: Path, out: Pa
         notes = T.table_notes(raw)
         md = f"{caption}\n\n{T.markdown_table(shown, 'Reward')}" + (f"\n{notes}" if notes else "")
         paths = T.write_table(raw, d / "tables" / stem, markdown=md,
-                              latex=T.latex_table(shown, caption, f"tab:{stem}", "Reward"))
+                              latex=T.latex_table(shown, T.latex_caption(h), f"tab:{stem}",
+                                                  "Reward"))
         built.tables_md.append(md)
         lines += [f"**{title}** ({humans_label(h)}) — {_links(paths, out)}\n", md]
     return lines
@@ -240,7 +241,7 @@ def _build(results_dir: str | Path, out: str | Path | None, figures: bool) -> _B
 
 
 def build_report(results_dir: str | Path, out: str | Path | None = None, *,
-                 figures: bool = True) -> Path:
+                 figures: bool = True, style: str = "default") -> Path:
     """Build the report of every run under ``results_dir`` into ``out`` (default
     ``results_dir/report``); returns the output folder (it holds ``report.md``).
 
@@ -249,7 +250,8 @@ def build_report(results_dir: str | Path, out: str | Path | None = None, *,
     Raises ``FileNotFoundError`` / ``NotADirectoryError`` for a bad ``results_dir``; broken
     runs never raise, they are listed in ``report.md``.
     """
-    return _build(results_dir, out, figures).out
+    with F.figure_style(style):
+        return _build(results_dir, out, figures).out
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -260,12 +262,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("results_dir", metavar="RESULTS_DIR", help="folder holding run folders")
     p.add_argument("--out", metavar="DIR", default=None,
                    help="output folder (default: RESULTS_DIR/report)")
+    p.add_argument("--style", choices=sorted(F.STYLES), default="default",
+                   help="figures: default (screen) or paper (single-column 3.5 in, 8 pt)")
     p.add_argument("--no-figures", action="store_true",
                    help="skip the figures (much faster; tables, aggregates and data only)")
     p.add_argument("-q", "--quiet", action="store_true", help="do not print the tables")
     args = p.parse_args(argv)
     try:
-        built = _build(args.results_dir, args.out, not args.no_figures)
+        with F.figure_style(args.style):
+            built = _build(args.results_dir, args.out, not args.no_figures)
     except (FileNotFoundError, NotADirectoryError) as e:
         raise SystemExit(f"crowdrl-report: error: {e}") from None
     if not args.quiet:

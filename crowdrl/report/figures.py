@@ -10,9 +10,13 @@
 
 from __future__ import annotations
 
+import contextlib
 import math
+import warnings
+from collections.abc import Iterator
 from pathlib import Path
 
+import matplotlib
 import numpy as np
 import pandas as pd
 from matplotlib.backends.backend_agg import FigureCanvasAgg
@@ -46,11 +50,59 @@ KEY_HISTOGRAMS = (("NT of successful episodes (s)", ("nav_time", "nt", "time"), 
 NOT_HISTOGRAMMED = {*ID_COLUMNS, "case_id", "outcome", "outcome_name"}
 
 
+DPI = 200
+# figure styles: "default" (screen), "paper" (single-column width 3.5 in, 8 pt text)
+STYLES: dict[str, dict] = {
+    "default": {"width": None, "rc": {}},
+    "paper": {"width": 3.5, "rc": {"font.size": 8, "axes.titlesize": 8, "axes.labelsize": 8,
+                                   "xtick.labelsize": 7, "ytick.labelsize": 7,
+                                   "legend.fontsize": 7, "lines.linewidth": 1.0,
+                                   "lines.markersize": 3, "font.family": "serif"}},
+}
+_STYLE = {"name": "default"}
+
+
+@contextlib.contextmanager
+def figure_style(name: str) -> Iterator[None]:
+    """Draw and save the figures made inside in style ``name`` (see `STYLES`)."""
+    if name not in STYLES:
+        raise ValueError(f"unknown figure style {name!r}; valid: {sorted(STYLES)}")
+    old = _STYLE["name"]
+    _STYLE["name"] = name
+    try:
+        with matplotlib.rc_context(STYLES[name]["rc"]):
+            yield
+    finally:
+        _STYLE["name"] = old
+
+
+def _compact(fig: Figure, width: float) -> None:
+    """Refit ``fig`` to ``width`` inches for a paper column: no suptitle (the caption says it),
+    figure legends in one column under the axes, the axes re-laid out."""
+    w, h = fig.get_size_inches()
+    fig.set_size_inches(width, width * h / w)
+    if fig._suptitle is not None:
+        fig._suptitle.set_visible(False)
+    for leg in list(fig.legends):
+        handles, labels = leg.legend_handles, [t.get_text() for t in leg.texts]
+        leg.remove()
+        fig.legend(handles, labels, loc="upper center", ncol=1, bbox_to_anchor=(0.5, 0.0),
+                   frameon=False)
+    with warnings.catch_warnings():  # wide histogram grids: tight_layout does what it can
+        warnings.simplefilter("ignore", UserWarning)
+        fig.tight_layout()
+
+
 def save_figure(fig: Figure, base: Path, formats: tuple[str, ...] = ("png", "pdf")) -> list[Path]:
-    """Save ``fig`` as ``base``.png and ``base``.pdf, each atomically (`crowdrl.io`)."""
+    """Save ``fig`` as ``base``.png (200 dpi) and ``base``.pdf, each atomically (`crowdrl.io`);
+    the ``paper`` style rescales it to the single-column width first."""
+    width = STYLES[_STYLE["name"]]["width"]
+    if width is not None:
+        _compact(fig, width)
     FigureCanvasAgg(fig)
     return [atomic_write(base.with_name(f"{base.name}.{ext}"),
-                         lambda tmp, ext=ext: fig.savefig(tmp, format=ext, dpi=100))
+                         lambda tmp, ext=ext: fig.savefig(tmp, format=ext, dpi=DPI,
+                                                          bbox_inches="tight"))
             for ext in formats]
 
 

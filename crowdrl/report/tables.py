@@ -8,6 +8,7 @@ and written as Markdown and LaTeX (booktabs) by hand, so no optional pandas depe
 from __future__ import annotations
 
 import math
+import re
 from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
@@ -108,12 +109,24 @@ def latex_escape(s: str) -> str:
     return "".join(_LATEX_ESCAPES.get(ch, ch) for ch in str(s))
 
 
+_NUMERIC = re.compile(r"^[-+]?(\d|\.\d)")
+
+
+def column_alignment(values: Iterable[Any]) -> str:
+    """``"r"`` for a column of numbers (cells starting with a digit; "–" and blanks allowed, so
+    a column of missing numbers is one too), else ``"l"``."""
+    cells = [str(v) for v in values if str(v) not in ("", DASH)]
+    return "r" if all(_NUMERIC.match(c) for c in cells) else "l"
+
+
 def latex_table(df: pd.DataFrame, caption: str, label: str, group_col: str | None = None) -> str:
-    """A booktabs ``table`` of a string DataFrame; a ``\\midrule`` between ``group_col`` groups."""
+    """A booktabs ``table`` of a string DataFrame (numbers right-aligned); a ``\\midrule``
+    between ``group_col`` groups."""
     cols = [str(c) for c in df.columns]
     gi = cols.index(group_col) if group_col is not None else None
+    spec = "".join(column_alignment(df[c]) for c in df.columns)
     out = [r"\begin{table}[h]", rf"\caption{{{latex_escape(caption)}}}\label{{{label}}}",
-           r"\begin{tabular}{@{}" + "l" * len(cols) + "@{}}", r"\toprule",
+           r"\begin{tabular}{@{}" + spec + "@{}}", r"\toprule",
            " & ".join(latex_escape(c) for c in cols) + r" \\", r"\midrule"]
     prev = None
     for r in df.itertuples(index=False):
@@ -185,6 +198,16 @@ def table_caption(humans: str) -> str:
         "n = 2, '–' for n = 1. PL is crowdrl's mean path length over all test episodes, each "
         "ending with its real final move; PL_ref also counts the jump (about 6 m) to the next "
         "episode's start, as the reference code computes the paper's PL.")
+
+
+def latex_caption(humans: str) -> str:
+    """Table I / II's LaTeX caption: what the columns are, without implementation notes."""
+    _, title = table_name(humans)
+    return (f"Navigation results, humans follow {humans_label(humans)} ({title}). Paper "
+            "statistic: mean (population std) of SR over each run's checkpoints and the best "
+            "checkpoint's metrics, as the published Mean(sigma) and SR(%) cells; seed statistic: "
+            "final models, mean [95% CI] over seeds (a range for 2 seeds). PL_ref includes the "
+            "jump to the next episode's start, as the reference code's PL.")
 
 
 def whole_percent(sr: np.ndarray | pd.Series) -> np.ndarray:
