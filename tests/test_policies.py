@@ -141,6 +141,33 @@ def test_hh_self_attention_matches_multihead_attention() -> None:
     torch.testing.assert_close(feat[valid], ref[valid], atol=1e-5, rtol=1e-4)
 
 
+def test_small_attention_matches_sdpa_values_and_gradients() -> None:
+    """The CPU attention is softmax(q k^T / sqrt(d), masked) v, forward and backward."""
+    from crowdrl.policies.attention import SmallAttention, masked_attention
+
+    g = torch.Generator().manual_seed(0)
+    P, h, n, d = 6, 3, 7, 5
+    valid = torch.arange(n) < torch.tensor([1, 7, 3, 5, 2, 6]).unsqueeze(-1)
+    qkv = [torch.randn(P, h, n, d, generator=g, dtype=torch.float64, requires_grad=True)
+           for _ in range(3)]
+    w = torch.randn(P, h, n, d, generator=g, dtype=torch.float64)
+    outs = {}
+    for impl in ("small", "sdpa"):
+        z = masked_attention(*qkv, valid, impl=impl)
+        grads = torch.autograd.grad((z * w).sum(), qkv)
+        outs[impl] = (z.detach(), grads)
+    torch.testing.assert_close(outs["small"][0], outs["sdpa"][0])
+    for a, b in zip(outs["small"][1], outs["sdpa"][1], strict=True):
+        torch.testing.assert_close(a, b)
+    # masked keys get no gradient; the hand-written backward passes torch's gradcheck
+    assert outs["small"][1][1][~valid[:, None, :, None].expand(P, h, n, d)].abs().max() == 0
+    flat = [x.detach().reshape(P * h, n, d).requires_grad_() for x in qkv]
+    assert torch.autograd.gradcheck(lambda q, k, v: SmallAttention.apply(q, k, v, valid, 0.4),
+                                    flat)
+    with pytest.raises(ValueError, match="impl"):
+        masked_attention(*qkv, valid, impl="flash")
+
+
 def test_reset_gru_matches_nn_gru() -> None:
     torch.manual_seed(0)
     g = ResetGRU(5, 7)

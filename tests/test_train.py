@@ -187,8 +187,12 @@ def test_evaluate_cli_on_a_run_and_a_checkpoint_file(tmp_path, capsys):
     with pytest.raises(SystemExit):
         main([str(tmp_path / "missing"), "--no-progress"])
     (tmp_path / "junk.pt").write_bytes(b"")
-    with pytest.raises(ValueError, match="not a readable crowdrl model"):
+    capsys.readouterr()
+    with pytest.raises(SystemExit) as exc:
         main([str(tmp_path / "junk.pt"), "--no-progress"])
+    assert exc.value.code == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "junk.pt is unreadable" in err
 
 
 def test_series_updates_closed_forms():

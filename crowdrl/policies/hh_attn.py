@@ -41,6 +41,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
+from .attention import masked_attention
 from .common import ResetGRU, TrunkBase, gru_macs, head_macs, init_, linear_macs
 
 
@@ -89,7 +90,7 @@ class SpatialEdgeSelfAttn(nn.Module):
     """Human-human multi-head self-attention (reference `SpatialEdgeSelfAttn`), parameters only.
 
     The attention itself is computed by `HHAttnNet._human_features` with
-    `F.scaled_dot_product_attention` on the `nn.MultiheadAttention` parameters
+    `crowdrl.policies.attention.masked_attention` on the `nn.MultiheadAttention` parameters
     (``in_proj_weight``, ``in_proj_bias``, ``out_proj``), which is what `nn.MultiheadAttention`
     computes (no dropout).
     """
@@ -224,7 +225,7 @@ class HHAttnNet(TrunkBase):
         if pack:
             qkv = qkv.new_zeros(P * N, 3 * A).index_copy_(0, idx, qkv)
         q, k, v = qkv.view(P, N, 3, h, A // h).permute(2, 0, 3, 1, 4)  # [P, h, N, dh] each
-        z = F.scaled_dot_product_attention(q, k, v, attn_mask=valid[:, None, None, :])
+        z = masked_attention(q, k, v, valid)
         z = z.transpose(1, 2).reshape(P * N, A)
         if pack:
             z = z.index_select(0, idx)
