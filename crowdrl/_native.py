@@ -52,6 +52,19 @@ def cache_root() -> Path:
     return Path.home() / ".cache" / "crowdrl" / "native"
 
 
+def simd_cflags() -> list[str]:
+    """``-DCROWDRL_VEC_BYTES=64`` on CPUs with AVX-512, else ``=32`` (crowdrl/csrc/vec_math.h).
+
+    The kernels' 64-byte vector types are one register with AVX-512; on AVX2 CPUs GCC lowers
+    them to spills and scalar code (the GST kernel ran 25x slower than with 32-byte vectors on an
+    AMD EPYC), so the width follows the CPU torch reports. It is part of the build key.
+    """
+    import torch
+
+    wide = torch.backends.cpu.get_cpu_capability().startswith("AVX512")
+    return [f"-DCROWDRL_VEC_BYTES={64 if wide else 32}"]
+
+
 def build_key(sources: Sequence[str | Path], flags: Sequence[str]) -> str:
     """16 hex digits of SHA-256 over the sources, the shared headers, the flags and the torch
     and Python versions: any change gives a new build folder."""

@@ -8,21 +8,27 @@
 
 #define CROWDRL_VEC_INLINE inline __attribute__((always_inline))
 
+// CROWDRL_VEC_BYTES: the vector width (64 = one AVX-512 register; 32 = one AVX2 register, set
+// by the Python loaders on CPUs without AVX-512, where GCC lowers 64-byte vectors badly).
+#ifndef CROWDRL_VEC_BYTES
+#define CROWDRL_VEC_BYTES 64
+#endif
+
 namespace crowdrl::vec {
 
 template <typename T>
 struct VT;
 template <>
 struct VT<float> {
-  typedef float V __attribute__((vector_size(64)));
-  typedef int32_t I __attribute__((vector_size(64)));
-  static constexpr int W = 16;
+  typedef float V __attribute__((vector_size(CROWDRL_VEC_BYTES)));
+  typedef int32_t I __attribute__((vector_size(CROWDRL_VEC_BYTES)));
+  static constexpr int W = CROWDRL_VEC_BYTES / 4;
 };
 template <>
 struct VT<double> {
-  typedef double V __attribute__((vector_size(64)));
-  typedef int64_t I __attribute__((vector_size(64)));
-  static constexpr int W = 8;
+  typedef double V __attribute__((vector_size(CROWDRL_VEC_BYTES)));
+  typedef int64_t I __attribute__((vector_size(CROWDRL_VEC_BYTES)));
+  static constexpr int W = CROWDRL_VEC_BYTES / 8;
 };
 
 template <typename T>

@@ -26,7 +26,7 @@ from pathlib import Path
 import torch
 from torch import Tensor, nn
 
-from crowdrl._native import NativeExtension
+from crowdrl._native import NativeExtension, simd_cflags
 
 __all__ = ["clear_cache", "gst_forward_native", "native_available", "native_error",
            "packed_weights"]
@@ -34,10 +34,11 @@ __all__ = ["clear_cache", "gst_forward_native", "native_available", "native_erro
 _SOURCE = Path(__file__).resolve().parent / "csrc" / "gst.cpp"
 # -fopenmp: at::parallel_for is inline and uses OpenMP (torch's own libgomp at run time). FMA
 # contraction is allowed (tolerance-level rounding only); no -ffast-math, no -march=native (the
-# hot code is compiled per ISA level with target_clones instead).
+# hot code is compiled per ISA level with target_clones instead; the vector width follows the
+# CPU, see simd_cflags).
 _EXT = NativeExtension(
     "gst", [_SOURCE], lambda: torch.ops.crowdrl_gst.forward,
-    extra_cflags=["-O3", "-fopenmp", "-Wno-psabi"], extra_ldflags=["-fopenmp"],
+    extra_cflags=["-O3", "-fopenmp", "-Wno-psabi", *simd_cflags()], extra_ldflags=["-fopenmp"],
     what="native GST backend",
 )
 _CACHE_ATTR = "_gst_native_cache"

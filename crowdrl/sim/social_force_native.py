@@ -15,7 +15,7 @@ from pathlib import Path
 import torch
 from torch import Tensor
 
-from crowdrl._native import NativeExtension
+from crowdrl._native import NativeExtension, simd_cflags
 
 __all__ = ["EXTENSION", "native_available", "native_error", "social_force_velocities_native"]
 
@@ -24,7 +24,7 @@ EXTENSION = NativeExtension(
     lambda: torch.ops.crowdrl_sf.social_force_velocities,
     # no -ffast-math: -fno-math-errno / -fno-trapping-math only let the sqrt and the selects of
     # the pair loop vectorise; they do not change any result
-    extra_cflags=["-O3", "-fno-math-errno", "-fno-trapping-math", "-fopenmp"],
+    extra_cflags=["-O3", "-fno-math-errno", "-fno-trapping-math", "-fopenmp", *simd_cflags()],
     extra_ldflags=["-fopenmp"],
     what="native social-force extension")
 
