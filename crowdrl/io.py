@@ -8,14 +8,71 @@ truncated one.
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import os
 import shutil
+import socket
 import subprocess
 import uuid
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
+
+
+class LockHeld(RuntimeError):
+    """Another live process holds the lock (the message names it)."""
+
+
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+@contextlib.contextmanager
+def exclusive_lock(path: str | os.PathLike, what: str) -> Iterator[Path]:
+    """Hold ``path`` (created exclusively, holding ``host pid``) for the ``with`` block.
+
+    A lock left by a dead process on this host is taken over; one held by a live process, or by
+    any process on another host (its liveness cannot be checked), raises `LockHeld` naming it
+    and the file to remove if that process is gone.
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    me = f"{socket.gethostname()} {os.getpid()}"
+    for _ in range(2):
+        try:
+            fd = os.open(path, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644)
+        except FileExistsError:
+            try:
+                host, pid = path.read_text().split()
+                pid_n = int(pid)
+            except (OSError, ValueError):
+                host, pid_n = "", -1  # unreadable: written by a process killed mid-write
+            if host == socket.gethostname() and pid_n == os.getpid():
+                raise LockHeld(f"{what} is already running in this process") from None
+            if host and (host != socket.gethostname() or _pid_alive(pid_n)):
+                raise LockHeld(f"{what} is being run by process {pid_n} on {host}; if that "
+                               f"process is gone, remove {path}") from None
+            with contextlib.suppress(FileNotFoundError):
+                path.unlink()
+            continue
+        with os.fdopen(fd, "w") as f:
+            f.write(me)
+        break
+    else:
+        raise LockHeld(f"{what}: could not take {path}")
+    try:
+        yield path
+    finally:
+        with contextlib.suppress(FileNotFoundError):
+            if path.read_text() == me:
+                path.unlink()
 
 
 def temp_path(path: Path) -> Path:

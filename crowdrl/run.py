@@ -24,9 +24,10 @@ from hydra.experimental.callback import Callback
 from omegaconf import DictConfig
 
 from crowdrl.config import ConfigError, ResolvedRun, register_configs, resolve
-from crowdrl.io import UnreadableFile, code_commit, write_text_atomic
+from crowdrl.io import LockHeld, UnreadableFile, code_commit, exclusive_lock, write_text_atomic
 
 COMPLETE = "COMPLETE"
+LOCK = ".lock"  # held by the process training the run (crowdrl.io.exclusive_lock)
 # fields of a run's config that may change between a run and its resumption
 BUDGET_FIELDS = {"total_env_steps", "checkpoint_every", "log_every", "eval_every", "progress",
                  "threads", "eval_cases", "eval_batch", "checkpoint_series",
@@ -89,6 +90,20 @@ def prepare_run_dir(run: ResolvedRun) -> str:
 
 def execute(run: ResolvedRun) -> dict[str, Any]:
     """Train, evaluate and mark a run complete (skipping it when it is already complete)."""
+    status = prepare_run_dir(run)
+    if status == "done":
+        print(f"[crowdrl] {run.run_dir}: finished, skipped")
+        return json.loads((run.run_dir / COMPLETE).read_text())
+    # one process per run folder: two would interleave their checkpoints and CSV rows
+    with exclusive_lock(run.run_dir / LOCK, f"run {run.run_dir}"):
+        if (run.run_dir / COMPLETE).exists():  # finished while this process waited to start
+            return json.loads((run.run_dir / COMPLETE).read_text())
+        if status == "resume":
+            print(f"[crowdrl] {run.run_dir}: resuming")
+        return _train_and_evaluate(run)
+
+
+def _train_and_evaluate(run: ResolvedRun) -> dict[str, Any]:
     import torch
 
     from crowdrl._native import native_status
@@ -97,12 +112,6 @@ def execute(run: ResolvedRun) -> dict[str, Any]:
     from crowdrl.policy import load
     from crowdrl.train import train
 
-    status = prepare_run_dir(run)
-    if status == "done":
-        print(f"[crowdrl] {run.run_dir}: finished, skipped")
-        return json.loads((run.run_dir / COMPLETE).read_text())
-    if status == "resume":
-        print(f"[crowdrl] {run.run_dir}: resuming")
     t0 = time.time()
     result = train(run.spec, run.train, run.run_dir, resume=True, logger=run.logger)
     if result.interrupted:
@@ -237,10 +246,11 @@ def main(cfg: DictConfig) -> None:
     try:
         run = resolve(cfg)
         execute(run)
-    except (ConfigError, UnreadableFile, PermissionError) as e:
-        # a bad config, a damaged checkpoint, a run folder made by another config or not
-        # writable: one line saying what and what to do, no traceback (HYDRA_FULL_ERROR=1 or
-        # CROWDRL_DEBUG=1 keep it); in a multirun the other runs go on (Hydra records the failure)
+    except (ConfigError, UnreadableFile, PermissionError, LockHeld) as e:
+        # a bad config, a damaged checkpoint, a run folder made by another config, not writable
+        # or in use by another process: one line saying what and what to do, no traceback
+        # (HYDRA_FULL_ERROR=1 or CROWDRL_DEBUG=1 keep it); in a multirun the other runs go on
+        # (Hydra records the failure)
         if _debug():
             raise
         print(f"crowdrl.run: error: {e}", file=sys.stderr)

@@ -141,6 +141,52 @@ def test_damaged_checkpoint_on_resume_is_one_line(tmp_path):
     assert len(ckpt.read_bytes()) == 100
 
 
+def test_run_folder_in_use_is_refused_and_a_stale_lock_taken_over(grid):
+    """A second process on a run being trained stops with one line; a lock left by a dead
+    process does not block the run."""
+    import socket
+
+    sweep, _ = grid
+    d = sweep / "constvel-liu-orca-s0"
+    (d / "COMPLETE").unlink()
+    args = ("method=constvel", "reward=liu", "seed=0", *FAST, f"results_dir={sweep.parent}",
+            "sweep=grid", "report=false")
+    holder = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(600)"])
+    try:
+        (d / ".lock").write_text(f"{socket.gethostname()} {holder.pid}")
+        out = _run(*args, check=False)
+        assert out.returncode == 2 and "Traceback" not in out.stderr
+        line = out.stderr.strip().splitlines()[-1]
+        assert f"is being run by process {holder.pid}" in line and str(d / ".lock") in line
+        assert not (d / "COMPLETE").exists()
+    finally:
+        holder.kill()
+        holder.wait()
+    out = _run(*args)  # the holder is gone: its lock is stale
+    assert (d / "COMPLETE").exists() and not (d / ".lock").exists()
+
+
+def test_exclusive_lock_rules(tmp_path):
+    import socket
+
+    from crowdrl.io import LockHeld, exclusive_lock
+
+    lock = tmp_path / "r" / ".lock"
+    with exclusive_lock(lock, "run r"):
+        assert lock.read_text() == f"{socket.gethostname()} {os.getpid()}"
+        with pytest.raises(LockHeld, match="already running in this process"):
+            with exclusive_lock(lock, "run r"):
+                pass
+    assert not lock.exists()
+    lock.write_text("another-host 1")
+    with pytest.raises(LockHeld, match="process 1 on another-host"):
+        with exclusive_lock(lock, "run r"):
+            pass
+    lock.write_text("")  # killed while writing the lock: stale
+    with exclusive_lock(lock, "run r"):
+        pass
+
+
 def test_evaluate_cli_errors_are_one_line(tmp_path):
     bad = tmp_path / "bad.pt"
     bad.write_text("not a checkpoint")
