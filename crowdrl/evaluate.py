@@ -358,7 +358,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
 
     ap = argparse.ArgumentParser(prog="python -m crowdrl.evaluate",
                                  description="Evaluate a trained policy on the fixed test cases.")
-    ap.add_argument("run", type=Path, help="run directory or model / checkpoint file")
+    ap.add_argument("run", help="run directory, model / checkpoint file, or pretrained:<name>")
     ap.add_argument("--cases", type=int, default=500, help="number of test cases (500)")
     ap.add_argument("--case-offset", type=int, default=0, help="first test case (0)")
     ap.add_argument("--batch", type=int, default=100, help="envs run at once (100)")
@@ -370,8 +370,9 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     args = ap.parse_args(argv)
     if args.cases < 1 or args.batch < 1 or args.case_offset < 0:
         ap.error("--cases and --batch must be >= 1 and --case-offset >= 0")
-    if not args.run.exists():
-        ap.error(f"{args.run} does not exist (expected a run directory or a checkpoint file)")
+    if not args.run.startswith("pretrained:") and not Path(args.run).exists():
+        ap.error(f"{args.run} does not exist (expected a run directory, a checkpoint file or "
+                 "pretrained:<name>)")
     if args.out is not None and (args.out / "eval.json").exists() and not args.overwrite:
         ap.error(f"{args.out / 'eval.json'} exists; pass --overwrite to replace it")
     if args.threads:

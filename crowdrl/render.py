@@ -131,7 +131,8 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--predictor", default="const_vel",
                     choices=("none", "const_vel", "truth", "gst"))
     ap.add_argument("--case", type=int, default=0, help="test case id")
-    ap.add_argument("--run", default=None, help="a trained run dir (policy from its checkpoint)")
+    ap.add_argument("--run", default=None,
+                    help="a trained run dir, model / checkpoint file, or pretrained:<name>")
     ap.add_argument("--fps", type=int, default=8)
     args = ap.parse_args(argv)
     policy = None

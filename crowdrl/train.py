@@ -184,20 +184,28 @@ class RunSpec:
 
 
 # ---------------------------------------------------------------------------------- building
-def make_env(spec: RunSpec, num_envs: int, *, phase: str = "train",
-             compute_intrusion: bool = False, predictor: Any = None) -> CrowdNavEnv:
-    """The environment of a run (``phase="test"`` for evaluation)."""
+def env_kwargs(spec: RunSpec, *, phase: str = "train", compute_intrusion: bool = False,
+               predictor: Any = None) -> dict[str, Any]:
+    """`CrowdNavEnv` keyword arguments of a run (all but ``num_envs``)."""
     from crowdrl.rewards import get_preset
 
     method = get_method(spec.method)
     reward = get_preset(spec.reward, **(spec.reward_overrides or {}))
-    return CrowdNavEnv(
-        num_envs, humans=spec.humans, kinematics=spec.kinematics, device=spec.device,
+    return dict(
+        humans=spec.humans, kinematics=spec.kinematics, device=spec.device,
         seed=spec.seed, predictor=predictor if predictor is not None else method.predictor,
         predictor_options=(predictor_options(method, spec.method_options or {})
                            if predictor is None else None),
         reward=reward, phase=phase, compute_intrusion=compute_intrusion,
         **(spec.env_overrides or {}))
+
+
+def make_env(spec: RunSpec, num_envs: int, *, phase: str = "train",
+             compute_intrusion: bool = False, predictor: Any = None) -> CrowdNavEnv:
+    """The environment of a run (``phase="test"`` for evaluation)."""
+    return CrowdNavEnv(num_envs, **env_kwargs(spec, phase=phase,
+                                              compute_intrusion=compute_intrusion,
+                                              predictor=predictor))
 
 
 def predictor_options(method: Method, options: dict[str, Any]) -> dict[str, Any]:

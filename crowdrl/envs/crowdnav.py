@@ -237,12 +237,17 @@ class CrowdNavEnv(EnvBase):
         self.case_id[idx] = cases
         return derive_key(self._seed, PHASES[self.phase], cases, device=self.device)
 
-    def _reset(self, tensordict: TensorDictBase | None = None, **kwargs: Any) -> TensorDictBase:
+    def _reset(self, tensordict: TensorDictBase | None = None, *,
+               case_id: torch.Tensor | None = None, **kwargs: Any) -> TensorDictBase:
+        """Reset the envs flagged by ``_reset`` (all if absent) to the cases ``case_id`` of the
+        input tensordict, or of the ``case_id`` keyword (how a wrapper that filters the
+        tensordict to spec'd keys passes them), else to each env's next case."""
         mask = None
-        case_ids = None
+        case_ids = case_id
         if tensordict is not None:
             mask = tensordict.get("_reset", None)
-            case_ids = tensordict.get("case_id", None) if "case_id" in tensordict.keys() else None
+            if case_ids is None and "case_id" in tensordict.keys():
+                case_ids = tensordict.get("case_id")
         if mask is None:
             mask = torch.ones(self.num_envs, dtype=torch.bool, device=self.device)
         mask = mask.reshape(self.num_envs)
