@@ -9,7 +9,6 @@ ship with the package (`list_pretrained`, ``crowdrl/pretrained/<name>.pt`` + ``.
 
 from __future__ import annotations
 
-from dataclasses import fields
 from pathlib import Path
 from typing import Any
 
@@ -18,21 +17,23 @@ import torch
 from tensordict import TensorDict, TensorDictBase
 from torchrl.envs import TransformedEnv
 
+from crowdrl.experiment import RunSpec, env_kwargs, make_actor_critic, make_env
 from crowdrl.io import load_torch
 from crowdrl.methods import get_method, with_legacy_options
-from crowdrl.train import RunSpec, TrainConfig, env_kwargs, make_actor_critic, make_env
 
 
 class LoadedPolicy:
     """A trained actor: ``policy(td)`` writes ``"action"`` (and the next recurrent state)."""
 
-    def __init__(self, spec: RunSpec, train_cfg: TrainConfig, state_dict: dict[str, Any]):
-        self.spec, self.train_cfg = spec, train_cfg
+    def __init__(self, spec: RunSpec, train: dict[str, Any], state_dict: dict[str, Any]):
+        """``train``: the run's training config as saved (``net_size`` sizes the network)."""
+        self.spec, self.train = spec, dict(train)
         self.method = get_method(spec.method)
         probe = make_env(spec, 1, phase="test")
         # [N humans, edge dim]: 2 without predictions, 2 (K + 1) with them
         self.edges_shape = (probe.cfg.num_humans, probe.edge_dim)
-        self.ac = make_actor_critic(self.method, probe, train_cfg.net_size, spec.device)
+        self.ac = make_actor_critic(self.method, probe, self.train.get("net_size", "paper"),
+                                    spec.device)
         self.ac.load_state_dict(state_dict)
         self.ac.eval()
 
@@ -131,15 +132,12 @@ class GymActor:
         return out.get("action")[0].cpu().numpy()
 
 
-def _spec_from(record: dict[str, Any], device: str | None) -> tuple[RunSpec, TrainConfig]:
+def _spec_from(record: dict[str, Any], device: str | None) -> RunSpec:
     spec_d = dict(record["spec"])
     if "method_options" not in spec_d:  # saved before the options existed: what ran then
         legacy = with_legacy_options({"name": spec_d["method"]}, spec_d["humans"])
         spec_d["method_options"] = {k: v for k, v in legacy.items() if k != "name"}
-    spec = RunSpec(**spec_d, device=device or "cpu")
-    known = {f.name for f in fields(TrainConfig)}
-    cfg = TrainConfig(**{k: v for k, v in record["train"].items() if k in known})
-    return spec, cfg
+    return RunSpec(**spec_d, device=device or "cpu")
 
 
 def list_pretrained() -> list[str]:
@@ -172,5 +170,5 @@ def load(run_dir: str | Path, *, device: str | None = None) -> LoadedPolicy:
                        fix="not a crowdrl model or checkpoint, or a damaged one")
     if not isinstance(saved, dict) or "config" not in saved or "model" not in saved:
         raise ValueError(f"{path} is not a crowdrl model or checkpoint (no 'config' / 'model')")
-    spec, cfg = _spec_from(saved["config"], device)
-    return LoadedPolicy(spec, cfg, saved["model"])
+    return LoadedPolicy(_spec_from(saved["config"], device), saved["config"]["train"],
+                        saved["model"])

@@ -1,0 +1,91 @@
+"""The experiment layer: what a run is (`RunSpec`) and how its parts are built.
+
+Training (`crowdrl.train`, PPO only), evaluation, inference (`crowdrl.policy`) and the command
+lines build a run's environment and actor-critic here, so loading a policy does not import the
+PPO module.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+from typing import Any
+
+from torchrl.envs import TransformedEnv
+
+from crowdrl.envs import CrowdNavEnv
+from crowdrl.methods import Method, get_method
+
+
+@dataclass
+class RunSpec:
+    """What is trained: method, human model, reward preset and environment options."""
+
+    method: str = "constvel"
+    humans: str = "orca"
+    reward: str = "tgrf"
+    seed: int = 0
+    device: str = "cpu"
+    kinematics: str = "holonomic"
+    env_overrides: dict[str, Any] | None = None
+    reward_overrides: dict[str, Any] | None = None
+    method_options: dict[str, Any] | None = None  # crowdrl.methods.method_options (None: defaults)
+
+    def identity(self) -> dict[str, Any]:
+        d = asdict(self)
+        d.pop("device")
+        return d
+
+
+def env_kwargs(spec: RunSpec, *, phase: str = "train", compute_intrusion: bool = False,
+               predictor: Any = None) -> dict[str, Any]:
+    """`CrowdNavEnv` keyword arguments of a run (all but ``num_envs``)."""
+    from crowdrl.rewards import get_preset
+
+    method = get_method(spec.method)
+    reward = get_preset(spec.reward, **(spec.reward_overrides or {}))
+    return dict(
+        humans=spec.humans, kinematics=spec.kinematics, device=spec.device,
+        seed=spec.seed, predictor=predictor if predictor is not None else method.predictor,
+        predictor_options=(predictor_options(method, spec.method_options or {})
+                           if predictor is None else None),
+        reward=reward, phase=phase, compute_intrusion=compute_intrusion,
+        **(spec.env_overrides or {}))
+
+
+def make_env(spec: RunSpec, num_envs: int, *, phase: str = "train",
+             compute_intrusion: bool = False, predictor: Any = None) -> CrowdNavEnv:
+    """The environment of a run (``phase="test"`` for evaluation)."""
+    return CrowdNavEnv(num_envs, **env_kwargs(spec, phase=phase,
+                                              compute_intrusion=compute_intrusion,
+                                              predictor=predictor))
+
+
+def predictor_options(method: Method, options: dict[str, Any]) -> dict[str, Any]:
+    """``make_predictor`` keyword arguments of a method's options (reference defaults)."""
+    from crowdrl.methods import GST_WEIGHTS, VELOCITY_RULES
+
+    if method.predictor == "const_vel":
+        return {"velocity": options.get("velocity", VELOCITY_RULES[0])}
+    if method.predictor == "gst":
+        from crowdrl.predict.gst_predictor import gst_weights_path
+
+        return {"weights": str(gst_weights_path(options.get("gst_weights", GST_WEIGHTS[0])))}
+    return {}
+
+
+def make_actor_critic(method: Method, env: CrowdNavEnv, net_size: str, device: str):
+    from crowdrl.policies import build_actor_critic
+
+    return build_actor_critic(method.policy, size=net_size, num_humans=env.cfg.num_humans,
+                              edge_dim=env.edge_dim, device=device)
+
+
+def with_recurrent_state(env: CrowdNavEnv, ac) -> TransformedEnv:
+    """``env`` with the policy's hidden state declared in its specs (a ``TensorDictPrimer``).
+
+    TorchRL's ``step_mdp`` (inside ``step_and_maybe_reset``) keeps only spec'd keys, so this is
+    what carries ``("next", "recurrent_state")`` to the next step; the primer zero-fills it at
+    reset (the policy also resets it where ``is_init``). Without it the rollout would be
+    memoryless and inconsistent with the sequence-mode PPO update.
+    """
+    return TransformedEnv(env, ac.make_primer())
