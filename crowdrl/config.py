@@ -208,7 +208,7 @@ def resolve(cfg: DictConfig) -> ResolvedRun:
     """Semantic validation of a composed config, before anything is written or computed; raises
     `ConfigError` (a ``ValueError``) whose message names the dotted key."""
     from crowdrl.methods import get_method
-    from crowdrl.predict.base import PREDICTOR_NAMES
+    from crowdrl.predict.base import PREDICTORS
     from crowdrl.sim.config import SimConfig
     from crowdrl.train import RunSpec
 
@@ -218,7 +218,7 @@ def resolve(cfg: DictConfig) -> ResolvedRun:
     _in_group("method", lambda: check_method_options(data["method"]))
     if data["method"].get("budget_factor") is None:
         data["method"]["budget_factor"] = method.budget_factor
-    if method.predictor not in PREDICTOR_NAMES:
+    if method.predictor not in PREDICTORS:
         raise ValueError(f"method {method.name} uses unknown predictor {method.predictor}")
     humans = data["humans"]["model"]
     env_over = {k: data["env"][k] for k in ENV_FIELDS}

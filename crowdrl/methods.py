@@ -35,6 +35,24 @@ METHODS: dict[str, Method] = {
 }
 
 
+def register_method(method: Method, *, replace: bool = False) -> Method:
+    """Add a method (its predictor: a name of `crowdrl.predict.base.PREDICTORS`; its policy:
+    ``hh_attn`` or ``dsrnn``), usable as ``RunSpec(method=method.name)``."""
+    from crowdrl.policies import POLICIES
+    from crowdrl.predict.base import PREDICTORS
+
+    if method.name in METHODS and not replace:
+        raise ValueError(f"method {method.name!r} is already registered (pass replace=True)")
+    if method.predictor not in PREDICTORS:
+        raise ValueError(f"method {method.name!r}: unknown predictor {method.predictor!r}; "
+                         f"valid: {sorted(PREDICTORS)} (register_predictor adds one)")
+    if method.policy not in POLICIES:
+        raise ValueError(f"method {method.name!r}: unknown policy {method.policy!r}; "
+                         f"valid: {sorted(POLICIES)}")
+    METHODS[method.name] = method
+    return method
+
+
 def get_method(name: str) -> Method:
     """Look a method up by name; unknown names raise ``ValueError`` listing the valid ones."""
     if name not in METHODS:

@@ -11,6 +11,9 @@ observation (``human_prev_velocity [B, N, 2]``, see :func:`seen_velocity_step`) 
 
 from __future__ import annotations
 
+from collections.abc import Callable
+from typing import Any
+
 import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
@@ -131,26 +134,46 @@ class TruthPredictor(Predictor):
         return td
 
 
-PREDICTOR_NAMES = ("none", "const_vel", "truth", "gst")
+
+
+def _gst(*, humans: str, weights: str | None, device: str | torch.device, mask_quirk: bool,
+         **_: Any) -> Predictor:
+    from crowdrl.predict.gst_predictor import make_gst_predictor
+
+    return make_gst_predictor(humans=humans, weights=weights, device=device,
+                              mask_quirk=mask_quirk)
+
+
+# name -> factory(**options) (options: dt, humans, weights, device, mask_quirk, velocity; a
+# factory takes what it needs and ignores the rest). To add a predictor: subclass `Predictor`
+# in a file of your own and call `register_predictor("name", factory)`; a method using it is
+# `crowdrl.methods.register_method(Method(..., predictor="name"))`. examples/custom_predictor.py
+PREDICTORS: dict[str, Callable[..., Predictor | None]] = {
+    "none": lambda **_: None,
+    "const_vel": lambda *, dt, velocity, **_: ConstVelPredictor(dt=dt, velocity=velocity),
+    "truth": lambda **_: TruthPredictor(),
+    "gst": _gst,
+}
+PREDICTOR_NAMES = tuple(PREDICTORS)  # the built-in ones
+
+
+def register_predictor(name: str, factory: Callable[..., Predictor | None], *,
+                       replace: bool = False) -> None:
+    """Make ``name`` a predictor of `make_predictor` (and so of ``CrowdNavEnv(predictor=...)``)."""
+    if name in PREDICTORS and not replace:
+        raise ValueError(f"predictor {name!r} is already registered (pass replace=True)")
+    PREDICTORS[name] = factory
 
 
 def make_predictor(name: str, *, dt: float = 0.25, humans: str = "orca",
                    weights: str | None = None, device: str | torch.device = "cpu",
                    mask_quirk: bool = False, velocity: str = "previous") -> Predictor | None:
-    """Build a predictor by name (``none`` returns None: 2-d edges, no predictions).
+    """Build a registered predictor by name (``none`` returns None: 2-d edges, no predictions).
 
     ``velocity`` is ``const_vel``'s rule (:data:`VELOCITY_RULES`); checked for every name.
     """
     check_velocity_rule(velocity)
-    if name == "none":
-        return None
-    if name == "const_vel":
-        return ConstVelPredictor(dt=dt, velocity=velocity)
-    if name == "truth":
-        return TruthPredictor()
-    if name == "gst":
-        from crowdrl.predict.gst_predictor import make_gst_predictor
-
-        return make_gst_predictor(humans=humans, weights=weights, device=device,
-                                  mask_quirk=mask_quirk)
-    raise ValueError(f"unknown predictor {name!r}; valid: {PREDICTOR_NAMES}")
+    if name not in PREDICTORS:
+        raise ValueError(f"unknown predictor {name!r}; valid: {sorted(PREDICTORS)}")
+    return PREDICTORS[name](dt=dt, humans=humans, weights=weights, device=device,
+                            mask_quirk=mask_quirk, velocity=velocity)
