@@ -1,0 +1,166 @@
+"""The reproduction campaign (66 runs + 6 extra, five grids): what is done, and what runs next.
+
+    python sweeps/campaign.py status                 # every run: done / partial / to do
+    python sweeps/campaign.py next --hours 2.5       # the runs that fit, as two lanes
+    python sweeps/campaign.py next --hours 2.5 --launch   # ... started in the background
+
+A part is a few runs that finish in the time given: runs still computing when a sitting ends
+are lost (checkpoints stay on that machine), so `next` only picks runs whose estimated wall time
+fits. The estimate per method and human model is the mean ``wall_s`` of the finished runs'
+``COMPLETE`` files (training and every evaluation), else a default. Runs go ``--jobs`` at a time
+(default 2), each with one torch thread: on the 2-core machines two single-thread runs give
+~1.4x the env-steps/s of one two-thread run (docs/benchmarks.md). Each lane runs its runs one
+after the other through the grid's own command, so folders, names and the skip/resume logic are
+the grids'. Order: the runs behind the shipped policies, then seed 0 of Tables I and II, then
+seeds 1 and 2, then Fig. 8, the [13]-constants sensitivity and the SF-trained GST extra.
+"""
+
+from __future__ import annotations
+
+import argparse
+import itertools
+import json
+import shlex
+import subprocess
+from dataclasses import dataclass
+from pathlib import Path
+
+import yaml
+
+ROOT = Path(__file__).resolve().parents[1]
+RESULTS = ROOT / "results" / "paper_cpu"
+GRIDS = ("table1", "table2", "fig8", "table1_fork", "table2_sfgst")
+EXTRA = ("table2_sfgst",)  # the labelled extra row: run last, not counted in the 66
+# minutes per run, 1 thread with two runs at once on a 2-core AMD EPYC, until COMPLETE files
+# give measured ones (the cpu preset: 4 M env-steps, DS-RNN 8 M; checkpoint series included)
+DEFAULT_MINUTES = {"dsrnn": 130.0, "gst": 90.0}
+OTHER_MINUTES = 60.0
+PRETRAINED = ("constvel-tgrf-orca-s0", "gst-tgrf-orca-s0", "constvel-tgrf-sf-s0",
+              "gst-tgrf-sf-s0")
+
+
+@dataclass(frozen=True)
+class Run:
+    grid: str
+    folder: str  # results/paper_cpu/<folder>/<name>
+    name: str
+    overrides: tuple[str, ...]
+
+    @property
+    def dir(self) -> Path:
+        return RESULTS / self.folder / self.name
+
+    @property
+    def status(self) -> str:
+        if (self.dir / "COMPLETE").exists():
+            return "done"
+        return "partial" if (self.dir / "config.yaml").exists() else "todo"
+
+    @property
+    def method(self) -> str:
+        return self.name.split("-")[0].split("+")[0]
+
+    @property
+    def humans(self) -> str:
+        return self.name.split("-")[-2]
+
+    def command(self) -> str:
+        return " ".join(["python -m crowdrl.run -m --config-dir sweeps --config-name",
+                         self.grid, *map(shlex.quote, self.overrides), "train.threads=1"])
+
+
+def grid_runs(grid: str) -> list[Run]:
+    """The runs of ``sweeps/<grid>.yaml`` (its sweeper params' product), named as crowdrl.run
+    names them."""
+    cfg = yaml.safe_load((ROOT / "sweeps" / f"{grid}.yaml").read_text())
+    params = {k: str(v).split(",") for k, v in cfg["hydra"]["sweeper"]["params"].items()}
+    runs = []
+    for values in itertools.product(*params.values()):
+        p = dict(zip(params, values, strict=True))
+        method = p["method"] + ("+sfgst" if p.get("method.gst_weights") == "sf" else "")
+        name = f"{method}-{p['reward']}-{p['humans']}-s{p['seed']}"
+        runs.append(Run(grid, cfg["sweep"], name, tuple(f"{k}={v}" for k, v in p.items())))
+    return runs
+
+
+def campaign() -> list[Run]:
+    """All 66 runs and the 6 extra ones, in the order they are run."""
+    runs = [r for g in GRIDS for r in grid_runs(g)]
+
+    def rank(r: Run) -> tuple:
+        seed = int(r.name.rsplit("-s", 1)[1])
+        first = r.name in PRETRAINED and r.grid in ("table1", "table2")
+        return (not first, GRIDS.index(r.grid) >= 2, seed, GRIDS.index(r.grid))
+
+    return sorted(runs, key=rank)
+
+
+def minutes(runs: list[Run]) -> dict[tuple[str, str], float]:
+    """Measured wall minutes per (method, humans) from the finished runs, else the defaults."""
+    seen: dict[tuple[str, str], list[float]] = {}
+    for r in runs:
+        if r.status == "done":
+            wall = json.loads((r.dir / "COMPLETE").read_text()).get("wall_s")
+            if wall:
+                seen.setdefault((r.method, r.humans), []).append(wall / 60)
+    out = {k: sum(v) / len(v) for k, v in seen.items()}
+    for r in runs:
+        out.setdefault((r.method, r.humans), DEFAULT_MINUTES.get(r.method, OTHER_MINUTES))
+    return out
+
+
+def next_part(runs: list[Run], hours: float, jobs: int) -> list[list[Run]]:
+    """Lanes of to-do runs (in campaign order) whose estimated minutes fit in ``hours``."""
+    est = minutes(runs)
+    lanes: list[list[Run]] = [[] for _ in range(jobs)]
+    used = [0.0] * jobs
+    for r in runs:
+        if r.status != "todo":
+            continue
+        m = est[(r.method, r.humans)]
+        i = min(range(jobs), key=used.__getitem__)
+        if used[i] + m <= 60 * hours:
+            lanes[i].append(r)
+            used[i] += m
+    return [lane for lane in lanes if lane]
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    sub = ap.add_subparsers(dest="cmd", required=True)
+    sub.add_parser("status")
+    nxt = sub.add_parser("next")
+    nxt.add_argument("--hours", type=float, required=True, help="wall time available")
+    nxt.add_argument("--jobs", type=int, default=2, help="runs at once (one thread each)")
+    nxt.add_argument("--launch", action="store_true", help="start the lanes in the background")
+    args = ap.parse_args()
+    runs = campaign()
+    if args.cmd == "status":
+        est = minutes(runs)
+        for r in runs:
+            print(f"{r.status:8s} {r.folder}/{r.name:28s} ~{est[(r.method, r.humans)]:.0f} min")
+        core = [r for r in runs if r.grid not in EXTRA]
+        done = sum(r.status == "done" for r in core)
+        extra = sum(r.status == "done" for r in runs if r.grid in EXTRA)
+        left = sum(est[(r.method, r.humans)] for r in core if r.status != "done")
+        print(f"{done}/{len(core)} campaign runs done (+{extra}/{len(runs) - len(core)} of the "
+              f"extra SF-GST row); ~{left / 60:.1f} run-hours left for the 66 "
+              f"(~{left / 120:.1f} h of wall time two at a time)")
+        return
+    lanes = next_part(runs, args.hours, args.jobs)
+    if not lanes:
+        print("nothing fits (or nothing left)")
+        return
+    logs = RESULTS / "logs"
+    for i, lane in enumerate(lanes):
+        script = " ; ".join(r.command() for r in lane)  # a failed run does not stop the lane
+        print(f"lane {i}: {', '.join(r.name for r in lane)}\n  {script}")
+        if args.launch:
+            logs.mkdir(parents=True, exist_ok=True)
+            with open(logs / f"lane{i}.log", "ab") as log:
+                subprocess.Popen(["bash", "-c", script], cwd=ROOT, stdout=log, stderr=log,
+                                 start_new_session=True)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,38 @@
+"""sweeps/campaign.py: the campaign's run list and the parts it hands out."""
+
+from __future__ import annotations
+
+import importlib.util
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+spec = importlib.util.spec_from_file_location("campaign", ROOT / "sweeps" / "campaign.py")
+campaign = importlib.util.module_from_spec(spec)
+sys.modules["campaign"] = campaign  # dataclasses look their module up
+spec.loader.exec_module(campaign)
+
+
+def test_run_list_matches_the_grids():
+    counts = {g: len(campaign.grid_runs(g)) for g in campaign.GRIDS}
+    assert counts == {"table1": 30, "table2": 24, "fig8": 6, "table1_fork": 6,
+                      "table2_sfgst": 6}
+    runs = campaign.campaign()
+    assert len({(r.folder, r.name) for r in runs}) == 72
+    assert [r.name for r in runs[:4]] == list(campaign.PRETRAINED)
+    assert all("+sfgst" in r.name for r in runs if r.grid == "table2_sfgst")
+    assert runs[-1].grid in campaign.EXTRA
+
+
+def test_next_part_fits_the_hours(monkeypatch, tmp_path):
+    monkeypatch.setattr(campaign, "RESULTS", tmp_path)  # nothing done yet
+    runs = campaign.campaign()
+    lanes = campaign.next_part(runs, hours=2.5, jobs=2)
+    est = campaign.minutes(runs)
+    assert len(lanes) == 2
+    for lane in lanes:
+        assert sum(est[(r.method, r.humans)] for r in lane) <= 150
+    assert lanes[0][0].name == "constvel-tgrf-orca-s0"
+    assert "--config-name table1 method=constvel reward=tgrf humans=orca seed=0" in (
+        lanes[0][0].command())
+    assert campaign.next_part(runs, hours=0.5, jobs=2) == []
