@@ -14,6 +14,13 @@ from crowdrl.pretrained import EPISODE_FIELDS, export, pretrained_info, pretrain
 from crowdrl.run import COMPLETE
 from crowdrl.train import RunSpec, make_env, preset, train
 
+# the campaign's seed-0 runs behind them; gst-tgrf-orca / gst-tgrf-sf join when theirs finish
+REQUIRED = ("constvel-tgrf-orca", "constvel-tgrf-sf")
+
+
+def test_required_policies_are_shipped():
+    assert set(REQUIRED) <= set(list_pretrained())
+
 
 @pytest.fixture(scope="module")
 def run_dir(tmp_path_factory):

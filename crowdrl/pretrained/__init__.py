@@ -79,6 +79,3 @@ def main(argv: list[str] | None = None) -> None:
         ev = pretrained_info(name)["eval"]
         print(f"{PREFIX}{name}: SR {ev['SR']:.3f} on {ev['num_cases']} test cases")
 
-
-if __name__ == "__main__":
-    main()

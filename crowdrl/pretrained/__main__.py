@@ -1,0 +1,5 @@
+"""``python -m crowdrl.pretrained``: list (or ``--export``) the shipped policies."""
+
+from crowdrl.pretrained import main
+
+main()
