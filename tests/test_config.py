@@ -194,5 +194,5 @@ def test_models_saved_before_the_options_load_as_they_ran():
     rec = {"spec": {"method": "constvel", "humans": "sf", "reward": "tgrf", "seed": 0,
                     "kinematics": "holonomic", "env_overrides": None, "reward_overrides": None},
            "train": {}}
-    spec, _ = _spec_from(rec, None)
+    spec = _spec_from(rec, None)
     assert spec.method_options == {"velocity": "latest", "gst_weights": "sf"}
