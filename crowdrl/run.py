@@ -37,8 +37,24 @@ SERIES_COLUMNS = ("update", "frames", "cases", "SR", "CR", "TR", "NT", "PL", "PL
                   "SD")
 
 
+# config fields added after runs were made, with the value those runs behaved as: a run folder
+# whose config.yaml lacks one reads as having that value, so a new field with a behaviour-
+# preserving default does not turn finished runs into "made by a different config"
+ADDED_FIELDS: dict[str, Any] = {}
+
+
+def _with_added_fields(rec: dict[str, Any]) -> dict[str, Any]:
+    for dotted, value in ADDED_FIELDS.items():
+        *parents, leaf = dotted.split(".")
+        node = rec
+        for p in parents:
+            node = node.setdefault(p, {})
+        node.setdefault(leaf, value)
+    return rec
+
+
 def _comparable(record: dict[str, Any]) -> dict[str, Any]:
-    rec = json.loads(json.dumps(record))
+    rec = _with_added_fields(json.loads(json.dumps(record)))
     rec.pop("results_dir", None)
     rec.pop("report", None)
     rec.pop("device", None)

@@ -196,3 +196,27 @@ def test_models_saved_before_the_options_load_as_they_ran():
            "train": {}}
     spec = _spec_from(rec, None)
     assert spec.method_options == {"velocity": "latest", "gst_weights": "sf"}
+
+
+def test_a_field_added_later_keeps_old_run_folders(tmp_path, monkeypatch):
+    """A run folder written before a config field existed is the same config if the field has
+    the value it ran with (crowdrl.run.ADDED_FIELDS), a different one otherwise."""
+    import yaml
+
+    import crowdrl.run as cr
+
+    run = resolve(_compose("train=smoke", f"results_dir={tmp_path}"))
+    assert cr.prepare_run_dir(run) == "new"
+    cfg_path = run.run_dir / "config.yaml"
+    old = yaml.safe_load(cfg_path.read_text())
+    timing = old["reward"].pop("r_pred_timing")
+    cfg_path.write_text(yaml.safe_dump(old, sort_keys=False))
+    with pytest.raises(ValueError, match="reward.r_pred_timing: existing None"):
+        cr.prepare_run_dir(run)
+    monkeypatch.setattr(cr, "ADDED_FIELDS", {"reward.r_pred_timing": timing})
+    assert cr.prepare_run_dir(run) == "resume"
+    monkeypatch.setattr(cr, "ADDED_FIELDS", {"reward.r_pred_timing": "pre_move"})
+    if timing != "pre_move":
+        with pytest.raises(ValueError, match="r_pred_timing"):
+            cr.prepare_run_dir(run)
+
