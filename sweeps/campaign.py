@@ -27,6 +27,8 @@ from pathlib import Path
 
 import yaml
 
+from crowdrl.config import run_name
+
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "results" / "paper_cpu"
 GRIDS = ("table1", "table2", "fig8", "table1_fork", "table2_sfgst")
@@ -70,15 +72,17 @@ class Run:
 
 
 def grid_runs(grid: str) -> list[Run]:
-    """The runs of ``sweeps/<grid>.yaml`` (its sweeper params' product), named as crowdrl.run
-    names them."""
+    """The runs of ``sweeps/<grid>.yaml`` (its sweeper params' product), named by
+    `crowdrl.config.run_name` as crowdrl.run names them."""
     cfg = yaml.safe_load((ROOT / "sweeps" / f"{grid}.yaml").read_text())
     params = {k: str(v).split(",") for k, v in cfg["hydra"]["sweeper"]["params"].items()}
     runs = []
     for values in itertools.product(*params.values()):
         p = dict(zip(params, values, strict=True))
-        method = p["method"] + ("+sfgst" if p.get("method.gst_weights") == "sf" else "")
-        name = f"{method}-{p['reward']}-{p['humans']}-s{p['seed']}"
+        method = {"name": p["method"], **{k.split(".", 1)[1]: v for k, v in p.items()
+                                          if k.startswith("method.")}}
+        name = run_name({"method": method, "reward": {"name": p["reward"]},
+                         "humans": {"model": p["humans"]}, "seed": p["seed"]})
         runs.append(Run(grid, cfg["sweep"], name, tuple(f"{k}={v}" for k, v in p.items())))
     return runs
 

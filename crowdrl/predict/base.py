@@ -154,7 +154,6 @@ PREDICTORS: dict[str, Callable[..., Predictor | None]] = {
     "truth": lambda **_: TruthPredictor(),
     "gst": _gst,
 }
-PREDICTOR_NAMES = tuple(PREDICTORS)  # the built-in ones
 
 
 def register_predictor(name: str, factory: Callable[..., Predictor | None], *,
