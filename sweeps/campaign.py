@@ -4,9 +4,11 @@
     python sweeps/campaign.py next --hours 2.5       # the runs that fit, as two lanes
     python sweeps/campaign.py next --hours 2.5 --launch   # ... started in the background
 
-A part is a few runs that finish in the time given: runs still computing when a sitting ends
-are lost (checkpoints stay on that machine), so `next` only picks runs whose estimated wall time
-fits. The estimate per method and human model is the mean ``wall_s`` of the finished runs'
+A part is the runs whose estimated wall time fits in the hours given. A run still computing
+when a sitting ends keeps its last checkpoint (every 50 updates, a few minutes of training);
+the next part resumes such interrupted runs first. A run folder's ``.lock`` left by a sitting on
+another host cannot be checked for liveness: `next` names it, to be removed once that sitting
+is over. The estimate per method and human model is the mean ``wall_s`` of the finished runs'
 ``COMPLETE`` files (training and every evaluation), else a default. Runs go ``--jobs`` at a time
 (default 2), each with one torch thread: on the 2-core machines two single-thread runs give
 ~1.4x the env-steps/s of one two-thread run (docs/benchmarks.md). Each lane runs its runs one
@@ -104,7 +106,10 @@ def minutes(runs: list[Run]) -> dict[tuple[str, str], float]:
     seen: dict[tuple[str, str], list[float]] = {}
     for r in runs:
         if r.status == "done":
-            wall = json.loads((r.dir / "COMPLETE").read_text()).get("wall_s")
+            done = json.loads((r.dir / "COMPLETE").read_text())
+            # wall_s is the last sitting's; training + series evaluation is the whole run
+            wall = (done.get("train_wall_s", 0) + done.get("series_eval_wall_s", 0)
+                    or done.get("wall_s"))
             if wall:
                 seen.setdefault((r.method, r.humans), []).append(wall / 60)
     out = {k: sum(v) / len(v) for k, v in seen.items()}
@@ -113,15 +118,26 @@ def minutes(runs: list[Run]) -> dict[tuple[str, str], float]:
     return out
 
 
+def left(run: Run) -> float:
+    """The fraction of a run's env-steps still to train (1 for a run not started)."""
+    progress = run.dir / "progress.csv"
+    if run.status != "partial" or not progress.exists():
+        return 1.0
+    total = yaml.safe_load((run.dir / "config.yaml").read_text())["train"]["total_env_steps"]
+    rows = progress.read_text().strip().splitlines()
+    frames = int(rows[-1].split(",")[1]) if len(rows) > 1 else 0
+    return max(0.0, 1.0 - frames / total)
+
+
 def next_part(runs: list[Run], hours: float, jobs: int) -> list[list[Run]]:
-    """Lanes of to-do runs (in campaign order) whose estimated minutes fit in ``hours``."""
+    """Lanes of runs whose estimated minutes fit in ``hours``: interrupted runs first (they
+    resume from their last checkpoint), then to-do runs in campaign order."""
     est = minutes(runs)
     lanes: list[list[Run]] = [[] for _ in range(jobs)]
     used = [0.0] * jobs
-    for r in runs:
-        if r.status != "todo":
-            continue
-        m = est[(r.method, r.humans)]
+    ordered = [r for r in runs if r.status == "partial"] + [r for r in runs if r.status == "todo"]
+    for r in ordered:
+        m = est[(r.method, r.humans)] * left(r)
         i = min(range(jobs), key=used.__getitem__)
         if used[i] + m <= 60 * hours:
             lanes[i].append(r)
@@ -151,6 +167,11 @@ def main() -> None:
               f"extra SF-GST row); ~{left / 60:.1f} run-hours left for the 66 "
               f"(~{left / 120:.1f} h of wall time two at a time)")
         return
+    for r in runs:
+        lock = r.dir / ".lock"
+        if r.status == "partial" and lock.exists():
+            print(f"{lock} is held by {lock.read_text().strip()!r}: remove it if that "
+                  "process is gone")
     lanes = next_part(runs, args.hours, args.jobs)
     if not lanes:
         print("nothing fits (or nothing left)")

@@ -36,3 +36,28 @@ def test_next_part_fits_the_hours(monkeypatch, tmp_path):
     assert "--config-name table1 method=constvel reward=tgrf humans=orca seed=0" in (
         lanes[0][0].command())
     assert campaign.next_part(runs, hours=0.5, jobs=2) == []
+
+
+def _fake_run(tmp_path, run, frames: int | None, complete: dict | None = None):
+    d = tmp_path / run.folder / run.name
+    d.mkdir(parents=True)
+    (d / "config.yaml").write_text("train:\n  total_env_steps: 4000\n")
+    if frames is not None:
+        (d / "progress.csv").write_text(f"update,frames\n1,{frames}\n")
+    if complete is not None:
+        (d / "COMPLETE").write_text(__import__("json").dumps(complete))
+
+
+def test_partial_runs_resume_first_with_their_remaining_time(monkeypatch, tmp_path):
+    monkeypatch.setattr(campaign, "RESULTS", tmp_path)
+    runs = campaign.campaign()
+    by_name = {(r.grid, r.name): r for r in runs}
+    # a finished const-vel ORCA run: 100 min of training + series (its wall_s is one sitting's)
+    _fake_run(tmp_path, by_name["table1", "constvel-tgrf-orca-s0"], 4000,
+              {"wall_s": 60.0, "train_wall_s": 5400.0, "series_eval_wall_s": 600.0})
+    late = by_name["table1", "constvel-liu-orca-s2"]
+    _fake_run(tmp_path, late, frames=3000)  # 3/4 trained
+    assert campaign.minutes(runs)["constvel", "orca"] == 100.0
+    assert campaign.left(late) == 0.25
+    lanes = campaign.next_part(runs, hours=0.5, jobs=2)
+    assert lanes == [[late]]  # 25 min left fits half an hour; nothing else does
