@@ -46,7 +46,7 @@ class RewardConf(RewardConfig):
 class HumansConf:
     """The human model."""
 
-    model: str = "orca"  # "orca" | "sf"
+    model: str = "orca"  # "orca" | "sf" | a registered one (crowdrl.sim.humans)
 
 
 @dataclass
@@ -101,6 +101,7 @@ class Config:
     sweep: str = "default"
     report: bool = True  # single runs: rebuild the sweep's report at the end
     logger: str = "csv"  # also log to "tensorboard" | "wandb" | "mlflow" (CSV files always)
+    plugins: list[str] = field(default_factory=list)  # modules registering extensions (imported)
 
 
 def register_configs() -> None:
@@ -115,8 +116,10 @@ ENV_FIELDS = tuple(f.name for f in fields(EnvConf) if f.name not in ("name", "ki
 
 def run_name(cfg: DictConfig | dict) -> str:
     """``<method>[+<variant>]-<reward>-<humans>-s<seed>`` (the run directory's name)."""
+    from crowdrl.experiment import import_plugins
     from crowdrl.methods import variant_key
 
+    import_plugins(cfg.get("plugins") or ())  # a plugin's method names the run too
     method = variant_key(dict(cfg["method"]))
     reward, humans = cfg["reward"]["name"], cfg["humans"]["model"]
     return f"{method}-{reward}-{humans}-s{cfg['seed']}"
@@ -183,6 +186,12 @@ MAX_FOV = 2.0 * math.pi
 
 def check_run_fields(data: dict[str, Any]) -> None:
     """The top-level fields and the checks the group schemas cannot express (``ConfigError``)."""
+    from crowdrl.experiment import import_plugins
+
+    try:
+        import_plugins(data.get("plugins") or ())
+    except ValueError as e:
+        raise ConfigError(str(e)) from None
     if int(data["seed"]) < 0:
         raise ConfigError(f"seed must be >= 0, got {data['seed']}")
     dev = str(data["device"])
@@ -222,8 +231,11 @@ def resolve(cfg: DictConfig) -> ResolvedRun:
         raise ValueError(f"method {method.name} uses unknown predictor {method.predictor}")
     humans = data["humans"]["model"]
     env_over = {k: data["env"][k] for k in ENV_FIELDS}
-    if humans not in ("orca", "sf"):
-        raise ConfigError(f"humans.model={humans!r} is not one of ('orca', 'sf')")
+    from crowdrl.sim.humans import HUMAN_MODELS
+
+    if humans not in HUMAN_MODELS:
+        raise ConfigError(f"humans.model={humans!r} is not one of {tuple(HUMAN_MODELS)} "
+                          "(a plugin's register_human_model adds one)")
     _in_group("env", lambda: SimConfig().replace(
         human_model=humans, kinematics=data["env"]["kinematics"], **env_over).validate())
     reward = {k: v for k, v in data["reward"].items() if k != "name"}
@@ -252,7 +264,8 @@ def resolve(cfg: DictConfig) -> ResolvedRun:
     spec = RunSpec(method=method.name, humans=humans, reward=data["reward"]["name"],
                    seed=int(data["seed"]), device=data["device"],
                    kinematics=data["env"]["kinematics"], env_overrides=env_over,
-                   reward_overrides=reward, method_options=method_options(data["method"]))
+                   reward_overrides=reward, method_options=method_options(data["method"]),
+                   plugins=list(data.get("plugins") or []) or None)
     run_dir = Path(data["results_dir"]) / data["sweep"] / run_name(data)
     return ResolvedRun(spec, train, int(data["eval"]["num_cases"]),
                        int(data["eval"]["batch_size"]), run_dir, data, data["logger"])

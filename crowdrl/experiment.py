@@ -7,6 +7,7 @@ PPO module.
 
 from __future__ import annotations
 
+import importlib
 from dataclasses import asdict, dataclass
 from typing import Any
 
@@ -29,6 +30,10 @@ class RunSpec:
     env_overrides: dict[str, Any] | None = None
     reward_overrides: dict[str, Any] | None = None
     method_options: dict[str, Any] | None = None  # crowdrl.methods.method_options (None: defaults)
+    plugins: list[str] | None = None  # modules registering the run's own terms / models / ...
+
+    def __post_init__(self) -> None:
+        import_plugins(self.plugins or ())  # a spec read back in another process needs them too
 
     def identity(self) -> dict[str, Any]:
         d = asdict(self)
@@ -36,13 +41,47 @@ class RunSpec:
         return d
 
 
+# RunSpec / reward fields added after runs were saved, with the value those runs behaved as
+# (a checkpoint's spec without one compares as having it)
+ADDED_SPEC_FIELDS: dict[str, Any] = {"reward_overrides.extra_terms": [],
+                                     "reward_overrides.term_params": {}}
+
+
+def with_added_spec_fields(spec: dict[str, Any]) -> dict[str, Any]:
+    """A saved spec record with the `ADDED_SPEC_FIELDS` it lacks filled in (a copy)."""
+    out = {k: dict(v) if isinstance(v, dict) else v for k, v in spec.items()}
+    for dotted, value in ADDED_SPEC_FIELDS.items():
+        parent, leaf = dotted.split(".")
+        if isinstance(out.get(parent), dict):
+            out[parent].setdefault(leaf, value)
+    return out
+
+
+def import_plugins(names: Any) -> None:
+    """Import the modules ``names`` (a run's ``plugins``: they register its own reward terms,
+    human models, predictors, methods or policies); ValueError naming the one that fails."""
+    for name in names:
+        try:
+            importlib.import_module(name)
+        except Exception as e:  # noqa: BLE001 - any failure of a user module, named in one line
+            raise ValueError(f"plugins: cannot import {name!r} ({type(e).__name__}: {e}); "
+                             "is its folder on PYTHONPATH?") from None
+
+
 def env_kwargs(spec: RunSpec, *, phase: str = "train", compute_intrusion: bool = False,
                predictor: Any = None) -> dict[str, Any]:
     """`CrowdNavEnv` keyword arguments of a run (all but ``num_envs``)."""
-    from crowdrl.rewards import get_preset
+    from crowdrl.rewards import PRESETS, RewardConfig, get_preset
 
     method = get_method(spec.method)
-    reward = get_preset(spec.reward, **(spec.reward_overrides or {}))
+    if spec.reward in PRESETS:
+        reward = get_preset(spec.reward, **(spec.reward_overrides or {}))
+    else:  # a reward config of the run's own (Hydra gives every field)
+        try:
+            reward = RewardConfig(**(spec.reward_overrides or {})).validate()
+        except TypeError as e:
+            raise ValueError(f"reward {spec.reward!r} is not a preset and its fields are not "
+                             f"RewardConfig's: {e}") from None
     return dict(
         humans=spec.humans, kinematics=spec.kinematics, device=spec.device,
         seed=spec.seed, predictor=predictor if predictor is not None else method.predictor,

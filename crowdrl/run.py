@@ -40,7 +40,8 @@ SERIES_COLUMNS = ("update", "frames", "cases", "SR", "CR", "TR", "NT", "PL", "PL
 # config fields added after runs were made, with the value those runs behaved as: a run folder
 # whose config.yaml lacks one reads as having that value, so a new field with a behaviour-
 # preserving default does not turn finished runs into "made by a different config"
-ADDED_FIELDS: dict[str, Any] = {}
+ADDED_FIELDS: dict[str, Any] = {"plugins": [], "reward.extra_terms": [],
+                                "reward.term_params": {}}
 
 
 def _with_added_fields(rec: dict[str, Any]) -> dict[str, Any]:

@@ -269,9 +269,11 @@ def _config_record(spec: RunSpec, cfg: TrainConfig) -> dict[str, Any]:
 
 def check_resume_compatible(saved: dict[str, Any], spec: RunSpec, cfg: TrainConfig) -> None:
     """Raise ``ValueError`` naming every field where a checkpoint differs from this run."""
+    from crowdrl.experiment import with_added_spec_fields
+
     now = _config_record(spec, cfg)
     diffs = []
-    for key, value in saved["spec"].items():
+    for key, value in with_added_spec_fields(saved["spec"]).items():
         if now["spec"].get(key) != value:
             diffs.append(f"{key}: checkpoint {value!r} != run {now['spec'].get(key)!r}")
     for key, value in saved["train"].items():

@@ -151,7 +151,7 @@ def test_preset_terminal_and_pot_values():
 
 
 def test_unicycle_kinematics_values():
-    kw = dict(unicycle_dtheta=torch.tensor([0.06, -0.06]), unicycle_v=torch.tensor([-0.5, 0.5]))
+    kw = dict(cmd_dtheta=torch.tensor([0.06, -0.06]), cmd_v=torch.tensor([-0.5, 0.5]))
     presets = (("liu", 4.5, 3.0), ("dsrnn", 2.0, 2.0), ("tgrf", 4.5, 1.5), ("liu_fork", 4.5, 1.5))
     for name, spin, k_pot in presets:
         fn = make_fn(name, kinematics="unicycle")
@@ -413,7 +413,8 @@ def test_unknown_preset_and_field():
 
 
 def test_config_fields_are_plain():
+    """Hydra schema types only: scalars, and the added terms' name list and number dict."""
     import dataclasses
 
     for f in dataclasses.fields(RewardConfig):
-        assert f.type in ("float", "int", "str", "bool", float, int, str, bool), f.name
+        assert f.type in ("float", "int", "str", "bool", "list[str]", "dict[str, float]"), f.name

@@ -27,6 +27,8 @@ pred_exponent_offset: 1
 r_pred_timing: auto
 spin_factor: 4.5
 back_factor: 2.0
+extra_terms: []
+term_params: {}
 provenance: 'reconstruction: CAM-RL (Samsani et al. 2023 [31]) reward not retrievable;
   speed-dependent warning zones after [29]-[30]: reach 0.25 + 0.5 |v_h| m beyond the
   human''s surface in a heading sector of angle 11pi/6 exp(-1.4 |v_h|) + pi/6, linear

@@ -27,6 +27,8 @@ pred_exponent_offset: 1
 r_pred_timing: auto
 spin_factor: 2.0
 back_factor: 2.0
+extra_terms: []
+term_params: {}
 provenance: 'published: Liu et al. 2021 [17] (DS-RNN), CrowdNav_DSRNN config.py /
   crowd_sim.py'
 is_reconstruction: false

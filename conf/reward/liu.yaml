@@ -27,6 +27,8 @@ pred_exponent_offset: 1
 r_pred_timing: auto
 spin_factor: 4.5
 back_factor: 2.0
+extra_terms: []
+term_params: {}
 provenance: 'published: Liu et al. 2023 [13] (GST + HH Attn), CrowdNav_Prediction_AttnGraph
   config.py / crowd_sim_pred.py'
 is_reconstruction: false

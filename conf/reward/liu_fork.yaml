@@ -27,6 +27,8 @@ pred_exponent_offset: 1
 r_pred_timing: auto
 spin_factor: 4.5
 back_factor: 2.0
+extra_terms: []
+term_params: {}
 provenance: 'published: the ''previous paper'' reward of JinnnK/TGRF (reward.danger_zone_type=''future'',
   README.md:67-69) with its shared config: crowd_nav/configs/config.py:31-32,47 (r_goal
   10, r_col -10, discomfort_dist 0.5); crowd_sim/envs/crowd_sim_var_num.py:509-510,565-571

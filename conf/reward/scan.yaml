@@ -27,6 +27,8 @@ pred_exponent_offset: 1
 r_pred_timing: auto
 spin_factor: 4.5
 back_factor: 2.0
+extra_terms: []
+term_params: {}
 provenance: "reconstruction: SCAN (Oh et al. 2022 [16]) reward not retrievable; TGRF\
   \ \xA7II-B says it uses the same four terms with another shape: exponential r_disc\
   \ -0.625 * exp(-d_min / 0.1) below 0.25 m (same peak and zone as [13]), CN++ terminal\

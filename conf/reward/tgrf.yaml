@@ -27,6 +27,8 @@ pred_exponent_offset: 1
 r_pred_timing: auto
 spin_factor: 4.5
 back_factor: 2.0
+extra_terms: []
+term_params: {}
 provenance: "published: Kim et al. 2024, TGRF, eqs. 3-6 and \xA7IV-B; amplitude and\
   \ r_pred as applied by JinnnK/TGRF crowd_sim_var_num.py (danger_zone_type='gaussian')"
 is_reconstruction: false

@@ -33,6 +33,9 @@ from crowdrl.sim.sensing import robot_node, spatial_edges, visibility
 PHASES = {"train": 2, "test": 1, "val": 0}
 TEST_CASE_SEED = 1000  # test cases do not depend on the training seed
 INTRUSION_RADIUS = 0.6  # reference: robot.radius + humans.radius (config values)
+# the simulator state keys the reward terms see (crowdrl.rewards.registry.STEP_KEYS)
+STEP_STATE_KEYS = ("robot_pos", "robot_vel", "robot_goal", "robot_theta", "human_pos",
+                   "human_vel", "human_goal", "human_radius")
 TELEPORT_DIST = 1.0  # m per step; humans move at most v_pref 1.5 m/s x 0.25 s = 0.375 m
 
 
@@ -372,6 +375,19 @@ class CrowdNavEnv(EnvBase):
         return dmin < INTRUSION_RADIUS, torch.where(dmin < INTRUSION_RADIUS, dmin,
                                                     torch.zeros_like(dmin))
 
+    def _step_state(self, assessed: dict[str, torch.Tensor], outcome: torch.Tensor,
+                    d_min: torch.Tensor, goal_dist: torch.Tensor, cmd_v: torch.Tensor,
+                    cmd_dtheta: torch.Tensor) -> TensorDict:
+        """The TensorDict reward terms read (crowdrl.rewards.registry.STEP_KEYS): the assessed
+        state, its outcome and distances, D_prev, the command and the previous predictions."""
+        s = self.state
+        items = {k: assessed[k] for k in STEP_STATE_KEYS}
+        items.update(outcome=outcome, d_min=d_min, goal_dist=goal_dist, potential=s["potential"],
+                     cmd_v=cmd_v, cmd_dtheta=cmd_dtheta)
+        if self.K and s.get("pred_pos") is not None:
+            items.update(pred_pos=s["pred_pos"], pred_mask=s["pred_mask"])
+        return TensorDict(items, batch_size=[self.num_envs], device=self.device)
+
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
         cfg, s = self.cfg, self.state
         action = tensordict.get("action").to(self.dtype)
@@ -383,16 +399,8 @@ class CrowdNavEnv(EnvBase):
         assessed = s if cfg.step_order == "reference" else moved
         outcome, d_min, goal_dist = core.assess(assessed, cfg)
         post_pred = bool(self.K) and self.pred_timing == "post_move"  # r_pred added after _observe
-        r = self.reward_fn(
-            outcome=outcome, d_min=d_min, goal_dist=goal_dist, potential=s["potential"],
-            robot_pos=assessed["robot_pos"], human_pos=assessed["human_pos"],
-            human_vel=assessed["human_vel"], human_radius=assessed["human_radius"],
-            pred_pos=s.get("pred_pos") if self.K else None,
-            pred_mask=s.get("pred_mask") if self.K else None,
-            unicycle_dtheta=dtheta if cfg.kinematics == "unicycle" else None,
-            unicycle_v=robot_v if cfg.kinematics == "unicycle" else None,
-            with_pred=not post_pred,
-        )
+        r = self.reward_fn(self._step_state(assessed, outcome, d_min, goal_dist, robot_v,
+                                            dtheta), with_pred=not post_pred)
         moved["potential"] = r.potential
         self.state = s = moved
         if self.check_nan:

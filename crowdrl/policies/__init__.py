@@ -1,6 +1,7 @@
 """Actor-critic networks (HH Attn, DS-RNN) as TorchRL / TensorDict modules.
 
-See `docs/policies.md`. Entry points: `build_actor_critic`, `policy_mflops`.
+See `docs/policies.md`. Entry points: `build_actor_critic`, `policy_mflops`, and
+`register_policy` (the `POLICIES` registry).
 """
 
 from .common import (
@@ -18,6 +19,7 @@ from .common import (
     DiagNormal,
     build_actor_critic,
     policy_mflops,
+    register_policy,
 )
 from .dsrnn import DSRNNNet, DSRNNSizes
 from .hh_attn import HHAttnNet, HHAttnSizes
@@ -41,4 +43,5 @@ __all__ = [
     "HHAttnSizes",
     "build_actor_critic",
     "policy_mflops",
+    "register_policy",
 ]

@@ -23,7 +23,7 @@ from __future__ import annotations
 
 import math
 import weakref
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from typing import Any
 
 import torch
@@ -45,7 +45,6 @@ LOG_PROB_KEY = "action_log_prob"  # torchrl 0.15 / tensordict 0.15 default (no l
 VALUE_KEY = "state_value"
 IS_INIT_KEY = "is_init"
 
-POLICIES = ("hh_attn", "dsrnn")
 SIZE_NAMES = ("paper", "small")
 
 
@@ -418,6 +417,40 @@ class ActorCritic(nn.Module):
         return TensorDictPrimer(self.recurrent_spec(), expand_specs=True)
 
 
+# ----------------------------------------------------------------------------------------------
+# the policy registry
+# ----------------------------------------------------------------------------------------------
+PolicyBuilder = Callable[..., tuple[TrunkBase, int]]
+POLICIES: dict[str, PolicyBuilder] = {}
+POLICY_MACS: dict[str, Callable[..., int]] = {}
+
+
+def register_policy(name: str, build: PolicyBuilder, *, macs: Callable[..., int] | None = None,
+                    replace: bool = False) -> PolicyBuilder:
+    """Register a policy network: ``build(size, num_humans, edge_dim, **options)`` returns
+    ``(base, head_hidden)``, a `TrunkBase` and the width of the actor and value heads put on
+    it; ``macs(size, num_humans, edge_dim, **options)`` (optional) its multiply-adds per step.
+
+    To add a policy: a `TrunkBase` subclass (``obs_keys``, ``state_shapes``, ``feature_dim``,
+    ``forward``) and its builder in a file of your own, one ``register_policy`` line, and a
+    method using it (`crowdrl.methods.register_method`); ``plugins=[module]`` imports the file
+    in every process of a grid.
+    """
+    if name in POLICIES and not replace and POLICIES[name] is not build:
+        raise ValueError(f"policy {name!r} is already registered (pass replace=True)")
+    POLICIES[name] = build
+    if macs is not None:
+        POLICY_MACS[name] = macs
+    return build
+
+
+def _policy(name: str) -> PolicyBuilder:
+    if name not in POLICIES:
+        raise ValueError(f"unknown policy {name!r}; expected one of {tuple(POLICIES)} "
+                         "(register_policy adds one)")
+    return POLICIES[name]
+
+
 def build_actor_critic(
     policy: str,
     *,
@@ -425,32 +458,23 @@ def build_actor_critic(
     num_humans: int = 20,
     edge_dim: int = 12,
     device: torch.device | str = "cpu",
-    pack_detected: bool | None = None,
+    **options: Any,
 ) -> ActorCritic:
-    """Build the HH Attn (``"hh_attn"``) or DS-RNN (``"dsrnn"``) actor-critic.
+    """Build a registered actor-critic: HH Attn (``"hh_attn"``, the reference's
+    `selfAttn_merge_SRNN`), DS-RNN (``"dsrnn"``, `SRNN`) or one added by `register_policy`.
 
     Args:
-        policy: ``"hh_attn"`` (`selfAttn_merge_SRNN`) or ``"dsrnn"`` (`SRNN`).
+        policy: a name of `POLICIES`.
         size: ``"paper"`` (reference widths) or ``"small"`` (reduced widths for CPU work).
         num_humans: N, rows of ``spatial_edges``.
         edge_dim: E, columns of ``spatial_edges`` (2 without prediction, 12 with).
         device: where the parameters live.
-        pack_detected: HH Attn only: compute per-human layers for detected rows only (exact;
-            needs a host sync, so the default ``None`` packs on CPU only).
+        options: the policy's own, e.g. HH Attn's ``pack_detected`` (per-human layers for
+            detected rows only: exact, needs a host sync, so the default ``None`` packs on CPU
+            only).
     """
-    if policy == "hh_attn":
-        from .hh_attn import SIZES, HHAttnNet
-
-        sizes = SIZES[size]
-        base: TrunkBase = HHAttnNet(sizes, num_humans, edge_dim, pack_detected=pack_detected)
-    elif policy == "dsrnn":
-        from .dsrnn import SIZES, DSRNNNet
-
-        sizes = SIZES[size]
-        base = DSRNNNet(sizes, num_humans, edge_dim)
-    else:
-        raise ValueError(f"unknown policy {policy!r}; expected one of {POLICIES}")
-    return ActorCritic(base, sizes.head_hidden).to(device)
+    base, head_hidden = _policy(policy)(size, num_humans, edge_dim, **options)
+    return ActorCritic(base, head_hidden).to(device)
 
 
 def policy_mflops(
@@ -472,14 +496,8 @@ def policy_mflops(
     N = 20 (E = 12 for HH Attn, E = 2 for DS-RNN): HH Attn paper 83.7, small 1.70;
     DS-RNN paper 11.9, small 0.97 (E = 12: 12.0 and 0.98).
     """
-    if policy == "hh_attn":
-        from .hh_attn import SIZES, hh_attn_macs
-
-        macs = hh_attn_macs(SIZES[size], num_humans, edge_dim, detected=detected, fused=fused)
-    elif policy == "dsrnn":
-        from .dsrnn import SIZES, dsrnn_macs
-
-        macs = dsrnn_macs(SIZES[size], num_humans, edge_dim)
-    else:
-        raise ValueError(f"unknown policy {policy!r}; expected one of {POLICIES}")
-    return 2.0 * macs / 1e6
+    _policy(policy)
+    if policy not in POLICY_MACS:
+        raise ValueError(f"policy {policy!r} was registered without macs: no cost model")
+    extra = {"detected": detected, "fused": fused} if policy == "hh_attn" else {}
+    return 2.0 * POLICY_MACS[policy](size, num_humans, edge_dim, **extra) / 1e6

@@ -33,7 +33,15 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from .common import ResetGRU, TrunkBase, gru_macs, head_macs, init_, linear_macs
+from .common import (
+    ResetGRU,
+    TrunkBase,
+    gru_macs,
+    head_macs,
+    init_,
+    linear_macs,
+    register_policy,
+)
 
 
 @dataclass(frozen=True)
@@ -135,3 +143,11 @@ def dsrnn_macs(s: DSRNNSizes, num_humans: int, edge_dim: int) -> int:
     macs += linear_macs(2 * s.edge_rnn, s.node_embed) + gru_macs(2 * s.node_embed, s.node_rnn)
     macs += linear_macs(s.node_rnn, s.output)
     return macs + head_macs(s.output, s.head_hidden)
+
+
+def build(size: str, num_humans: int, edge_dim: int) -> tuple[DSRNNNet, int]:
+    """The registry's builder (`crowdrl.policies.register_policy`)."""
+    return DSRNNNet(SIZES[size], num_humans, edge_dim), SIZES[size].head_hidden
+
+
+register_policy("dsrnn", build, macs=lambda size, n, e: dsrnn_macs(SIZES[size], n, e))

@@ -42,7 +42,15 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from .attention import masked_attention
-from .common import ResetGRU, TrunkBase, gru_macs, head_macs, init_, linear_macs
+from .common import (
+    ResetGRU,
+    TrunkBase,
+    gru_macs,
+    head_macs,
+    init_,
+    linear_macs,
+    register_policy,
+)
 
 
 @dataclass(frozen=True)
@@ -281,3 +289,14 @@ def hh_attn_macs(
     macs += linear_macs(s.robot_embed, s.node_embed) + linear_macs(D, s.node_embed)
     macs += gru_macs(2 * s.node_embed, s.node_rnn) + linear_macs(s.node_rnn, s.output)
     return macs + head_macs(s.output, s.head_hidden)
+
+
+def build(size: str, num_humans: int, edge_dim: int,
+          pack_detected: bool | None = None) -> tuple[HHAttnNet, int]:
+    """The registry's builder (`crowdrl.policies.register_policy`)."""
+    return HHAttnNet(SIZES[size], num_humans, edge_dim, pack_detected=pack_detected), \
+        SIZES[size].head_hidden
+
+
+register_policy("hh_attn", build, macs=lambda size, n, e, **kw: hh_attn_macs(SIZES[size], n, e,
+                                                                              **kw))

@@ -1,4 +1,4 @@
-"""Rewards: the TGRF (eq. 2), the reward terms, their composition (eq. 6) and named presets.
+"""Rewards: the TGRF (eq. 2), the reward terms (a registry), their composition (eq. 6), presets.
 
 See docs/rewards.md for the formulas, the presets and the reference-code quirks they reproduce.
 """
@@ -9,9 +9,11 @@ from crowdrl.rewards.compose import (
     RewardFunction,
     RewardOutput,
     resolve_pred_timing,
+    step_state,
 )
 from crowdrl.rewards.config import RewardConfig
 from crowdrl.rewards.presets import PRESETS, get_preset
+from crowdrl.rewards.registry import REWARD_TERMS, STEP_KEYS, RewardTerm, get_term, register_term
 from crowdrl.rewards.terms import (
     pot_weight,
     pred_penalties,
@@ -29,12 +31,16 @@ from crowdrl.rewards.tgrf import normal_pdf, tgrf
 
 __all__ = [
     "PRESETS",
+    "REWARD_TERMS",
+    "STEP_KEYS",
     "TERM_NAMES",
     "Outcome",
     "RewardConfig",
     "RewardFunction",
     "RewardOutput",
+    "RewardTerm",
     "get_preset",
+    "get_term",
     "normal_pdf",
     "pot_weight",
     "pred_penalties",
@@ -46,7 +52,9 @@ __all__ = [
     "r_pred",
     "r_spin",
     "r_timeout",
+    "register_term",
     "resolve_pred_timing",
+    "step_state",
     "tgrf",
     "warning_zone_distance",
 ]

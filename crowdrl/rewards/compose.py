@@ -1,5 +1,9 @@
 """Composition of the reward terms per eq. 6 and the reference ``calc_reward``.
 
+Every term, built-in or added, is a registered `crowdrl.rewards.registry.RewardTerm` reading
+the TensorDict of the assessed step; `RewardFunction` applies the outcome precedence once and
+sums the terms.
+
 Precedence (reference §1.4): timeout (r_timeout = 0) > collision (r_col) > goal (r_goal) >
 danger (r_disc) > otherwise (r_pot). r_pred is added on every step, terminal ones included, and
 the unicycle penalties r_spin / r_back on every step of a unicycle robot. With the post-move
@@ -12,13 +16,16 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import torch
+from tensordict import TensorDict, TensorDictBase
 from torch import Tensor
 
 from crowdrl.rewards import terms as T
 from crowdrl.rewards.config import PRED_TIMINGS, RewardConfig
+from crowdrl.rewards.registry import get_term, register_term
 from crowdrl.sim.outcome import Outcome
 
 KINEMATICS = ("holonomic", "unicycle")
+# the built-in terms, in the order they are summed; a config's extra_terms follow them
 TERM_NAMES = ("r_goal", "r_col", "r_timeout", "r_disc", "r_pot", "r_pred", "r_spin", "r_back")
 
 
@@ -55,16 +62,98 @@ class RewardOutput:
     potential: Tensor
 
 
+# ---------------------------------------------------------------- the built-in terms
+def _constant(state: TensorDictBase, value: float) -> Tensor:
+    return state["d_min"].new_full(state["d_min"].shape, value)
+
+
+@register_term("r_goal", when="goal")
+def _r_goal(state: TensorDictBase, reward: RewardFunction) -> Tensor:
+    """+10 on arrival."""
+    return _constant(state, reward.config.r_goal)
+
+
+@register_term("r_col", when="collision")
+def _r_col(state: TensorDictBase, reward: RewardFunction) -> Tensor:
+    """-10 (TGRF) / -20 (CN++) on collision."""
+    return _constant(state, reward.config.r_col)
+
+
+@register_term("r_timeout", when="timeout")
+def _r_timeout(state: TensorDictBase, reward: RewardFunction) -> Tensor:
+    """0 in every reference."""
+    return _constant(state, reward.config.r_timeout)
+
+
+@register_term("r_disc", when="danger")
+def _r_disc(state: TensorDictBase, reward: RewardFunction) -> Tensor:
+    """The discomfort penalty of the config's shape on ``d_zone``."""
+    cfg = reward.config
+    return T.r_disc(state["d_zone"], d_disc=cfg.d_disc, shape=cfg.disc_shape,
+                    amplitude=cfg.disc_peak, mu=cfg.mu_disc, sigma=cfg.sigma_disc,
+                    factor=cfg.disc_factor, dt=reward.dt)
+
+
+@register_term("r_pot", when="nothing")
+def _r_pot(state: TensorDictBase, reward: RewardFunction) -> Tensor:
+    """Progress ``weight * (D_prev - D_t)``."""
+    return T.r_pot(state["goal_dist"], state["potential"], reward.pot_weight)
+
+
+@register_term("r_pred", when="always")
+def _r_pred(state: TensorDictBase, reward: RewardFunction) -> Tensor:
+    """The prediction penalty (eq. 5), 0 unless the config and the method use predictions."""
+    if not reward.use_pred:
+        return torch.zeros_like(state["d_min"])
+    if "pred_pos" not in state.keys():
+        raise ValueError(
+            "RewardFunction(has_predictions=True) with use_pred: the step's state needs "
+            "pred_pos (and pred_mask), or build it with has_predictions=False")
+    cfg = reward.config
+    mask = state["pred_mask"] if "pred_mask" in state.keys() else None
+    return T.r_pred(state["robot_pos"], state["pred_pos"], mask, r_col=cfg.r_col,
+                    radius=cfg.pred_radius, exponent_offset=cfg.pred_exponent_offset)
+
+
+def _unicycle_inputs(state: TensorDictBase) -> None:
+    if "cmd_dtheta" not in state.keys() or "cmd_v" not in state.keys():
+        raise ValueError("unicycle kinematics: the step's state needs cmd_dtheta and cmd_v")
+
+
+@register_term("r_spin", when="always")
+def _r_spin(state: TensorDictBase, reward: RewardFunction) -> Tensor:
+    """Unicycle rotation penalty (0 for a holonomic robot)."""
+    if reward.kinematics != "unicycle":
+        return torch.zeros_like(state["d_min"])
+    _unicycle_inputs(state)
+    return T.r_spin(state["cmd_dtheta"], reward.config.spin_factor)
+
+
+@register_term("r_back", when="always")
+def _r_back(state: TensorDictBase, reward: RewardFunction) -> Tensor:
+    """Unicycle reversing penalty (0 for a holonomic robot)."""
+    if reward.kinematics != "unicycle":
+        return torch.zeros_like(state["d_min"])
+    _unicycle_inputs(state)
+    return T.r_back(state["cmd_v"], reward.config.back_factor)
+
+
+def step_state(**tensors: Tensor | None) -> TensorDict:
+    """The assessed-step TensorDict from keyword tensors (None values left out); batch = the
+    first dimension of ``d_min``. Keys: `crowdrl.rewards.registry.STEP_KEYS`."""
+    items = {k: v for k, v in tensors.items() if v is not None}
+    return TensorDict(items, batch_size=items["d_min"].shape[:1], device=items["d_min"].device)
+
+
 class RewardFunction:
     """Batched reward of one env step, configured by a `RewardConfig`.
 
     ``has_predictions``: whether the method feeds predicted human positions. A config with
     ``use_pred`` on a method without predictions (No pred, DS-RNN) gets r_pred zeroed and
     ``pred_zeroed`` True. ``kinematics``: "holonomic" | "unicycle". ``dt``: step length (s), used
-    by the linear r_disc.
+    by the linear r_disc. The terms are the built-in `TERM_NAMES` and the config's
+    ``extra_terms``, each looked up in the term registry.
     """
-
-    term_names = TERM_NAMES
 
     def __init__(
         self, config: RewardConfig, *, has_predictions: bool, kinematics: str, dt: float
@@ -85,84 +174,57 @@ class RewardFunction:
             mu=config.mu_pot,
             sigma=config.sigma_pot,
         )
+        self.terms = tuple(get_term(n) for n in (*TERM_NAMES, *config.extra_terms))
+        self.term_names = tuple(t.name for t in self.terms)
 
-    def __call__(
-        self,
-        *,
-        outcome: Tensor,
-        d_min: Tensor,
-        goal_dist: Tensor,
-        potential: Tensor,
-        robot_pos: Tensor | None = None,
-        pred_pos: Tensor | None = None,
-        pred_mask: Tensor | None = None,
-        unicycle_dtheta: Tensor | None = None,
-        unicycle_v: Tensor | None = None,
-        human_pos: Tensor | None = None,
-        human_vel: Tensor | None = None,
-        human_radius: Tensor | None = None,
-        with_pred: bool = True,
-    ) -> RewardOutput:
-        """Reward of one step from the simulator's outcome (NOTHING / GOAL / COLLISION / TIMEOUT,
-        precedence applied) and the pre-move geometry: ``d_min`` (surface distance to the closest
-        human), ``goal_dist`` (D_t), ``potential`` (D_prev). ``robot_pos`` [B, 2] and ``pred_pos``
-        [B, N, K, 2] / ``pred_mask`` [B, N] feed r_pred; ``human_pos`` / ``human_vel`` [B, N, 2]
-        and ``human_radius`` [B, N] feed the "warning" danger zone; ``unicycle_dtheta`` and
-        ``unicycle_v`` (commanded velocity after accumulation) the unicycle penalties.
-        ``with_pred=False`` leaves r_pred at 0 (and needs no ``pred_pos``), for the post-move
-        timing: `add_post_move_pred` adds it once the fresh predictions exist."""
+    def __call__(self, state: TensorDictBase | None = None, *, with_pred: bool = True,
+                 **tensors: Tensor | None) -> RewardOutput:
+        """Reward of one step from the assessed-step TensorDict ``state`` (or its tensors as
+        keywords, see `step_state`): the simulator's ``outcome`` (NOTHING / GOAL / COLLISION /
+        TIMEOUT, precedence applied), ``d_min``, ``goal_dist`` (D_t), ``potential`` (D_prev), the
+        robot and human states (``robot_pos``, ``human_pos`` / ``human_vel`` / ``human_radius``
+        for the "warning" danger zone), ``pred_pos`` / ``pred_mask`` for r_pred and ``cmd_v`` /
+        ``cmd_dtheta`` for the unicycle penalties. ``with_pred=False`` leaves r_pred at 0 (and
+        needs no ``pred_pos``), for the post-move timing: `add_post_move_pred` adds it once the
+        fresh predictions exist."""
+        if state is None:
+            state = step_state(**tensors)
+        elif tensors:
+            raise TypeError("RewardFunction: pass a state TensorDict or keyword tensors, not both")
         cfg = self.config
+        outcome, d_min = state["outcome"], state["d_min"]
         timeout = outcome == Outcome.TIMEOUT
         collision = (outcome == Outcome.COLLISION) & ~timeout
         goal = (outcome == Outcome.GOAL) & ~timeout & ~collision
         running = ~(timeout | collision | goal)
-
-        d_zone = self._danger_distance(d_min, robot_pos, human_pos, human_vel, human_radius)
-        danger = running & (d_zone < cfg.d_disc)
+        state = state.clone(False).set("d_zone", self._danger_distance(state))
+        danger = running & (state["d_zone"] < cfg.d_disc)
         nothing = running & ~danger
+        masks = {"timeout": timeout, "collision": collision, "goal": goal, "danger": danger,
+                 "nothing": nothing, "running": running}
         zero = torch.zeros_like(d_min)
-
-        disc = T.r_disc(
-            d_zone,
-            d_disc=cfg.d_disc,
-            shape=cfg.disc_shape,
-            amplitude=cfg.disc_peak,
-            mu=cfg.mu_disc,
-            sigma=cfg.sigma_disc,
-            factor=cfg.disc_factor,
-            dt=self.dt,
-        )
-        pot = T.r_pot(goal_dist, potential, self.pot_weight)
-        terms = {
-            "r_goal": T.r_goal(goal, cfg.r_goal, d_min),
-            "r_col": T.r_col(collision, cfg.r_col, d_min),
-            "r_timeout": T.r_timeout(timeout, cfg.r_timeout, d_min),
-            "r_disc": torch.where(danger, disc, zero),
-            "r_pot": torch.where(nothing, pot, zero),
-            "r_pred": self._r_pred(robot_pos, pred_pos, pred_mask, zero) if with_pred else zero,
-            "r_spin": zero,
-            "r_back": zero,
-        }
-        if self.kinematics == "unicycle":
-            if unicycle_dtheta is None or unicycle_v is None:
-                raise ValueError("unicycle kinematics: pass unicycle_dtheta and unicycle_v")
-            terms["r_spin"] = T.r_spin(unicycle_dtheta, cfg.spin_factor)
-            terms["r_back"] = T.r_back(unicycle_v, cfg.back_factor)
-
+        terms = {}
+        for term in self.terms:
+            if term.name == "r_pred" and not with_pred:
+                terms[term.name] = zero
+                continue
+            value = term.fn(state, self)
+            terms[term.name] = value if term.when == "always" else torch.where(
+                masks[term.when], value, zero)
         updated = nothing if cfg.freeze_potential_in_danger else running
         return RewardOutput(
             reward=sum(terms.values()),
             terms=terms,
             outcome=torch.where(danger, torch.full_like(outcome, Outcome.DANGER), outcome),
-            potential=torch.where(updated, goal_dist, potential),
+            potential=torch.where(updated, state["goal_dist"], state["potential"]),
         )
 
     def add_post_move_pred(
-        self, out: RewardOutput, *, robot_pos: Tensor, pred_pos: Tensor | None,
-        pred_mask: Tensor | None,
+        self, out: RewardOutput, state: TensorDictBase | None = None, **tensors: Tensor | None,
     ) -> RewardOutput:
-        """``out`` with r_pred replaced by its post-move value: the moved robot ``robot_pos``
-        against the predictions made from the new observation, 0 on done steps.
+        """``out`` with r_pred replaced by its post-move value: the moved robot (``robot_pos``
+        of ``state``, or keyword tensors) against the predictions made from the new observation
+        (``pred_pos`` / ``pred_mask``), 0 on done steps.
 
         This is the reference's GST timing: its wrapper scores the observation the step returns.
         On a done step that observation is the auto-reset start of the next episode, not the
@@ -173,58 +235,32 @@ class RewardFunction:
         1 of 400 (a k = 5 hit) at CN++'s 0.25 (docs/rewards.md).
         """
         zero = torch.zeros_like(out.reward)
-        pred = self._r_pred(robot_pos, pred_pos, pred_mask, zero)
+        if state is None:
+            state = step_state(d_min=zero, **tensors)
+        elif "d_min" not in state.keys():
+            state = state.clone(False).set("d_min", zero)
+        pred = _r_pred(state, self)
         terms = {**out.terms, "r_pred": torch.where(done_mask(out.outcome), zero, pred)}
         return RewardOutput(reward=sum(terms.values()), terms=terms, outcome=out.outcome,
                             potential=out.potential)
 
-    def _danger_distance(
-        self,
-        d_min: Tensor,
-        robot_pos: Tensor | None,
-        human_pos: Tensor | None,
-        human_vel: Tensor | None,
-        human_radius: Tensor | None,
-    ) -> Tensor:
+    def _danger_distance(self, state: TensorDictBase) -> Tensor:
         """The distance compared with d_disc: d_min, or the warning-zone effective distance."""
         cfg = self.config
         if cfg.danger_zone == "circle":
-            return d_min
-        if robot_pos is None or human_pos is None or human_vel is None or human_radius is None:
-            raise ValueError(
-                'danger_zone="warning" needs robot_pos, human_pos, human_vel and human_radius'
-            )
+            return state["d_min"]
+        missing = [k for k in ("robot_pos", "human_pos", "human_vel", "human_radius")
+                   if k not in state.keys()]
+        if missing:
+            raise ValueError(f'danger_zone="warning" needs robot_pos, human_pos, human_vel and '
+                             f"human_radius in the step's state (missing {missing})")
         return T.warning_zone_distance(
-            robot_pos,
-            human_pos,
-            human_vel,
-            human_radius,
+            state["robot_pos"],
+            state["human_pos"],
+            state["human_vel"],
+            state["human_radius"],
             robot_radius=cfg.robot_radius,
             d_disc=cfg.d_disc,
             speed_gain=cfg.zone_speed_gain,
             sector=cfg.zone_sector,
-        )
-
-    def _r_pred(
-        self,
-        robot_pos: Tensor | None,
-        pred_pos: Tensor | None,
-        pred_mask: Tensor | None,
-        zero: Tensor,
-    ) -> Tensor:
-        """r_pred when the config and the method use predictions, zeros otherwise."""
-        if not self.use_pred:
-            return zero
-        if pred_pos is None or robot_pos is None:
-            raise ValueError(
-                "RewardFunction(has_predictions=True) with use_pred: pass robot_pos and pred_pos "
-                "(and pred_mask) at every call, or build it with has_predictions=False"
-            )
-        return T.r_pred(
-            robot_pos,
-            pred_pos,
-            pred_mask,
-            r_col=self.config.r_col,
-            radius=self.config.pred_radius,
-            exponent_offset=self.config.pred_exponent_offset,
         )

@@ -6,7 +6,7 @@ The defaults are the TGRF paper's reward (§III-B-3, §IV-B) as the TGRF code ap
 
 from __future__ import annotations
 
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, field, fields
 
 from crowdrl.rewards.terms import DISC_SHAPES, POT_SHAPES
 
@@ -17,7 +17,7 @@ PRED_TIMINGS = ("auto", "pre_move", "post_move")
 
 @dataclass
 class RewardConfig:
-    """Reward hyperparameters (plain float / int / str / bool fields only).
+    """Reward hyperparameters (plain float / int / str / bool fields, and the added terms).
 
     Terminal rewards: ``r_goal``, ``r_col``, ``r_timeout``.
 
@@ -43,6 +43,9 @@ class RewardConfig:
       reference's choice per predictor: post_move for GST, pre_move otherwise).
 
     Unicycle only: ``spin_factor`` (r_spin = -factor dtheta^2), ``back_factor`` (r_back).
+
+    Added terms (crowdrl.rewards.registry): ``extra_terms`` names registered terms summed after
+    the built-in ones; ``term_params`` holds their numbers (read by the terms themselves).
 
     ``provenance`` ("published: ..." or "reconstruction: ...") and ``is_reconstruction`` say where
     a preset's values come from.
@@ -75,6 +78,8 @@ class RewardConfig:
     r_pred_timing: str = "auto"
     spin_factor: float = 4.5
     back_factor: float = 2.0
+    extra_terms: list[str] = field(default_factory=list)
+    term_params: dict[str, float] = field(default_factory=dict)
     provenance: str = "custom"
     is_reconstruction: bool = False
 
@@ -101,6 +106,17 @@ class RewardConfig:
             value = getattr(self, name)
             if value not in allowed:
                 raise ValueError(f"RewardConfig.{name} must be one of {allowed}, got {value!r}")
+        from crowdrl.rewards.compose import TERM_NAMES
+        from crowdrl.rewards.registry import REWARD_TERMS
+
+        for name in self.extra_terms:
+            if name in TERM_NAMES or list(self.extra_terms).count(name) > 1:
+                raise ValueError(f"RewardConfig.extra_terms: {name!r} is listed twice or is a "
+                                 f"built-in term {TERM_NAMES}")
+            if name not in REWARD_TERMS:
+                raise ValueError(f"RewardConfig.extra_terms: unknown reward term {name!r}; "
+                                 f"registered: {sorted(REWARD_TERMS)} (a plugin module "
+                                 "registering it must be imported first: plugins=[module])")
         return self
 
     @property

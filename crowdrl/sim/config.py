@@ -11,7 +11,6 @@ from dataclasses import dataclass, fields, replace
 from typing import Any
 
 SCENARIOS = ("circle_crossing", "square_crossing")
-HUMAN_MODELS = ("orca", "sf")
 KINEMATICS = ("holonomic", "unicycle")
 STEP_ORDERS = ("reference", "post_move")
 TIMEOUTS = ("reference", "exact")
@@ -114,8 +113,10 @@ class SimConfig:
 
     def validate(self) -> SimConfig:
         """Raise ``ValueError`` naming the first invalid field."""
+        from crowdrl.sim.humans import HUMAN_MODELS
+
         choices = {
-            "scenario": SCENARIOS, "human_model": HUMAN_MODELS, "kinematics": KINEMATICS,
+            "scenario": SCENARIOS, "human_model": tuple(HUMAN_MODELS), "kinematics": KINEMATICS,
             "step_order": STEP_ORDERS, "timeout": TIMEOUTS, "start_noise": START_NOISES,
             "arrival": ARRIVALS,
         }

@@ -12,16 +12,14 @@ import torch
 from crowdrl.sim.config import SimConfig
 from crowdrl.sim.geometry import (
     clip_norm,
-    preferred_velocity,
     surface_distance,
     unicycle_command,
     unicycle_move,
 )
-from crowdrl.sim.orca import orca_velocities
+from crowdrl.sim.humans import get_human_model
 from crowdrl.sim.outcome import Outcome
 from crowdrl.sim.rng import BatchRNG
 from crowdrl.sim.scenario import goal_change_draw, resample_humans
-from crowdrl.sim.social_force import social_force_velocities
 
 State = dict[str, torch.Tensor]
 
@@ -30,43 +28,10 @@ STATE_KEYS = ("robot_pos", "robot_vel", "robot_goal", "robot_theta", "robot_v", 
               "step_count")
 
 
-def _with_robot(state: State, cfg: SimConfig) -> tuple[torch.Tensor, ...]:
-    """Agents as the human model sees them: humans, plus the robot last when it is visible."""
-    pos, vel, r = state["human_pos"], state["human_vel"], state["human_radius"]
-    if not cfg.robot_visible:
-        return pos, vel, r
-    rr = torch.full_like(r[:, :1], cfg.robot_radius)
-    return (torch.cat((pos, state["robot_pos"][:, None]), 1),
-            torch.cat((vel, state["robot_vel"][:, None]), 1), torch.cat((r, rr), 1))
-
-
 def human_velocities(state: State, cfg: SimConfig) -> torch.Tensor:
-    """New human velocities ``[B, N, 2]`` from the current state (ORCA or social force)."""
-    n = cfg.num_humans
-    pos, vel, radius = _with_robot(state, cfg)
-    if cfg.human_model == "orca":
-        pref = preferred_velocity(state["human_pos"], state["human_goal"])
-        max_speed = state["human_v_pref"]
-        if cfg.robot_visible:
-            pref = torch.cat((pref, state["robot_vel"][:, None]), 1)
-            max_speed = torch.cat((max_speed, torch.full_like(max_speed[:, :1],
-                                                              cfg.robot_v_pref)), 1)
-        max_nb = cfg.orca_max_neighbors if cfg.orca_max_neighbors >= 0 else pos.shape[1] - 1
-        new = orca_velocities(
-            pos, vel, pref, radius + 0.01 + cfg.orca_safety_space, max_speed,
-            neighbor_dist=state["neighbor_dist"], max_neighbors=max_nb,
-            time_horizon=cfg.orca_time_horizon, dt=cfg.dt)
-        return new[:, :n]
-    goal, v_pref = state["human_goal"], state["human_v_pref"]
-    active = None
-    if cfg.robot_visible:
-        goal = torch.cat((goal, state["robot_goal"][:, None]), 1)
-        v_pref = torch.cat((v_pref, torch.full_like(v_pref[:, :1], cfg.robot_v_pref)), 1)
-        active = torch.ones(pos.shape[:2], dtype=torch.bool, device=pos.device)
-        active[:, n:] = False
-    new = social_force_velocities(pos, vel, goal, radius, v_pref, A=cfg.sf_A, B=cfg.sf_B,
-                                  KI=cfg.sf_KI, dt=cfg.dt, active=active)
-    return new[:, :n]
+    """New human velocities ``[B, N, 2]`` from the current state: the config's human model
+    (`crowdrl.sim.humans`)."""
+    return get_human_model(cfg.human_model)(state, cfg)
 
 
 def human_future(state: State, cfg: SimConfig, steps: int) -> torch.Tensor:

@@ -1,0 +1,108 @@
+"""Adding a reward term, a human model, a predictor and a policy: one file (the plugin
+tests/plugins/crowdrl_toy.py), one registry line each, one config entry each (reward/ and
+method/ YAMLs in a config dir of the user's), run through a Hydra grid as docs/design.md's
+"How to add ..." section describes."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pandas as pd
+
+PLUGINS = Path(__file__).resolve().parent / "plugins"
+
+REWARD_YAML = """\
+defaults:
+  - tgrf
+  - _self_
+
+name: tgrf_alive
+extra_terms: [r_alive]
+term_params:
+  alive: -0.01
+"""
+
+# a fresh process, as a user's script: the run's saved spec brings its plugins back
+CHECK = """
+import json, sys, torch
+from crowdrl.policy import load
+from crowdrl.rewards import REWARD_TERMS
+assert "r_alive" not in REWARD_TERMS  # nothing imported the plugin yet
+policy = load(sys.argv[1])
+env = policy.make_env(8)
+td = env.reset()
+pos0 = td["human_pos"].clone()
+alive_ok, pred_ok, outcomes = True, True, []
+for _ in range(12):
+    td = env.step(policy.step(td))
+    nxt = td["next"]
+    running = ~nxt["done"][:, 0]
+    alive = nxt["reward_terms", "r_alive"][:, 0]
+    want = torch.where(running, torch.tensor(-0.01), torch.tensor(0.0))
+    alive_ok &= bool(torch.equal(alive, want))
+    seen = nxt["pred_mask"]
+    stay = nxt["human_pos"][seen][:, None].expand(-1, 5, -1)
+    pred_ok &= bool(torch.equal(nxt["pred_pos"][seen], stay))
+    td = env.step_mdp(td)
+print(json.dumps({"alive_ok": alive_ok, "pred_ok": pred_ok,
+                  "humans_still": bool(torch.equal(td["human_pos"], pos0)),
+                  "policy": type(policy.ac.trunk.base).__name__,
+                  "terms": list(env.base_env.reward_fn.term_names)}))
+"""
+
+
+def test_plugin_term_model_predictor_policy_through_a_grid(tmp_path):
+    conf = tmp_path / "conf"
+    (conf / "reward").mkdir(parents=True)
+    (conf / "method").mkdir()
+    (conf / "reward" / "tgrf_alive.yaml").write_text(REWARD_YAML)
+    (conf / "method" / "staymean.yaml").write_text("name: staymean\n")
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(PLUGINS),
+                                                         os.environ.get("PYTHONPATH", "")])}
+    grid = subprocess.run(
+        [sys.executable, "-m", "crowdrl.run", "-m", "--config-dir", str(conf),
+         "plugins=[crowdrl_toy]", "method=staymean", "reward=tgrf_alive",
+         "humans.model=stopped", "train=smoke", "eval.num_cases=4", "eval.batch_size=4",
+         f"results_dir={tmp_path / 'results'}", "sweep=toy"],
+        capture_output=True, text=True, env=env, timeout=600)
+    assert grid.returncode == 0, grid.stderr[-3000:]
+    run = tmp_path / "results" / "toy" / "staymean-tgrf_alive-stopped-s0"
+    assert (run / "COMPLETE").exists() and (run / "eval.json").exists()
+    progress = pd.read_csv(run / "progress.csv")
+    alive = progress["r_alive_per_step"].dropna()  # NaN until an episode has finished
+    assert len(alive) and alive.between(-0.01, -0.005).all()  # -0.01 on all but the last step
+    assert "Stay + MeanEdge" in (tmp_path / "results" / "toy" / "report" / "report.md").read_text()
+
+    out = subprocess.run([sys.executable, "-c", CHECK, str(run)], capture_output=True,
+                         text=True, env=env, timeout=300)
+    assert out.returncode == 0, out.stderr[-3000:]
+    got = json.loads(out.stdout.strip().splitlines()[-1])
+    assert got == {"alive_ok": True, "pred_ok": True, "humans_still": True,
+                   "policy": "MeanEdgeNet",
+                   "terms": ["r_goal", "r_col", "r_timeout", "r_disc", "r_pot", "r_pred",
+                             "r_spin", "r_back", "r_alive"]}
+
+
+def test_a_missing_plugin_is_one_line_before_any_run_folder(tmp_path):
+    out = subprocess.run(
+        [sys.executable, "-m", "crowdrl.run", "plugins=[no_such_plugin_module]", "train=smoke",
+         f"results_dir={tmp_path}"], capture_output=True, text=True, timeout=300)
+    assert out.returncode != 0
+    assert "plugins: cannot import 'no_such_plugin_module'" in out.stderr
+    assert "Traceback" not in out.stderr
+    assert not any(tmp_path.iterdir())
+
+
+def test_extra_terms_must_be_registered():
+    import pytest
+
+    from crowdrl.rewards import RewardConfig
+
+    with pytest.raises(ValueError, match="extra_terms: unknown reward term 'r_nope'"):
+        RewardConfig(extra_terms=["r_nope"]).validate()
+    with pytest.raises(ValueError, match="built-in"):
+        RewardConfig(extra_terms=["r_pot"]).validate()
