@@ -1,6 +1,8 @@
 # python -m crowdrl.run [group=option ...] [key=value ...]   (add -m for a grid)
-# Groups mirror the code: method/ (crowdrl.methods), reward/ (crowdrl.rewards), humans/ and env/
-# (crowdrl.sim), train/ (crowdrl.train), eval/ (crowdrl.evaluate). Schemas: crowdrl/config.py.
+# Groups mirror the code: method (crowdrl.methods.METHODS), reward (crowdrl.rewards.PRESETS) and
+# train (crowdrl.train.TRAIN_PRESETS) are defined in Python and registered by
+# crowdrl.config.register_configs; humans/, env/ (crowdrl.sim) and eval/ (crowdrl.evaluate) are
+# the YAML files here. Schemas: crowdrl/config.py. Add options of your own with --config-dir.
 defaults:
   - config_schema
   - method: constvel

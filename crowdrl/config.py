@@ -1,4 +1,5 @@
-"""Hydra schemas: one dataclass per config group, registered in Hydra's ConfigStore.
+"""Hydra schemas: one dataclass per config group, registered in Hydra's ConfigStore with the
+options defined in Python (reward and training presets, methods; `register_configs`).
 
 The groups mirror the code: ``method`` (crowdrl.methods), ``reward`` (crowdrl.rewards),
 ``humans`` and ``env`` (crowdrl.sim), ``train`` (crowdrl.train), ``eval`` (crowdrl.evaluate).
@@ -10,7 +11,7 @@ compute and returns the plain objects the library uses.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, fields
+from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
@@ -105,8 +106,24 @@ class Config:
 
 
 def register_configs() -> None:
+    """The schema and the config groups defined in Python, each from its one source: ``reward``
+    options = `crowdrl.rewards.PRESETS`, ``train`` = `crowdrl.train.TRAIN_PRESETS`, ``method`` =
+    `crowdrl.methods.METHODS` (at the time of the call). ``humans``, ``env`` and ``eval`` are
+    YAML files in conf/ (their values are the schema's defaults plus a name). A config dir of
+    the user's (``--config-dir``) may add options to any group, e.g. ``reward/mine.yaml`` with
+    ``defaults: [tgrf, _self_]`` and the fields that differ."""
+    from crowdrl.methods import METHODS
+    from crowdrl.rewards import PRESETS
+    from crowdrl.train import TRAIN_PRESETS
+
     cs = ConfigStore.instance()
     cs.store(name="config_schema", node=Config)
+    for name, reward in PRESETS.items():
+        cs.store(group="reward", name=name, node=RewardConf(name=name, **asdict(reward)))
+    for name, train in TRAIN_PRESETS.items():
+        cs.store(group="train", name=name, node=TrainConf(name=name, **asdict(train)))
+    for name in METHODS:
+        cs.store(group="method", name=name, node=MethodConf(name=name))
     if not OmegaConf.has_resolver("crowdrl_run_name"):
         OmegaConf.register_new_resolver("crowdrl_run_name", _run_name_resolver)
 

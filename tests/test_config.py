@@ -25,6 +25,10 @@ def _compose(*overrides):
 
 
 def _options(group):
+    """A group's options: Python's for method / reward / train, conf/'s YAML files otherwise."""
+    python = {"method": METHODS, "reward": PRESETS, "train": TRAIN_PRESETS}
+    if group in python:
+        return sorted(python[group])
     return sorted(p.stem for p in (CONF / group).glob("*.yaml"))
 
 
@@ -37,14 +41,14 @@ def test_every_group_option_composes(group):
             assert cfg[group].name == option
 
 
-def test_groups_cover_the_code():
-    assert set(_options("method")) == set(METHODS)
-    assert set(_options("reward")) == set(PRESETS)
-    assert set(_options("train")) == set(TRAIN_PRESETS)
+def test_one_source_per_group():
+    """method / reward / train have no YAML copy; humans has one file per built-in model."""
+    for group in ("method", "reward", "train"):
+        assert not (CONF / group).exists(), group
     assert set(_options("humans")) == {"orca", "sf"}
 
 
-def test_yaml_values_equal_the_presets():
+def test_composed_values_equal_the_presets():
     for name, preset in PRESETS.items():
         cfg = OmegaConf.to_container(_compose(f"reward={name}").reward)
         cfg.pop("name")
@@ -55,12 +59,17 @@ def test_yaml_values_equal_the_presets():
         assert cfg == asdict(preset), name
 
 
-def test_reward_yaml_files_are_the_generated_ones():
-    """conf/reward/*.yaml are exactly what python -m crowdrl.rewards.write_conf writes."""
-    from crowdrl.rewards.presets import preset_yaml
-
-    for name in PRESETS:
-        assert (CONF / "reward" / f"{name}.yaml").read_text() == preset_yaml(name), name
+def test_a_users_config_dir_extends_a_python_preset(tmp_path):
+    """reward/mine.yaml with ``defaults: [liu, _self_]`` = the liu preset with its changes."""
+    (tmp_path / "reward").mkdir()
+    (tmp_path / "reward" / "mine.yaml").write_text(
+        "defaults:\n  - liu\n  - _self_\n\nname: mine\nr_col: -15.0\n")
+    with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
+        cfg = compose(config_name="config",
+                      overrides=["reward=mine", f"hydra.searchpath=[file://{tmp_path}]"])
+    got = OmegaConf.to_container(cfg.reward)
+    want = {**asdict(PRESETS["liu"]), "r_col": -15.0, "name": "mine"}
+    assert got == want
 
 
 def _composition_error(*overrides) -> str:

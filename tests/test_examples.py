@@ -21,7 +21,7 @@ def _run(cmd: list[str], **env: str) -> str:
 
 
 def test_every_example_has_a_test():
-    tested = {"custom_predictor.py", "gym_pretrained.py", "slurm_grid.sh"}
+    tested = {"custom_predictor.py", "custom_reward.py", "gym_pretrained.py", "slurm_grid.sh"}
     assert {p.name for p in EXAMPLES.iterdir() if p.suffix in (".py", ".sh")} == tested
 
 
@@ -29,6 +29,41 @@ def test_custom_predictor(tmp_path):
     out = _run([sys.executable, str(EXAMPLES / "custom_predictor.py"), "--smoke",
                 "--out", str(tmp_path / "run")])
     assert "dampedvel: SR" in out and (tmp_path / "run" / "model.pt").exists()
+
+
+def test_custom_reward(tmp_path):
+    run = tmp_path / "run"
+    out = _run([sys.executable, str(EXAMPLES / "custom_reward.py"), "--smoke", "--out", str(run)])
+    assert "tgrf + r_heading: SR" in out and (run / "model.pt").exists()
+    assert "r_heading_per_step" in (run / "progress.csv").read_text().splitlines()[0]
+    # another process: the saved spec's plugins bring the term back
+    check = ("import sys; from crowdrl.policy import load; "
+             "print(load(sys.argv[1]).make_env(2).base_env.reward_fn.term_names[-1])")
+    assert _run([sys.executable, "-c", check, str(run)],
+                PYTHONPATH=str(EXAMPLES)).strip() == "r_heading"
+
+
+def test_custom_reward_term_closed_form():
+    import importlib.util
+
+    import torch
+
+    from crowdrl.rewards import RewardConfig, RewardFunction, step_state
+
+    spec = importlib.util.spec_from_file_location("custom_reward", EXAMPLES / "custom_reward.py")
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules["custom_reward"] = mod
+    spec.loader.exec_module(mod)
+    cfg = RewardConfig(extra_terms=["r_heading"], term_params={"heading_weight": 0.05})
+    fn = RewardFunction(cfg, has_predictions=False, kinematics="holonomic", dt=0.25)
+    vel = torch.tensor([[1.0, 0.0], [0.0, -1.0], [0.0, 0.0], [0.0, 2.0], [0.0, -1.0]])
+    n = len(vel)
+    out = fn(step_state(outcome=torch.tensor([0, 0, 0, 0, 2]), d_min=torch.ones(n),
+                        goal_dist=torch.ones(n), potential=torch.ones(n),
+                        robot_pos=torch.zeros(n, 2), robot_vel=vel,
+                        robot_goal=torch.tensor([[0.0, 1.0]]).expand(n, 2)))
+    # 90 degrees off: -w; backwards: -2w; standing or straight at the goal: 0; goal step: 0
+    torch.testing.assert_close(out.terms["r_heading"], torch.tensor([-0.05, -0.1, 0, 0, 0]))
 
 
 def test_gym_pretrained():

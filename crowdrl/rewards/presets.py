@@ -15,14 +15,13 @@
 - ``scan`` [16] and ``camrl`` [31]: **reconstructions** (their published reward formulas could not
   be retrieved here); see each ``provenance`` string and docs/rewards.md.
 
-Use `get_preset` (it returns a validated copy); treat `PRESETS` as read-only. The Hydra group
-``conf/reward/*.yaml`` is generated from `PRESETS`: ``python -m crowdrl.rewards.write_conf``.
+Use `get_preset` (it returns a validated copy); treat `PRESETS` as read-only. `PRESETS` is the
+one source of the Hydra group ``reward`` (`crowdrl.config.register_configs`).
 """
 
 from __future__ import annotations
 
-from dataclasses import asdict, replace
-from pathlib import Path
+from dataclasses import replace
 
 from crowdrl.rewards.config import RewardConfig
 
@@ -122,23 +121,3 @@ def get_preset(name: str, **overrides: object) -> RewardConfig:
     if unknown:
         raise ValueError(f"unknown RewardConfig field(s) {sorted(unknown)} for preset {name!r}")
     return replace(PRESETS[name], **overrides).validate()
-
-
-def preset_yaml(name: str) -> str:
-    """The text of ``conf/reward/<name>.yaml``: preset ``name`` as a Hydra config-group option."""
-    import yaml
-
-    header = (f"# Generated from crowdrl.rewards.PRESETS (preset {name!r}); "
-              "tests/test_config.py checks they agree.\n")
-    return header + yaml.safe_dump({"name": name, **asdict(PRESETS[name])}, sort_keys=False)
-
-
-def write_preset_yamls(conf_dir: str | Path) -> list[Path]:
-    """Write every preset's ``<conf_dir>/<name>.yaml``; returns the paths written."""
-    paths = []
-    for name in PRESETS:
-        path = Path(conf_dir) / f"{name}.yaml"
-        path.write_text(preset_yaml(name))
-        paths.append(path)
-    return paths
-

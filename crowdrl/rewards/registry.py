@@ -73,12 +73,21 @@ def register_term(name: str, *, when: str, replace: bool = False) -> Callable[[T
         raise ValueError(f"register_term: a term name must be an identifier, got {name!r}")
 
     def add(fn: TermFn) -> TermFn:
-        if name in REWARD_TERMS and not replace and REWARD_TERMS[name].fn is not fn:
+        if name in REWARD_TERMS and not replace and not same_definition(REWARD_TERMS[name].fn,
+                                                                        fn):
             raise ValueError(f"reward term {name!r} is already registered (pass replace=True)")
         REWARD_TERMS[name] = RewardTerm(name, fn, when)
         return fn
 
     return add
+
+
+def same_definition(a: Callable, b: Callable) -> bool:
+    """Whether two functions come from the same source lines (a script that is also imported
+    as a plugin module registers its terms twice: that is not a clash)."""
+    ca, cb = getattr(a, "__code__", None), getattr(b, "__code__", None)
+    return a is b or (ca is not None and cb is not None and ca.co_filename == cb.co_filename
+                      and ca.co_firstlineno == cb.co_firstlineno)
 
 
 def get_term(name: str) -> RewardTerm:

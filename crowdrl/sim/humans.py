@@ -41,7 +41,9 @@ def register_human_model(name: str, *, replace: bool = False) -> Callable[[Human
     """Decorator: register ``fn(state, cfg) -> [B, N, 2]`` as human model ``name``."""
 
     def add(fn: HumanModel) -> HumanModel:
-        if name in HUMAN_MODELS and not replace and HUMAN_MODELS[name] is not fn:
+        from crowdrl.rewards.registry import same_definition
+
+        if name in HUMAN_MODELS and not replace and not same_definition(HUMAN_MODELS[name], fn):
             raise ValueError(f"human model {name!r} is already registered (pass replace=True)")
         HUMAN_MODELS[name] = fn
         return fn

@@ -1,2 +1,0 @@
-# Const vel + HH Attn: policy hh_attn, predictor const_vel (crowdrl.methods)
-name: constvel

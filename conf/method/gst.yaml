@@ -1,2 +1,0 @@
-# GST + HH Attn: policy hh_attn, predictor gst (crowdrl.methods)
-name: gst

@@ -1,2 +1,0 @@
-# No pred + HH Attn: policy hh_attn, predictor none (crowdrl.methods)
-name: nopred

@@ -1,2 +1,0 @@
-# Truth + HH Attn: policy hh_attn, predictor truth (crowdrl.methods)
-name: truth
