@@ -106,3 +106,23 @@ def test_extra_terms_must_be_registered():
         RewardConfig(extra_terms=["r_nope"]).validate()
     with pytest.raises(ValueError, match="built-in"):
         RewardConfig(extra_terms=["r_pot"]).validate()
+
+
+def test_checkpoints_saved_before_the_term_fields_still_resume():
+    """A checkpoint's spec without extra_terms / term_params compares as having the defaults;
+    one that had other terms is a different config."""
+    import pytest
+
+    from crowdrl.experiment import RunSpec
+    from crowdrl.rewards import PRESETS
+    from crowdrl.train import _config_record, check_resume_compatible, preset
+
+    fields = dict(vars(PRESETS["tgrf"]))
+    spec, cfg = RunSpec(reward_overrides=fields), preset("smoke")
+    old = _config_record(spec, cfg)
+    for key in ("extra_terms", "term_params"):
+        del old["spec"]["reward_overrides"][key]
+    check_resume_compatible(old, spec, cfg)
+    old["spec"]["reward_overrides"]["extra_terms"] = ["r_other"]
+    with pytest.raises(ValueError, match="reward_overrides"):
+        check_resume_compatible(old, spec, cfg)
