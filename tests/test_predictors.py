@@ -8,6 +8,7 @@ import torch
 from tensordict import TensorDict
 
 from crowdrl.envs import CrowdNavEnv
+from crowdrl.predict.accuracy import RESULT_KEYS, evaluate, record_test_episodes
 from crowdrl.predict.base import (
     PRED_STEPS,
     ConstVelPredictor,
@@ -23,7 +24,6 @@ from crowdrl.predict.collect import (
     split_envs,
     train_tensors,
 )
-from crowdrl.predict.evaluate import RESULT_KEYS, evaluate, record_test_episodes
 from crowdrl.predict.gst import (
     GST,
     GSTConfig,
@@ -374,8 +374,8 @@ def test_compaction_is_exact(tiny_data):
 
 def test_eval_windows_match_env_history():
     """The evaluation gives the predictors exactly the env's history buffers."""
+    from crowdrl.predict.accuracy import case_speed
     from crowdrl.predict.collect import dodging_action
-    from crowdrl.predict.evaluate import case_speed
 
     cases = torch.tensor([5])
     data = record_test_episodes("sf", cases, max_steps=12)

@@ -2,7 +2,7 @@
 
     python -m crowdrl.predict.train_gst humans=orca [epochs=N] [data=PATH] [out=PATH] [seed=0]
 
-Arguments are ``key=value`` (Hydra style; keys: the fields of :class:`TrainConfig`; ``--help``
+Arguments are ``key=value`` (Hydra style; keys: the fields of :class:`GSTTrainConfig`; ``--help``
 lists them). ``init=WEIGHTS`` fine-tunes saved weights; ``pos_weight=W`` adds W x the error of
 the mean positions (``pos_loss=ade``: Euclidean, ``mse``: squared) to the NLL. The data
 file is collected first if it does not exist (:mod:`crowdrl.predict.collect`). Training follows
@@ -63,7 +63,7 @@ RUN_ONLY = ("out", "run_dir", "data", "threads", "progress", "stop_after")
 
 
 @dataclass
-class TrainConfig:
+class GSTTrainConfig:
     """Everything a training run depends on (``key=value`` on the command line)."""
 
     humans: str = "orca"
@@ -88,7 +88,7 @@ class TrainConfig:
     pos_weight: float = 0.0  # loss = NLL + pos_weight * position error; 0 = the reference
     pos_loss: str = "ade"  # position error: "ade" (Euclidean, m) or "mse" (squared, m^2)
 
-    def resolved(self) -> TrainConfig:
+    def resolved(self) -> GSTTrainConfig:
         if self.humans not in HUMAN_MODELS:
             raise ValueError(f"humans={self.humans!r}; valid: {HUMAN_MODELS}")
         if self.epochs < 1 or self.batch_size < 1:
@@ -120,15 +120,15 @@ def _parse_value(raw: str, like: Any) -> Any:
     return type(like)(raw)
 
 
-def parse_args(argv: list[str]) -> TrainConfig:
-    """``["humans=sf", "epochs=4"]`` -> TrainConfig (unknown keys and bad values raise)."""
-    defaults = TrainConfig()
-    known = {f.name for f in fields(TrainConfig)}
+def parse_args(argv: list[str]) -> GSTTrainConfig:
+    """``["humans=sf", "epochs=4"]`` -> GSTTrainConfig (unknown keys and bad values raise)."""
+    defaults = GSTTrainConfig()
+    known = {f.name for f in fields(GSTTrainConfig)}
     values: dict[str, Any] = {}
     for arg in argv:
         if arg in ("-h", "--help"):
             print(__doc__.strip() + "\n\nkeys and defaults: " + ", ".join(
-                f"{f.name}={getattr(defaults, f.name)!r}" for f in fields(TrainConfig)))
+                f"{f.name}={getattr(defaults, f.name)!r}" for f in fields(GSTTrainConfig)))
             raise SystemExit(0)
         key, sep, raw = arg.lstrip("+").partition("=")
         if not sep:
@@ -139,7 +139,7 @@ def parse_args(argv: list[str]) -> TrainConfig:
             values[key] = _parse_value(raw, getattr(defaults, key))
         except ValueError as e:
             raise ValueError(f"{key}={raw!r}: {e}") from None
-    return TrainConfig(**values)
+    return GSTTrainConfig(**values)
 
 
 # --------------------------------------------------------------------------------------------
@@ -227,7 +227,7 @@ def write_log(path: Path, history: list[dict[str, Any]]) -> None:
             w.writerow({k: row[k] for k in LOG_FIELDS})
 
 
-def load_or_collect(cfg: TrainConfig) -> dict[str, Any]:
+def load_or_collect(cfg: GSTTrainConfig) -> dict[str, Any]:
     """The data file, collected first (``envs`` x ``steps``, ``seed``) if it does not exist."""
     path = Path(cfg.data)
     if not path.exists():
@@ -246,15 +246,15 @@ def data_fingerprint(data: dict[str, Any]) -> list[float]:
             float(data["episode"].sum())]
 
 
-def _command(cfg: TrainConfig) -> str:
+def _command(cfg: GSTTrainConfig) -> str:
     """The command line that reproduces ``cfg`` (non-default, training-relevant keys)."""
     args = [f"{k}={v}" for k, v in asdict(cfg).items()
             if k == "humans" or (k not in ("progress", "stop_after")
-                                 and v != getattr(TrainConfig(), k))]
+                                 and v != getattr(GSTTrainConfig(), k))]
     return " ".join(["python -m crowdrl.predict.train_gst", *args])
 
 
-def sidecar(cfg: TrainConfig, ckpt: dict[str, Any], data_info: dict[str, Any],
+def sidecar(cfg: GSTTrainConfig, ckpt: dict[str, Any], data_info: dict[str, Any],
             command: str = "") -> dict[str, Any]:
     """How the shipped weights were made (written next to them as JSON)."""
     hist = ckpt["history"]
@@ -288,7 +288,7 @@ def sidecar(cfg: TrainConfig, ckpt: dict[str, Any], data_info: dict[str, Any],
     }
 
 
-def train(cfg: TrainConfig) -> dict[str, Any]:
+def train(cfg: GSTTrainConfig) -> dict[str, Any]:
     """Train (or resume) and export; returns the sidecar dict."""
     command = _command(cfg)
     cfg = cfg.resolved()

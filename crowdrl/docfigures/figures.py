@@ -1,6 +1,6 @@
 """Regenerate the reward figures of docs/rewards.md (TGRF paper Figs. 3-6 + a reward-balance plot).
 
-    python -m crowdrl.docs.figures [--out docs/figures]
+    python -m crowdrl.docfigures.figures [--out docs/figures]
 
 Every curve is computed with `crowdrl.rewards` itself (`tgrf`, `normal_pdf`, `RewardFunction`), so
 the figures show what the code does.

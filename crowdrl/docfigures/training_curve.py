@@ -1,6 +1,7 @@
 """Plot a run's training curve (``progress.csv``) with deterministic test-set evaluations.
 
-    python -m crowdrl.docs.training_curve RUN_DIR [--evals evals.csv] [--out docs/figures/x.png]
+    python -m crowdrl.docfigures.training_curve RUN_DIR [--evals evals.csv] \
+        [--out docs/figures/x.png]
 
 ``evals.csv`` (optional) has columns ``frames, SR, CR, TR`` of evaluations of checkpoints on the
 500 test cases.
