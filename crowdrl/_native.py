@@ -13,7 +13,12 @@ nothing ever waits on a lock: a build interrupted by Ctrl-C or a kill leaves onl
 ``.build-*`` folder (removed later), and two processes building at once both succeed (the first
 rename wins). Nothing is built at import. If a build fails, :meth:`NativeExtension.available` is
 False and :attr:`NativeExtension.error` keeps the reason (a warning is logged).
-``CROWDRL_<NAME>_NATIVE=0`` disables an extension.
+
+One dispatch idiom for every fast path: a ``backend="auto"|"torch"|"native"`` keyword (the
+scenario samplers take it from their `BatchRNG`, GST from its ``backend`` attribute), decided by
+:meth:`NativeExtension.applies`. ``None`` (the default everywhere) means the process default:
+``"torch"`` when ``CROWDRL_<NAME>_NATIVE=0`` is set (read at every call, so a test can switch
+it in-process), else ``"auto"``.
 """
 
 from __future__ import annotations
@@ -30,7 +35,18 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
-__all__ = ["NativeExtension", "native_status"]
+__all__ = ["BACKENDS", "NativeExtension", "check_backend", "native_status"]
+
+BACKENDS = ("auto", "torch", "native")
+"""``"torch"``: the torch twin (any device, the reference); ``"native"``: the C++ kernel (CPU,
+float32 / float64) or an error; ``"auto"``: native where it applies and builds, else torch."""
+
+
+def check_backend(backend: str | None, what: str = "backend") -> None:
+    """ValueError naming ``what`` unless ``backend`` is None or one of `BACKENDS`."""
+    if backend is not None and backend not in BACKENDS:
+        raise ValueError(f"unknown {what} {backend!r}; expected one of {BACKENDS} (or None: the "
+                         "process default)")
 
 # where each extension is declared (importing the module registers it)
 _MODULES = {"orca": "crowdrl.sim.orca_native", "sf": "crowdrl.sim.social_force_native",
@@ -125,19 +141,16 @@ class NativeExtension:
         with self._lock:
             if self.tried:
                 return self.op
-            if os.environ.get(self.env_var, "1") == "0":
-                self.error = f"disabled by {self.env_var}=0"
-            else:
-                try:
-                    self._load_library()
-                    self.op = self.resolve()
-                except Exception as exc:  # no compiler, no ninja, build error, ...
-                    msg = str(exc).strip()
-                    if len(msg) > _MAX_ERROR:
-                        msg = "..." + msg[-_MAX_ERROR:]
-                    self.op = None
-                    self.error = f"{type(exc).__name__}: {msg}"
-                    _log.warning("%s unavailable, using torch: %s", self.what, self.error)
+            try:
+                self._load_library()
+                self.op = self.resolve()
+            except Exception as exc:  # no compiler, no ninja, build error, ...
+                msg = str(exc).strip()
+                if len(msg) > _MAX_ERROR:
+                    msg = "..." + msg[-_MAX_ERROR:]
+                self.op = None
+                self.error = f"{type(exc).__name__}: {msg}"
+                _log.warning("%s unavailable, using torch: %s", self.what, self.error)
             self.tried = True
         return self.op
 
@@ -192,6 +205,40 @@ class NativeExtension:
 
         return __getattr__
 
+    def default_backend(self) -> str:
+        """``"torch"`` when ``CROWDRL_<NAME>_NATIVE=0`` is set now, else ``"auto"``."""
+        return "torch" if os.environ.get(self.env_var, "1") == "0" else "auto"
+
+    def applies(self, backend: str | None, *tensors: Any, dtype: Any = None,
+                grad_ok: bool = False) -> bool:
+        """Whether a call with ``backend`` on ``tensors`` runs the native kernel.
+
+        ``None`` is the process default (`default_backend`). ``"auto"``: CPU tensors, float32 /
+        float64 (``dtype``, else the first tensor's), no autograd through them (unless
+        ``grad_ok``) and the extension builds. ``"native"`` raises instead of falling back:
+        ValueError for a non-CPU tensor, TypeError for another dtype, RuntimeError with the build
+        error when it does not build.
+        """
+        import torch
+
+        check_backend(backend, f"{self.name} backend")
+        backend = self.default_backend() if backend is None else backend
+        if backend == "torch":
+            return False
+        device = next((t.device for t in tensors if t.device.type != "cpu"), torch.device("cpu"))
+        dtype = tensors[0].dtype if dtype is None and tensors else dtype
+        floating = dtype in (torch.float32, torch.float64)
+        needs_grad = (not grad_ok and torch.is_grad_enabled()
+                      and any(t.requires_grad for t in tensors))
+        if backend == "native":
+            if device.type != "cpu":
+                raise ValueError(f"the {self.what} is CPU only (got {device})")
+            if not floating:
+                raise TypeError(f"the {self.what} needs float32 or float64 (got {dtype})")
+            self.require()
+            return True
+        return device.type == "cpu" and floating and not needs_grad and self.available()
+
     def available(self) -> bool:
         """Whether the extension can be used (builds it on the first call; never raises)."""
         try:
@@ -208,7 +255,7 @@ class NativeExtension:
 
 
 def native_status(build: bool = True) -> dict[str, bool | str]:
-    """Which native backends this process uses: ``{name: True | reason it is not}``.
+    """Which native backends this process uses by default: ``{name: True | reason it is not}``.
 
     For benchmark records and bug reports. ``build=True`` builds the missing ones first (the
     first time only); with ``build=False`` an extension not tried yet reads ``"not loaded yet"``.
@@ -219,6 +266,9 @@ def native_status(build: bool = True) -> dict[str, bool | str]:
         importlib.import_module(module)
     out: dict[str, bool | str] = {}
     for name, ext in sorted(_REGISTRY.items()):
+        if ext.default_backend() == "torch":
+            out[name] = f"disabled by {ext.env_var}=0 (the default backend is torch)"
+            continue
         if build:
             ext.available()
         if ext.op is not None:

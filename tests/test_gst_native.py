@@ -239,8 +239,8 @@ def test_unavailable_extension(monkeypatch):
     with torch.no_grad():
         model.backend = "torch"
         ref, _ = model(disp, rel)
-        monkeypatch.setattr(gst_native._EXT, "op", None)
-        monkeypatch.setattr(gst_native._EXT, "error", "RuntimeError: no compiler (test)")
+        monkeypatch.setattr(gst_native.EXT, "op", None)
+        monkeypatch.setattr(gst_native.EXT, "error", "RuntimeError: no compiler (test)")
         assert not gst_native.native_available()
         model.backend = "auto"
         out, _ = model(disp, rel)  # falls back to torch
@@ -248,10 +248,9 @@ def test_unavailable_extension(monkeypatch):
         model.backend = "native"
         with pytest.raises(RuntimeError, match="no compiler"):
             model(disp, rel)
-    monkeypatch.setattr(gst_native._EXT, "tried", False)
+    # The environment switch sets the default backend only.
     monkeypatch.setenv("CROWDRL_GST_NATIVE", "0")
-    assert not gst_native.native_available()
-    assert "CROWDRL_GST_NATIVE=0" in gst_native.native_error
+    assert gst_native.EXT.default_backend() == "torch"
 
 
 # --- weight cache ------------------------------------------------------------------------------

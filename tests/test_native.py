@@ -14,13 +14,43 @@ def test_native_status_lists_every_backend():
         assert value is True or isinstance(value, str)
 
 
-def test_disabled_extension_reports_why(monkeypatch):
+def test_the_environment_switch_only_sets_the_default_backend(monkeypatch):
+    """CROWDRL_<NAME>_NATIVE=0 makes None mean "torch" (read at every call, no build); an
+    explicit backend is obeyed whatever the switch says."""
+    import torch
+
+    from crowdrl._native import _REGISTRY
+
+    calls = []
+    ext = NativeExtension("testdummy", ["/nonexistent.cpp"], lambda: calls.append(1) or "op")
+    ext._load_library = lambda: None  # a "build" that succeeds at once
+    x = torch.zeros(3)
     monkeypatch.setenv("CROWDRL_TESTDUMMY_NATIVE", "0")
-    ext = NativeExtension("testdummy", ["/nonexistent.cpp"], lambda: None)
-    assert not ext.available()
-    assert ext.error == "disabled by CROWDRL_TESTDUMMY_NATIVE=0"
-    with pytest.raises(RuntimeError, match="disabled by CROWDRL_TESTDUMMY_NATIVE=0"):
-        ext.require()
+    assert ext.default_backend() == "torch" and not ext.applies(None, x) and not calls
+    assert native_status(build=False)["testdummy"].startswith(
+        "disabled by CROWDRL_TESTDUMMY_NATIVE=0")
+    assert ext.applies("native", x) and ext.applies("auto", x)
+    monkeypatch.delenv("CROWDRL_TESTDUMMY_NATIVE")
+    assert ext.default_backend() == "auto" and ext.applies(None, x)
+    assert not ext.applies("torch", x)
+    assert not ext.applies(None, x.int())  # "auto" falls back for other dtypes ...
+    with pytest.raises(TypeError, match="float32 or float64"):
+        ext.applies("native", x.int())  # ... "native" says why
+    with pytest.raises(ValueError, match="testdummy backend 'fast'"):
+        ext.applies("fast", x)
+    assert not ext.applies(None, x.requires_grad_())  # no autograd in the kernels
+    _REGISTRY.pop("testdummy")
+
+
+def test_a_failed_build_reports_why():
+    ext = NativeExtension("testbroken", ["/nonexistent.cpp"], lambda: None)
+    ext._load_library = lambda: (_ for _ in ()).throw(OSError("no compiler (test)"))
+    assert not ext.available() and "no compiler (test)" in ext.error
+    with pytest.raises(RuntimeError, match="no compiler"):
+        ext.applies("native", __import__("torch").zeros(1))
+    from crowdrl._native import _REGISTRY
+
+    _REGISTRY.pop("testbroken")
 
 
 def test_failed_build_is_kept_not_raised(tmp_path, monkeypatch):

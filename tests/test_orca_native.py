@@ -259,8 +259,8 @@ def test_backend_selection(monkeypatch):
 
 
 def test_unavailable_native_backend(monkeypatch):
-    monkeypatch.setattr(orca_native._EXT, "op", None)
-    monkeypatch.setattr(orca_native._EXT, "error", "RuntimeError: no compiler (test)")
+    monkeypatch.setattr(orca_native.EXT, "op", None)
+    monkeypatch.setattr(orca_native.EXT, "error", "RuntimeError: no compiler (test)")
     assert not orca_native.native_available()
     st = crossing(2, 5, seed=11)
     with pytest.raises(RuntimeError, match="no compiler"):
@@ -268,7 +268,6 @@ def test_unavailable_native_backend(monkeypatch):
     # "auto" falls back to torch.
     torch.testing.assert_close(orca_velocities(**st, **KW), reference(**st, **KW), rtol=0, atol=0)
     # The environment switch is honoured on the first build attempt.
-    monkeypatch.setattr(orca_native._EXT, "tried", False)
+    # The environment switch sets the default backend only.
     monkeypatch.setenv("CROWDRL_ORCA_NATIVE", "0")
-    assert not orca_native.native_available()
-    assert "CROWDRL_ORCA_NATIVE=0" in orca_native.native_error
+    assert orca_native.EXT.default_backend() == "torch"

@@ -26,12 +26,9 @@ TOL = 1e-4  # metres
 @contextlib.contextmanager
 def torch_only():
     """Run the torch code (rng draws included) as with CROWDRL_SCENARIO_NATIVE=0."""
-    orig = sn.usable
-    sn.usable = lambda device, dtype: False
-    try:
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setenv("CROWDRL_SCENARIO_NATIVE", "0")
         yield
-    finally:
-        sn.usable = orig
 
 
 def _rng(b, seed=0, *, counters=False):
@@ -233,7 +230,6 @@ def test_derive_key_bitwise_equal():
              (1 << 40, torch.tensor(7))]
     for parts in cases:
         got = R.derive_key(*parts)
-        with torch_only(), pytest.MonkeyPatch.context() as mp:
-            mp.setattr(sn, "native_available", lambda: False)
+        with torch_only():
             want = R.derive_key(*parts)
         assert got.dtype == torch.int64 and torch.equal(got, want)

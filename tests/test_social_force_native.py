@@ -6,10 +6,10 @@ import pytest
 import torch
 
 from crowdrl.sim.social_force import social_force_velocities
-from crowdrl.sim.social_force_native import EXTENSION, native_available
+from crowdrl.sim.social_force_native import EXT, native_available
 
 pytestmark = pytest.mark.skipif(not native_available(),
-                                reason=f"native social force unavailable: {EXTENSION.error}")
+                                reason=f"native social force unavailable: {EXT.error}")
 
 
 def _case(b: int, n: int, dtype: torch.dtype, seed: int = 0):
@@ -61,7 +61,7 @@ def test_bad_backend_is_rejected():
 
 def test_native_op_names_a_bad_argument():
     pos, vel, goal, radius, v_pref, mask, active = _case(2, 3, torch.float32)
-    op = EXTENSION.require()
+    op = EXT.require()
     with pytest.raises(RuntimeError, match="radius has dtype"):
         op(pos, vel, goal, radius.double(), v_pref, mask, active, 2.0, 1.0, 1.0, 0.25)
     with pytest.raises(RuntimeError, match="mask has shape"):

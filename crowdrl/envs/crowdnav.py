@@ -294,11 +294,66 @@ class CrowdNavEnv(EnvBase):
         self.rng.advance(idx)
 
     # ------------------------------------------------------------------ observation
+    def _advance_history(self, s: dict[str, torch.Tensor],
+                         vis: torch.Tensor) -> torch.Tensor | None:
+        """Append this observation to the predictor's history buffers of ``s`` (in place);
+        returns the last-seen velocities *before* it (``needs_velocity`` predictors) or None.
+
+        A respawned human teleports: its history is forgotten so that no displacement crosses
+        the jump (the reference keeps it; its GST then reads one huge displacement).
+        """
+        jump = torch.linalg.vector_norm(s["human_pos"] - s["pos_hist"][:, -1], dim=-1)
+        old_v = s["vis_hist"] & ~(jump > TELEPORT_DIST)[:, None]
+        prev_vel = None
+        if "seen_vel" in s:  # the predictor reads the previous observation's value
+            prev_vel, s["seen_vel"] = seen_velocity_step(s["seen_vel"], s["human_vel"], vis,
+                                                         jump > TELEPORT_DIST)
+        s["pos_hist"] = torch.cat((s["pos_hist"][:, 1:], s["human_pos"][:, None]), 1)
+        s["vis_hist"] = torch.cat((old_v[:, 1:], vis[:, None]), 1)
+        return prev_vel
+
+    def _predict(self, s: dict[str, torch.Tensor], vis: torch.Tensor,
+                 prev_vel: torch.Tensor | None, out: dict[str, Any]) -> None:
+        """Run the predictor on what it needs; write ``pred_pos`` / ``pred_mask`` into ``s``
+        and, with the predictor's inputs, into the observation ``out``."""
+        b = vis.shape[0]
+        ptd = TensorDict({"visible_masks": vis}, batch_size=[b], device=self.device)
+        if self.predictor.needs_history:
+            ptd.set("human_pos_history", s["pos_hist"])
+            ptd.set("human_visible_history", s["vis_hist"])
+            out["human_pos_history"] = s["pos_hist"].clone()
+            out["human_visible_history"] = s["vis_hist"].clone()
+        if self.predictor.needs_velocity:
+            ptd.set("human_prev_velocity", prev_vel)
+            out["human_prev_velocity"] = prev_vel.clone()
+        if self.predictor.needs_future:
+            ptd.set("human_future", core.human_future(s, self.cfg, self.K))
+        t0 = time.perf_counter()
+        ptd = self.predictor(ptd)
+        self.predict_seconds += time.perf_counter() - t0
+        s["pred_pos"], s["pred_mask"] = ptd.get("pred_pos"), ptd.get("pred_mask") & vis
+        out["pred_pos"], out["pred_mask"] = s["pred_pos"].clone(), s["pred_mask"].clone()
+
+    def _observation(self, s: dict[str, torch.Tensor], vis: torch.Tensor, is_init: torch.Tensor,
+                     envs: torch.Tensor | None) -> dict[str, Any]:
+        """The robot's and the humans' observation keys of state ``s`` (no predictions)."""
+        b = vis.shape[0]
+        return {
+            "robot_node": robot_node(s, self.cfg), "temporal_edges": s["robot_vel"].clone(),
+            "visible_masks": vis,
+            "detected_human_num": vis.sum(-1).clamp_min(1),
+            "human_pos": s["human_pos"].clone(), "human_vel": s["human_vel"].clone(),
+            "human_radius": s["human_radius"].clone(), "robot_pos": s["robot_pos"].clone(),
+            "robot_goal": s["robot_goal"].clone(), "is_init": is_init.reshape(b, 1).clone(),
+            "case_id": self.case_id.clone() if envs is None else self.case_id[envs],
+        }
+
     def _observe(
         self, *, is_init: torch.Tensor, info: dict[str, torch.Tensor] | None = None,
         terms: dict[str, torch.Tensor] | None = None, envs: torch.Tensor | None = None,
     ) -> TensorDictBase:
-        """Build the observation of the current state; update history and predictions.
+        """The TensorDict of the current state: history advanced, predictions made, the
+        observation, ``info`` and ``reward_terms`` (zeros at a reset).
 
         ``envs`` (an index tensor) limits the work to those envs: the result then has batch size
         ``len(envs)`` and only their history and predictions advance (a partial reset).
@@ -307,41 +362,10 @@ class CrowdNavEnv(EnvBase):
         s = full if envs is None else {k: v[envs] for k, v in full.items()}
         b = s["robot_pos"].shape[0]
         vis = visibility(s, cfg)
-        # a respawned human teleports: forget its history so no displacement crosses the jump
-        # (the reference keeps it; its GST then reads one huge displacement)
-        jump = torch.linalg.vector_norm(s["human_pos"] - s["pos_hist"][:, -1], dim=-1)
-        old_v = s["vis_hist"] & ~(jump > TELEPORT_DIST)[:, None]
-        if "seen_vel" in s:  # the predictor reads the previous observation's value
-            prev_vel, s["seen_vel"] = seen_velocity_step(s["seen_vel"], s["human_vel"], vis,
-                                                         jump > TELEPORT_DIST)
-        s["pos_hist"] = torch.cat((s["pos_hist"][:, 1:], s["human_pos"][:, None]), 1)
-        s["vis_hist"] = torch.cat((old_v[:, 1:], vis[:, None]), 1)
-        out: dict[str, Any] = {
-            "robot_node": robot_node(s, cfg), "temporal_edges": s["robot_vel"].clone(),
-            "visible_masks": vis,
-            "detected_human_num": vis.sum(-1).clamp_min(1),
-            "human_pos": s["human_pos"].clone(), "human_vel": s["human_vel"].clone(),
-            "human_radius": s["human_radius"].clone(), "robot_pos": s["robot_pos"].clone(),
-            "robot_goal": s["robot_goal"].clone(), "is_init": is_init.reshape(b, 1).clone(),
-            "case_id": self.case_id.clone() if envs is None else self.case_id[envs],
-        }
+        prev_vel = self._advance_history(s, vis)
+        out = self._observation(s, vis, is_init, envs)
         if self.predictor is not None:
-            ptd = TensorDict({"visible_masks": vis}, batch_size=[b], device=self.device)
-            if self.predictor.needs_history:
-                ptd.set("human_pos_history", s["pos_hist"])
-                ptd.set("human_visible_history", s["vis_hist"])
-                out["human_pos_history"] = s["pos_hist"].clone()
-                out["human_visible_history"] = s["vis_hist"].clone()
-            if self.predictor.needs_velocity:
-                ptd.set("human_prev_velocity", prev_vel)
-                out["human_prev_velocity"] = prev_vel.clone()
-            if self.predictor.needs_future:
-                ptd.set("human_future", core.human_future(s, cfg, self.K))
-            t0 = time.perf_counter()
-            ptd = self.predictor(ptd)
-            self.predict_seconds += time.perf_counter() - t0
-            s["pred_pos"], s["pred_mask"] = ptd.get("pred_pos"), ptd.get("pred_mask") & vis
-            out["pred_pos"], out["pred_mask"] = s["pred_pos"].clone(), s["pred_mask"].clone()
+            self._predict(s, vis, prev_vel, out)
             out["spatial_edges"] = spatial_edges(s["robot_pos"], s["human_pos"], vis, cfg,
                                                  s["pred_pos"], s["pred_mask"])
         else:

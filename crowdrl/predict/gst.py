@@ -55,7 +55,6 @@ MOTION_DIM = 2
 OUTPUT_DIM = 5  # mu_x, mu_y, sigma_x, sigma_y, rho
 SCORE_BUDGET = 1 << 22  # attention scores per spatial call (CPU cache); only affects speed
 LSTM_FUSED_MIN_ROWS = 1024  # from here nn.LSTM's fused kernel beats lstm_cell (CPU timing)
-BACKENDS = ("auto", "torch", "native")  # GST.backend
 
 
 @dataclass(frozen=True)
@@ -242,8 +241,9 @@ class GST(nn.Module):
         self.pack_rows: bool | None = None  # see active_rows (None: pack on CPU)
         # "auto": the native C++ kernel (crowdrl.predict.gst_native) for the calls it supports
         # (CPU float32/float64, eval mode, grad disabled, sampling=False, att_mask=None) when it
-        # builds, else torch; "torch": always torch; "native": the kernel or an error.
-        self.backend = "auto"
+        # builds, else torch; "torch": always torch; "native": the kernel or an error; None: the
+        # process default ("torch" with CROWDRL_GST_NATIVE=0, else "auto"; crowdrl._native)
+        self.backend: str | None = None
 
     def forward(
         self,
@@ -319,12 +319,14 @@ class GST(nn.Module):
 
     def _use_native(self, disp: Tensor, sampling: bool, att_mask: Tensor | None) -> bool:
         """Whether this forward call runs on the native kernel (``self.backend``)."""
-        backend = getattr(self, "backend", "auto")
+        from crowdrl._native import check_backend
+        from crowdrl.predict import gst_native  # lazy: builds the extension on first use
+
+        backend = getattr(self, "backend", None)
+        check_backend(backend, "GST backend")
+        backend = gst_native.EXT.default_backend() if backend is None else backend
         if backend == "torch":
             return False
-        if backend not in BACKENDS:
-            raise ValueError(f"unknown GST backend {backend!r}; expected one of {BACKENDS}")
-        from crowdrl.predict import gst_native  # lazy: builds the extension on first use
 
         reason = gst_native.unsupported_reason(self, disp, sampling=sampling, att_mask=att_mask)
         if reason is None and gst_native.native_available():

@@ -28,7 +28,7 @@ from torch import Tensor, nn
 
 from crowdrl._native import NativeExtension, simd_cflags
 
-__all__ = ["clear_cache", "gst_forward_native", "native_available", "native_error",
+__all__ = ["EXT", "clear_cache", "gst_forward_native", "native_available", "native_error",
            "packed_weights"]
 
 _SOURCE = Path(__file__).resolve().parent / "csrc" / "gst.cpp"
@@ -36,7 +36,7 @@ _SOURCE = Path(__file__).resolve().parent / "csrc" / "gst.cpp"
 # contraction is allowed (tolerance-level rounding only); no -ffast-math, no -march=native (the
 # hot code is compiled per ISA level with target_clones instead; the vector width follows the
 # CPU, see simd_cflags).
-_EXT = NativeExtension(
+EXT = NativeExtension(
     "gst", [_SOURCE], lambda: torch.ops.crowdrl_gst.forward,
     extra_cflags=["-O3", "-fopenmp", "-Wno-psabi", *simd_cflags()], extra_ldflags=["-fopenmp"],
     what="native GST backend",
@@ -47,10 +47,10 @@ native_error: str | None
 """Why the native backend is unavailable (None while it is, or before the first attempt)."""
 
 
-__getattr__ = _EXT.module_getattr(__name__)
+__getattr__ = EXT.module_getattr(__name__)
 
 
-native_available = _EXT.available  # builds on the first call; never raises
+native_available = EXT.available  # builds on the first call; never raises
 
 
 def _raw_params(model: nn.Module) -> list[Tensor]:
@@ -157,7 +157,7 @@ def gst_forward_native(model: nn.Module, disp: Tensor, rel: Tensor,
 def native_params(model: nn.Module, disp: Tensor, rel: Tensor, pm: Tensor) -> Tensor:
     """The op call behind :func:`gst_forward_native` (no checks of the mode; ``rel`` / ``pm``
     bool). Used by ``GST.forward`` after its own dispatch checks."""
-    op = _EXT.require()
+    op = EXT.require()
     cfg = model.config
     layers = model.gumbel_social_transformer.node_encoder_layers
     return op(disp.contiguous(), rel.contiguous(), pm.contiguous(), packed_weights(model),

@@ -30,6 +30,8 @@ from typing import NamedTuple
 import torch
 from torch import Tensor
 
+from crowdrl._native import BACKENDS
+
 __all__ = ["BACKENDS", "RVO_EPSILON", "orca_velocities"]
 
 RVO_EPSILON = 1e-5
@@ -572,28 +574,11 @@ def _orca_torch(x: _Inputs) -> Tensor:
     return out.masked_fill(~mask.unsqueeze(-1), 0.0)
 
 
-BACKENDS = ("auto", "torch", "native")
-"""``orca_velocities`` backends: ``"torch"`` (this module, any device; the reference),
-``"native"`` (the C++ extension of :mod:`crowdrl.sim.orca_native`, CPU float32 / float64) and
-``"auto"`` (native where it applies and is available, else torch)."""
-
-
-def _use_native(backend: str, tensors: tuple[Tensor, ...]) -> bool:
-    """Whether this call goes to the native backend (CUDA tensors always use torch)."""
-    if backend not in BACKENDS:
-        raise ValueError(f"unknown ORCA backend {backend!r}; expected one of {BACKENDS}")
-    pos = tensors[0]
-    if backend == "torch" or pos.device.type != "cpu":
-        return False
-    if backend == "native":
-        return True
+def _use_native(backend: str | None, tensors: tuple[Tensor, ...]) -> bool:
+    """Whether this call goes to the native backend (`crowdrl._native.NativeExtension.applies`)."""
     from crowdrl.sim import orca_native  # lazy: builds the extension on first use
 
-    if pos.dtype not in (torch.float32, torch.float64):
-        return False
-    if torch.is_grad_enabled() and any(t.requires_grad for t in tensors):
-        return False  # the extension has no autograd
-    return orca_native.native_available()
+    return orca_native.EXT.applies(backend, *tensors)
 
 
 def orca_velocities(
@@ -608,7 +593,7 @@ def orca_velocities(
     time_horizon: float | Tensor,
     dt: float | Tensor,
     mask: Tensor | None = None,
-    backend: str = "auto",
+    backend: str | None = None,
 ) -> Tensor:
     """New velocities chosen by RVO2's ORCA for every agent (one ``doStep`` without obstacles).
 
@@ -619,10 +604,11 @@ def orca_velocities(
         max_neighbors: int or ``[...]`` integer tensor.
         mask: optional ``[..., N]`` bool, True for real agents. Masked agents are no one's
             neighbour and get zero velocity.
-        backend: ``"auto"`` (default: the native C++ backend for CPU float32 / float64 tensors
-            when it builds and no input requires grad, else torch), ``"torch"`` or
-            ``"native"`` (no autograd; raises if the extension is unavailable, with the reason).
-            CUDA tensors always use torch. Both backends give the same results (float32:
+        backend: ``"auto"`` (the native C++ backend for CPU float32 / float64 tensors when it
+            builds and no input requires grad, else torch; CUDA tensors use torch), ``"torch"``
+            or ``"native"`` (no autograd; raises if it does not apply, with the reason); None
+            (default): the process default (``"torch"`` with ``CROWDRL_ORCA_NATIVE=0``, else
+            ``"auto"``; `crowdrl._native`). Both backends give the same results (float32:
             identical in every test, and bit-identical to RVO2 on the shared fixture; float64:
             to ~1e-9).
 

@@ -22,14 +22,14 @@ from torch import Tensor
 from crowdrl._native import NativeExtension
 from crowdrl.sim.orca import _flatten_inputs
 
-__all__ = ["native_available", "native_error", "orca_velocities_native"]
+__all__ = ["EXT", "native_available", "native_error", "orca_velocities_native"]
 
 _SOURCE = Path(__file__).resolve().parent / "csrc" / "orca.cpp"
 # No -ffast-math and no FMA contraction: either changes the rounding (and so exactness).
 # -fopenmp: at::parallel_for is inline and uses OpenMP (torch's own libgomp at run time).
 _CFLAGS = ["-O3", "-fopenmp", "-ffp-contract=off"]
 
-_EXT = NativeExtension(
+EXT = NativeExtension(
     "orca", [_SOURCE], lambda: torch.ops.crowdrl.orca_velocities,
     extra_cflags=_CFLAGS, extra_ldflags=["-fopenmp"], what="native ORCA backend",
 )
@@ -40,15 +40,10 @@ native_error: str | None
 from the shared loader on every access (module ``__getattr__``)."""
 
 
-__getattr__ = _EXT.module_getattr(__name__)
+__getattr__ = EXT.module_getattr(__name__)
 
 
-def _load():
-    """The compiled op, building it on the first call; None if that failed."""
-    return _EXT.load()
-
-
-native_available = _EXT.available  # builds on the first call; never raises
+native_available = EXT.available  # builds on the first call; never raises
 
 
 def orca_velocities_native(
@@ -73,7 +68,7 @@ def orca_velocities_native(
         raise ValueError(f"the native ORCA backend is CPU only (got {pos.device})")
     if pos.dtype not in (torch.float32, torch.float64):
         raise TypeError(f"the native ORCA backend needs float32 or float64 (got {pos.dtype})")
-    op = _EXT.require()
+    op = EXT.require()
     x = _flatten_inputs(
         pos, vel, pref_vel, radius, max_speed, neighbor_dist, max_neighbors, time_horizon, dt,
         mask,

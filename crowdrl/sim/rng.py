@@ -16,8 +16,8 @@ from crowdrl.sim import scenario_native
 _MASK32 = 0xFFFFFFFF
 
 
-def _native_ok(key: torch.Tensor, dtype: torch.dtype) -> bool:
-    return key.device.type == "cpu" and scenario_native.usable(key.device, dtype)
+def _native_ok(backend: str | None, key: torch.Tensor, dtype: torch.dtype) -> bool:
+    return scenario_native.EXT.applies(backend, key, dtype=dtype)
 
 
 def mix32(x: torch.Tensor) -> torch.Tensor:
@@ -31,9 +31,12 @@ def mix32(x: torch.Tensor) -> torch.Tensor:
     return x
 
 
-def derive_key(*parts: int | torch.Tensor, device: torch.device | str = "cpu") -> torch.Tensor:
-    """Hash integers (or int64 tensors, broadcast) into a 32-bit key tensor."""
-    if parts and torch.device(device).type == "cpu" and scenario_native.native_available():
+def derive_key(*parts: int | torch.Tensor, device: torch.device | str = "cpu",
+               backend: str | None = None) -> torch.Tensor:
+    """Hash integers (or int64 tensors, broadcast) into a 32-bit key tensor (``backend``: see
+    `crowdrl._native`; the native one computes the same bits)."""
+    probe = torch.empty(0, device=device)
+    if parts and scenario_native.EXT.applies(backend, probe, dtype=torch.float32):
         return scenario_native.derive_key(
             [torch.as_tensor(p, dtype=torch.int64, device=device) for p in parts])
     h = torch.zeros((), dtype=torch.int64, device=device)
@@ -44,9 +47,19 @@ def derive_key(*parts: int | torch.Tensor, device: torch.device | str = "cpu") -
 
 
 class BatchRNG:
-    """Per-environment counter-based generator: ``key`` and ``counter`` are ``[B]`` int64."""
+    """Per-environment counter-based generator: ``key`` and ``counter`` are ``[B]`` int64.
 
-    def __init__(self, num_envs: int, device: torch.device | str = "cpu") -> None:
+    ``backend`` ("auto" | "torch" | "native" | None = the process default, `crowdrl._native`)
+    chooses the implementation of its draws and of the scenario samplers given this generator;
+    every backend draws the same bits.
+    """
+
+    def __init__(self, num_envs: int, device: torch.device | str = "cpu",
+                 backend: str | None = None) -> None:
+        from crowdrl._native import check_backend
+
+        check_backend(backend, "BatchRNG backend")
+        self.backend = backend
         self.key = torch.zeros(num_envs, dtype=torch.int64, device=device)
         self.counter = torch.zeros(num_envs, dtype=torch.int64, device=device)
 
@@ -78,7 +91,7 @@ class BatchRNG:
         for s in shape:
             n *= s
         rows = self.key.shape[0] if idx is None else idx.shape[0]
-        if _native_ok(self.key, dtype) and (idx is None or idx.dim() == 1):
+        if _native_ok(self.backend, self.key, dtype) and (idx is None or idx.dim() == 1):
             out = scenario_native.uniform(self.key, self.counter, idx, n, slot, dtype)
             return out.reshape((out.shape[0], *shape))
         elem = torch.arange(n, dtype=torch.int64, device=self.key.device)[None, :]
@@ -98,7 +111,7 @@ class BatchRNG:
         float32 / float64 the native backend (:mod:`crowdrl.sim.scenario_native`) computes the
         same bits in one pass instead of ~15 int64 kernels.
         """
-        if _native_ok(self.key, dtype):
+        if _native_ok(self.backend, self.key, dtype):
             out = scenario_native.uniform_at(self.key, self.counter, idx, elem, slot, dtype)
             if out is not None:
                 return out

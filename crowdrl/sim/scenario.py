@@ -38,9 +38,9 @@ SLOT_NEIGHBOR = 70_000
 
 
 def _native(rng: BatchRNG, t: torch.Tensor, dtype: torch.dtype) -> bool:
-    """Whether this call goes to the native backend (CPU tensors and streams, float32/64)."""
-    return (t.device.type == "cpu" and rng.key.device.type == "cpu"
-            and scenario_native.usable(t.device, dtype))
+    """Whether this call goes to the native backend (``rng.backend``: CPU tensors and streams,
+    float32/64; `crowdrl._native.NativeExtension.applies`)."""
+    return scenario_native.EXT.applies(getattr(rng, "backend", None), t, rng.key, dtype=dtype)
 
 
 def _first_valid(cands: torch.Tensor, valid: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:

@@ -31,7 +31,7 @@ from torch import Tensor
 
 from crowdrl._native import NativeExtension
 
-__all__ = ["native_available", "native_error", "usable", "uniform", "uniform_at", "derive_key",
+__all__ = ["EXT", "native_available", "native_error", "uniform", "uniform_at", "derive_key",
            "sample_attributes", "sample_robot", "place_humans", "resample_humans"]
 
 _SOURCE = Path(__file__).resolve().parent / "csrc" / "scenario.cpp"
@@ -39,26 +39,20 @@ _SOURCE = Path(__file__).resolve().parent / "csrc" / "scenario.cpp"
 # -fopenmp: at::parallel_for is inline and uses OpenMP (torch's own libgomp at run time).
 _CFLAGS = ["-O3", "-fopenmp", "-ffp-contract=off"]
 
-_EXT = NativeExtension(
+EXT = NativeExtension(
     "scenario", [_SOURCE], lambda: torch.ops.crowdrl_scenario,
     extra_cflags=_CFLAGS, extra_ldflags=["-fopenmp"], what="native scenario backend",
 )
 
-_FLOATS = (torch.float32, torch.float64)
 
 native_error: str | None
 """Why the native backend is unavailable (None while it is, or before the first attempt)."""
 
 
-__getattr__ = _EXT.module_getattr(__name__)
+__getattr__ = EXT.module_getattr(__name__)
 
 
-native_available = _EXT.available  # builds on the first call; never raises
-
-
-def usable(device: torch.device, dtype: torch.dtype) -> bool:
-    """Whether calls on ``device`` in ``dtype`` go native: CPU, float32/64, extension built."""
-    return device.type == "cpu" and dtype in _FLOATS and _EXT.available()
+native_available = EXT.available  # builds on the first call; never raises
 
 
 def _idx(idx: Tensor | None, envs: int) -> Tensor:
@@ -79,7 +73,7 @@ def uniform_at(key: Tensor, counter: Tensor, idx: Tensor | None, elem: Tensor, s
     shape = torch.broadcast_shapes((idx.shape[0], 1), elem.shape)
     if len(shape) != 2 or shape[0] != idx.shape[0]:
         return None
-    return _EXT.require().uniform_at(key, counter, idx, elem.to(torch.int64).expand(shape), slot,
+    return EXT.require().uniform_at(key, counter, idx, elem.to(torch.int64).expand(shape), slot,
                                      dtype == torch.float64)
 
 
@@ -88,20 +82,20 @@ def uniform(key: Tensor, counter: Tensor, idx: Tensor | None, n: int, slot: int,
     """:meth:`BatchRNG.uniform` natively, as ``[R, n]`` (elements ``0 .. n-1``)."""
     if idx is not None:
         idx = _idx(idx, key.shape[0])
-    return _EXT.require().uniform_rows(key, counter, idx, n, slot, dtype == torch.float64)
+    return EXT.require().uniform_rows(key, counter, idx, n, slot, dtype == torch.float64)
 
 
 def derive_key(parts: list[Tensor]) -> Tensor:
     """:func:`crowdrl.sim.rng.derive_key` of int64 CPU tensors (broadcast here)."""
     parts = [p.contiguous() for p in torch.broadcast_tensors(*parts)]
-    return _EXT.require().derive_key(parts)
+    return EXT.require().derive_key(parts)
 
 
 def sample_attributes(key: Tensor, counter: Tensor, idx: Tensor, n: int, slot: int,
                       radius_range: tuple[float, float], v_pref_range: tuple[float, float],
                       dtype: torch.dtype) -> tuple[Tensor, Tensor]:
     (r0, r1), (v0, v1) = radius_range, v_pref_range
-    return _EXT.require().sample_attributes(key, counter, _idx(idx, key.shape[0]), n, slot,
+    return EXT.require().sample_attributes(key, counter, _idx(idx, key.shape[0]), n, slot,
                                             float(r0), float(r1), float(v0), float(v1),
                                             dtype == torch.float64)
 
@@ -109,7 +103,7 @@ def sample_attributes(key: Tensor, counter: Tensor, idx: Tensor, n: int, slot: i
 def sample_robot(key: Tensor, counter: Tensor, idx: Tensor, *, unicycle: bool, arena: float,
                  min_dist: float, slot: int, candidates: int, max_rounds: int,
                  dtype: torch.dtype) -> tuple[Tensor, Tensor, Tensor]:
-    return _EXT.require().sample_robot(key, counter, _idx(idx, key.shape[0]), unicycle,
+    return EXT.require().sample_robot(key, counter, _idx(idx, key.shape[0]), unicycle,
                                        float(arena), float(min_dist), slot, candidates,
                                        max_rounds, dtype == torch.float64)
 
@@ -125,7 +119,7 @@ def place_humans(key: Tensor, counter: Tensor, idx: Tensor, todo: Tensor, pos: T
     def c(t: Tensor) -> Tensor:
         return t.to(dt).contiguous()
 
-    return _EXT.require().place_humans(
+    return EXT.require().place_humans(
         key, counter, _idx(idx, key.shape[0]), todo.to(torch.bool).contiguous(), c(pos),
         c(goal), c(radius), c(v_pref), c(robot_pos), c(robot_goal), slot, circle, goal_mode,
         centered, unicycle, float(circle_radius), float(square_width), float(robot_radius),
@@ -149,7 +143,7 @@ def resample_humans(key: Tensor, counter: Tensor, which: Tensor, state: dict[str
     (r0, r1), (v0, v1) = radius_range, v_pref_range
     if not randomize:
         r0, r1, v0, v1 = radius_const, radius_const, v_pref_const, v_pref_const
-    _EXT.require().resample_humans(
+    EXT.require().resample_humans(
         key, counter, which.to(torch.bool).contiguous(), *(state[k] for k in keys), respawn,
         randomize, attr_slot, float(r0), float(r1), float(v0), float(v1), slot, circle, centered,
         unicycle, float(circle_radius), float(square_width), float(robot_radius),

@@ -7,20 +7,17 @@ import torch
 from crowdrl.sim.geometry import clip_norm
 
 
-def _native_ok(*tensors: torch.Tensor) -> bool:
-    """The native kernel applies: CPU float32/float64, one shape, no autograd, and it builds."""
-    pos = tensors[0]
-    if pos.device.type != "cpu" or pos.dtype not in (torch.float32, torch.float64):
-        return False
-    if any(t.dtype != pos.dtype or t.shape[:-1] != pos.shape[:-1] for t in tensors[1:3]):
-        return False
-    if any(t.dtype != pos.dtype or t.shape != pos.shape[:-1] for t in tensors[3:]):
-        return False
-    if torch.is_grad_enabled() and any(t.requires_grad for t in tensors):
-        return False
-    from crowdrl.sim.social_force_native import native_available
+def _native_ok(backend: str | None, *tensors: torch.Tensor) -> bool:
+    """Whether the native kernel runs this call (`crowdrl._native.NativeExtension.applies`);
+    ``"auto"`` also needs one dtype and shape across the inputs."""
+    from crowdrl.sim.social_force_native import EXT
 
-    return native_available()
+    pos = tensors[0]
+    if not EXT.applies(backend, *tensors):
+        return False
+    uniform = (all(t.dtype == pos.dtype and t.shape[:-1] == pos.shape[:-1] for t in tensors[1:3])
+               and all(t.dtype == pos.dtype and t.shape == pos.shape[:-1] for t in tensors[3:]))
+    return uniform or backend == "native"  # "native" lets the kernel name the mismatch
 
 
 def social_force_velocities(
@@ -36,7 +33,7 @@ def social_force_velocities(
     dt: float = 0.25,
     mask: torch.Tensor | None = None,
     active: torch.Tensor | None = None,
-    backend: str = "auto",
+    backend: str | None = None,
 ) -> torch.Tensor:
     """New velocities ``[..., N, 2]`` of agents driven by the social force.
 
@@ -46,11 +43,10 @@ def social_force_velocities(
     agents whose velocity is computed (others, e.g. a visible robot, only exert forces and keep
     their velocity). ``backend``: "auto" (the C++ kernel of
     :mod:`crowdrl.sim.social_force_native` for CPU float tensors when it builds, else torch),
-    "torch" or "native".
+    "torch", "native", or None (default): the process default (``"torch"`` with
+    ``CROWDRL_SF_NATIVE=0``, else ``"auto"``).
     """
-    if backend not in ("auto", "torch", "native"):
-        raise ValueError(f"backend must be 'auto', 'torch' or 'native', got {backend!r}")
-    if backend == "native" or (backend == "auto" and _native_ok(pos, vel, goal, radius, v_pref)):
+    if _native_ok(backend, pos, vel, goal, radius, v_pref):
         from crowdrl.sim.social_force_native import social_force_velocities_native
 
         return social_force_velocities_native(pos, vel, goal, radius, v_pref, A=A, B=B, KI=KI,

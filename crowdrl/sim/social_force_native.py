@@ -17,9 +17,9 @@ from torch import Tensor
 
 from crowdrl._native import NativeExtension, simd_cflags
 
-__all__ = ["EXTENSION", "native_available", "native_error", "social_force_velocities_native"]
+__all__ = ["EXT", "native_available", "native_error", "social_force_velocities_native"]
 
-EXTENSION = NativeExtension(
+EXT = NativeExtension(
     "sf", [Path(__file__).resolve().parent / "csrc" / "social_force.cpp"],
     lambda: torch.ops.crowdrl_sf.social_force_velocities,
     # no -ffast-math: -fno-math-errno / -fno-trapping-math only let the sqrt and the selects of
@@ -31,8 +31,8 @@ EXTENSION = NativeExtension(
 
 native_error: str | None
 """Why the native backend is unavailable (None while it is, or before the first attempt)."""
-__getattr__ = EXTENSION.module_getattr(__name__)
-native_available = EXTENSION.available  # builds on the first call; never raises
+__getattr__ = EXT.module_getattr(__name__)
+native_available = EXT.available  # builds on the first call; never raises
 
 
 def social_force_velocities_native(
@@ -41,7 +41,7 @@ def social_force_velocities_native(
 ) -> Tensor:
     """The social-force update of the C++ extension; same arguments and result as the torch
     function (``[..., N, 2]`` CPU float32 / float64 tensors, float parameters)."""
-    op = EXTENSION.require()
+    op = EXT.require()
     lead, n = pos.shape[:-2], pos.shape[-2]
     flat = lambda x, *tail: x.reshape(-1, n, *tail).contiguous()  # noqa: E731
     ones = torch.ones(pos.shape[:-1], dtype=torch.bool, device=pos.device)
