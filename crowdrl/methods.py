@@ -6,6 +6,7 @@ from dataclasses import dataclass
 
 # const_vel: the reference's rule (t-2 -> t-1 velocity) first, then the latest displacement
 from crowdrl.predict.base import VELOCITY_RULES
+from crowdrl.registry import add, lookup
 
 
 @dataclass(frozen=True)
@@ -37,27 +38,22 @@ METHODS: dict[str, Method] = {
 
 def register_method(method: Method, *, replace: bool = False) -> Method:
     """Add a method (its predictor: a name of `crowdrl.predict.base.PREDICTORS`; its policy:
-    ``hh_attn`` or ``dsrnn``), usable as ``RunSpec(method=method.name)``."""
+    one of `crowdrl.policies.POLICIES`), usable as ``RunSpec(method=method.name)``."""
     from crowdrl.policies import POLICIES
     from crowdrl.predict.base import PREDICTORS
 
-    if method.name in METHODS and not replace:
-        raise ValueError(f"method {method.name!r} is already registered (pass replace=True)")
     if method.predictor not in PREDICTORS:
         raise ValueError(f"method {method.name!r}: unknown predictor {method.predictor!r}; "
                          f"valid: {sorted(PREDICTORS)} (register_predictor adds one)")
     if method.policy not in POLICIES:
         raise ValueError(f"method {method.name!r}: unknown policy {method.policy!r}; "
-                         f"valid: {sorted(POLICIES)}")
-    METHODS[method.name] = method
-    return method
+                         f"valid: {sorted(POLICIES)} (register_policy adds one)")
+    return add(METHODS, method.name, method, kind="method", replace=replace)
 
 
 def get_method(name: str) -> Method:
     """Look a method up by name; unknown names raise ``ValueError`` listing the valid ones."""
-    if name not in METHODS:
-        raise ValueError(f"unknown method {name!r}; valid: {sorted(METHODS)}")
-    return METHODS[name]
+    return lookup(METHODS, name, kind="method", adder="register_method")
 
 
 # method options (``method.<key>`` in the Hydra config): allowed values, the reference's choice

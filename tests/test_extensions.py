@@ -126,3 +126,24 @@ def test_checkpoints_saved_before_the_term_fields_still_resume():
     old["spec"]["reward_overrides"]["extra_terms"] = ["r_other"]
     with pytest.raises(ValueError, match="reward_overrides"):
         check_resume_compatible(old, spec, cfg)
+
+
+def test_registries_share_one_behaviour():
+    """A clash is an error, the same definition twice is not (a script that is also a plugin),
+    and an unknown name lists the registered ones."""
+    import pytest
+
+    from crowdrl.registry import add, lookup
+
+    def make():
+        return lambda x: x  # one source line: every call gives "the same definition"
+
+    table: dict = {}
+    add(table, "a", make(), kind="thing")
+    add(table, "a", make(), kind="thing")  # same lines: fine
+    with pytest.raises(ValueError, match="thing 'a' is already registered"):
+        add(table, "a", lambda x: -x, kind="thing")
+    add(table, "a", abs, kind="thing", replace=True)
+    assert lookup(table, "a", kind="thing", adder="add") is abs
+    with pytest.raises(ValueError, match=r"unknown thing 'b'; registered: \['a'\] \(add adds"):
+        lookup(table, "b", kind="thing", adder="add")

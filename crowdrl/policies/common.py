@@ -37,6 +37,8 @@ from tensordict.nn import (
 from torch import Tensor, nn
 from torch import distributions as D
 
+from crowdrl.registry import add, lookup
+
 RECURRENT_KEY = "recurrent_state"
 FEATURES_KEY = "trunk_features"
 LOC_KEY, SCALE_KEY = "loc", "scale"
@@ -436,19 +438,14 @@ def register_policy(name: str, build: PolicyBuilder, *, macs: Callable[..., int]
     method using it (`crowdrl.methods.register_method`); ``plugins=[module]`` imports the file
     in every process of a grid.
     """
-    if name in POLICIES and not replace and POLICIES[name] is not build:
-        raise ValueError(f"policy {name!r} is already registered (pass replace=True)")
-    POLICIES[name] = build
+    add(POLICIES, name, build, kind="policy", replace=replace)
     if macs is not None:
         POLICY_MACS[name] = macs
     return build
 
 
 def _policy(name: str) -> PolicyBuilder:
-    if name not in POLICIES:
-        raise ValueError(f"unknown policy {name!r}; expected one of {tuple(POLICIES)} "
-                         "(register_policy adds one)")
-    return POLICIES[name]
+    return lookup(POLICIES, name, kind="policy", adder="register_policy")
 
 
 def build_actor_critic(

@@ -18,6 +18,8 @@ import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 
+from crowdrl.registry import add, lookup
+
 PRED_STEPS = 5  # K: 1.25 s at dt 0.25 (reference sim.predict_steps)
 HISTORY_STEPS = 5  # M: observed steps including now (GST obs_seq_len)
 
@@ -159,9 +161,7 @@ PREDICTORS: dict[str, Callable[..., Predictor | None]] = {
 def register_predictor(name: str, factory: Callable[..., Predictor | None], *,
                        replace: bool = False) -> None:
     """Make ``name`` a predictor of `make_predictor` (and so of ``CrowdNavEnv(predictor=...)``)."""
-    if name in PREDICTORS and not replace:
-        raise ValueError(f"predictor {name!r} is already registered (pass replace=True)")
-    PREDICTORS[name] = factory
+    add(PREDICTORS, name, factory, kind="predictor", replace=replace)
 
 
 def make_predictor(name: str, *, dt: float = 0.25, humans: str = "orca",
@@ -172,7 +172,6 @@ def make_predictor(name: str, *, dt: float = 0.25, humans: str = "orca",
     ``velocity`` is ``const_vel``'s rule (:data:`VELOCITY_RULES`); checked for every name.
     """
     check_velocity_rule(velocity)
-    if name not in PREDICTORS:
-        raise ValueError(f"unknown predictor {name!r}; valid: {sorted(PREDICTORS)}")
-    return PREDICTORS[name](dt=dt, humans=humans, weights=weights, device=device,
-                            mask_quirk=mask_quirk, velocity=velocity)
+    factory = lookup(PREDICTORS, name, kind="predictor", adder="register_predictor")
+    return factory(dt=dt, humans=humans, weights=weights, device=device, mask_quirk=mask_quirk,
+                   velocity=velocity)

@@ -21,13 +21,12 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from typing import Any
 
 from tensordict import TensorDictBase
 from torch import Tensor
 
-if TYPE_CHECKING:
-    from crowdrl.rewards.compose import RewardFunction
+from crowdrl.registry import add, lookup
 
 # on which steps a term counts: an outcome of the precedence timeout > collision > goal >
 # danger > nothing, "running" (danger or nothing) or "always"
@@ -50,7 +49,7 @@ STEP_KEYS = {
     "pred_mask": "[B, N] which humans have predictions (methods with a predictor only)",
 }
 
-TermFn = Callable[[TensorDictBase, "RewardFunction"], Tensor]
+TermFn = Callable[[TensorDictBase, Any], Tensor]  # (state, crowdrl.rewards.RewardFunction)
 
 
 @dataclass(frozen=True)
@@ -72,27 +71,13 @@ def register_term(name: str, *, when: str, replace: bool = False) -> Callable[[T
     if not name.isidentifier():
         raise ValueError(f"register_term: a term name must be an identifier, got {name!r}")
 
-    def add(fn: TermFn) -> TermFn:
-        if name in REWARD_TERMS and not replace and not same_definition(REWARD_TERMS[name].fn,
-                                                                        fn):
-            raise ValueError(f"reward term {name!r} is already registered (pass replace=True)")
-        REWARD_TERMS[name] = RewardTerm(name, fn, when)
+    def register(fn: TermFn) -> TermFn:
+        add(REWARD_TERMS, name, RewardTerm(name, fn, when), kind="reward term", replace=replace)
         return fn
 
-    return add
-
-
-def same_definition(a: Callable, b: Callable) -> bool:
-    """Whether two functions come from the same source lines (a script that is also imported
-    as a plugin module registers its terms twice: that is not a clash)."""
-    ca, cb = getattr(a, "__code__", None), getattr(b, "__code__", None)
-    return a is b or (ca is not None and cb is not None and ca.co_filename == cb.co_filename
-                      and ca.co_firstlineno == cb.co_firstlineno)
+    return register
 
 
 def get_term(name: str) -> RewardTerm:
     """The registered term ``name`` (ValueError naming the registered ones if unknown)."""
-    if name not in REWARD_TERMS:
-        raise ValueError(f"unknown reward term {name!r}; registered: {sorted(REWARD_TERMS)} "
-                         "(register_term adds one; a plugin module must be imported first)")
-    return REWARD_TERMS[name]
+    return lookup(REWARD_TERMS, name, kind="reward term", adder="register_term")

@@ -23,6 +23,7 @@ from typing import TYPE_CHECKING
 
 import torch
 
+from crowdrl.registry import add, lookup
 from crowdrl.sim.geometry import preferred_velocity
 from crowdrl.sim.orca import orca_velocities
 from crowdrl.sim.social_force import social_force_velocities
@@ -40,23 +41,15 @@ def register_human_model(name: str, *, replace: bool = False) -> Callable[[Human
                                                                            HumanModel]:
     """Decorator: register ``fn(state, cfg) -> [B, N, 2]`` as human model ``name``."""
 
-    def add(fn: HumanModel) -> HumanModel:
-        from crowdrl.rewards.registry import same_definition
+    def register(fn: HumanModel) -> HumanModel:
+        return add(HUMAN_MODELS, name, fn, kind="human model", replace=replace)
 
-        if name in HUMAN_MODELS and not replace and not same_definition(HUMAN_MODELS[name], fn):
-            raise ValueError(f"human model {name!r} is already registered (pass replace=True)")
-        HUMAN_MODELS[name] = fn
-        return fn
-
-    return add
+    return register
 
 
 def get_human_model(name: str) -> HumanModel:
     """The registered human model ``name`` (ValueError naming the registered ones)."""
-    if name not in HUMAN_MODELS:
-        raise ValueError(f"unknown human model {name!r}; registered: {sorted(HUMAN_MODELS)} "
-                         "(register_human_model adds one; a plugin module must be imported)")
-    return HUMAN_MODELS[name]
+    return lookup(HUMAN_MODELS, name, kind="human model", adder="register_human_model")
 
 
 def agents_with_robot(state: State, cfg: SimConfig) -> tuple[torch.Tensor, ...]:
