@@ -130,8 +130,9 @@ def test_native_matches_torch(cfg, dtype):
 @pytest.mark.parametrize("scenario, kinematics, clearance", [
     *((s, k, -1.0) for s in ("circle_crossing", "square_crossing")  # "from the reward": 0.25
       for k in ("holonomic", "unicycle")),
-    # the tgrf reward's 0.5 (square crossing is too dense for it: its goals share one quadrant)
+    # the tgrf reward's 0.5
     ("circle_crossing", "holonomic", 0.5), ("circle_crossing", "unicycle", 0.5),
+    ("square_crossing", "holonomic", 0.5),
 ])
 def test_native_clearance(scenario, kinematics, clearance):
     cfg = SimConfig(scenario=scenario, kinematics=kinematics, spawn_clearance=clearance)

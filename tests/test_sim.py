@@ -192,6 +192,26 @@ def test_spawn_clearance(scenario):
         assert torch.all(torch.sign(p[..., 0]) == -torch.sign(g[..., 0]))
 
 
+@pytest.mark.parametrize("native", ["auto", "torch"])
+def test_square_crossing_goal_height_is_independent_of_the_side(native):
+    """The reference draws side, start x, start y, goal x and goal y independently: a start in
+    the right half says nothing about whether the goal is above or below the centre."""
+    cfg = SimConfig(scenario="square_crossing")
+    b = 200
+    rng = _rng(b, 5)
+    rng.backend = native
+    idx = torch.arange(b)
+    rp, rg, _ = sample_robot(rng, idx, cfg, torch.float64)
+    h = spawn_humans(rng, idx, cfg, rp, rg, torch.float64)
+    right = h["human_pos"][..., 0] > 0
+    above = h["human_goal"][..., 1] > 0
+    # 4000 humans: each of the four (side, height) cells near a quarter (was 1/2, 0, 0, 1/2)
+    for side in (True, False):
+        for up in (True, False):
+            frac = ((right == side) & (above == up)).double().mean().item()
+            assert 0.2 < frac < 0.3, (side, up, frac)
+
+
 def test_placement_in_env_chunks_and_uniform_at_match_the_whole_batch(monkeypatch):
     """Large batches are placed in chunks of envs; the humans must not depend on the chunking,
     and ``uniform_at`` must return exactly the matching elements of ``uniform``."""

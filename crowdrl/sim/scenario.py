@@ -122,12 +122,13 @@ def _sample_robot_torch(
 
 def _propose(
     u: torch.Tensor, cfg: SimConfig, v_pref: torch.Tensor, *, as_goal_for: torch.Tensor | None,
-    noise: str,
+    noise: str, u_goal_y: torch.Tensor | None = None,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """Proposals ``(point, goal)`` of shape ``[..., C, 2]`` from uniforms ``u [..., C, 4]``.
 
     For circle crossing the point is on the circle plus noise and the goal its mirror image. For
-    square crossing the point lies in a random half and the goal in the other half; with
+    square crossing the point lies in a random half and the goal in the other half, its y from
+    ``u_goal_y [..., C]`` (a fifth draw, as the reference's five independent ones); with
     ``as_goal_for`` (current positions ``[..., 2]``) the point is a new goal on the side opposite
     to the current position.
     """
@@ -148,7 +149,8 @@ def _propose(
     else:
         sign = torch.where(u[..., 0] > 0.5, 1.0, -1.0).to(u.dtype)
     p = torch.stack((u[..., 1] * w * 0.5 * sign, (u[..., 2] - 0.5) * w), -1)
-    g = torch.stack((u[..., 3] * w * 0.5 * -sign, (u[..., 0] - 0.5) * w), -1)
+    gy = u[..., 0] if u_goal_y is None else u_goal_y  # goal mode: u0 draws no side
+    g = torch.stack((u[..., 3] * w * 0.5 * -sign, (gy - 0.5) * w), -1)
     return p, g
 
 
@@ -231,14 +233,20 @@ def _place_humans_torch(
     pairs = _clearance_pairs(cfg, mode)
     noise = "centered" if mode == "goal" else cfg.start_noise
     elems = torch.arange(CANDIDATES * 4, device=dev)
+    cand = torch.arange(CANDIDATES, device=dev)
     for r in range(MAX_ROUNDS):
         e, i = pending.nonzero(as_tuple=True)  # the P pending humans
         # draws [P, C, 4]: the elements (i, :, :) of env e's [N, C, 4] block of this round
         u = rng.uniform_at(idx[e], i[:, None] * elems.numel() + elems, slot + r,
                            pos.dtype).view(-1, CANDIDATES, 4)
+        u_gy = None
+        if cfg.scenario == "square_crossing" and mode != "goal":  # after the [N, C, 4] block
+            u_gy = rng.uniform_at(idx[e], n * elems.numel() + i[:, None] * CANDIDATES + cand,
+                                  slot + r, pos.dtype)
         here = pos[e, i].unsqueeze(-2)  # [P, 1, 2]
         p, g = _propose(u, cfg, v_pref[e, i].unsqueeze(-1),
-                        as_goal_for=here if mode == "goal" else None, noise=noise)
+                        as_goal_for=here if mode == "goal" else None, noise=noise,
+                        u_goal_y=u_gy)
         if mode == "goal":  # the proposal is a new goal; the start stays
             p, g = here.expand_as(p), p
         mine = (p, g)  # [P, C, 2] each

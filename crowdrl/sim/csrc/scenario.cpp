@@ -399,12 +399,15 @@ void placeEnv(const PlaceParams& q, const PlaceData<T>& d, int64_t row, Scratch<
           gx = -px, gy = -py;
         } else {
           const T u3 = uniformOf<T>(base, e + 3);
-          T sg = sign;
-          if (!q.goalMode) sg = u0 > half ? T(1) : T(-1);
+          T sg = sign, ugy = u0;  // goal mode: u0 draws no side
+          if (!q.goalMode) {  // the goal's y: a fifth draw, after the [N, C, 4] block
+            sg = u0 > half ? T(1) : T(-1);
+            ugy = uniformOf<T>(base, n * perHuman + i * q.candidates + c);
+          }
           px = ((u1 * W) * half) * sg;
           py = (u2 - half) * W;
           gx = ((u3 * W) * half) * (-sg);
-          gy = (u0 - half) * W;
+          gy = (ugy - half) * W;
         }
         if (q.goalMode) {  // the proposal is a new goal; the start stays
           gx = px, gy = py, px = hx, py = hy;
