@@ -25,16 +25,23 @@ from crowdrl.methods import get_method, with_legacy_options
 class LoadedPolicy:
     """A trained actor: ``policy(td)`` writes ``"action"`` (and the next recurrent state)."""
 
-    def __init__(self, spec: RunSpec, train: dict[str, Any], state_dict: dict[str, Any]):
-        """``train``: the run's training config as saved (``net_size`` sizes the network)."""
+    def __init__(self, spec: RunSpec, train: dict[str, Any],
+                 state_dict: dict[str, Any] | None = None, *, model: Any = None):
+        """``train``: the run's training config as saved (``net_size`` sizes the network);
+        ``state_dict`` its weights, or ``model`` the trained actor-critic itself (used as it is,
+        e.g. by a run evaluating what it just trained)."""
         self.spec, self.train = spec, dict(train)
         self.method = get_method(spec.method)
         probe = make_env(spec, 1, phase="test")
         # [N humans, edge dim]: 2 without predictions, 2 (K + 1) with them
         self.edges_shape = (probe.cfg.num_humans, probe.edge_dim)
-        self.ac = make_actor_critic(self.method, probe, self.train.get("net_size", "paper"),
-                                    spec.device)
-        self.ac.load_state_dict(state_dict)
+        if model is None:
+            if state_dict is None:
+                raise ValueError("LoadedPolicy: pass the weights (state_dict) or the model")
+            model = make_actor_critic(self.method, probe, self.train.get("net_size", "paper"),
+                                      spec.device)
+            model.load_state_dict(state_dict)
+        self.ac = model
         self.ac.eval()
 
     def _spec(self, overrides: dict[str, Any]) -> RunSpec:

@@ -15,6 +15,7 @@ import json
 import os
 import platform
 import time
+from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
@@ -126,14 +127,17 @@ def _train_and_evaluate(run: ResolvedRun) -> dict[str, Any]:
     from crowdrl._native import native_status
     from crowdrl.evaluate import evaluate
     from crowdrl.machine import machine_info
-    from crowdrl.policy import load
+    from crowdrl.policy import LoadedPolicy, load
     from crowdrl.train import train
 
     t0 = time.time()
     result = train(run.spec, run.train, run.run_dir, resume=True, logger=run.logger)
     if result.interrupted:
         raise KeyboardInterrupt
-    policy = load(run.run_dir, device=run.spec.device)
+    # the in-memory policy (model.pt holds the same weights); a run whose training had already
+    # finished before this call reads model.pt
+    policy = (LoadedPolicy(run.spec, asdict(run.train), model=result.model)
+              if result.model is not None else load(run.run_dir, device=run.spec.device))
     ev = evaluate(policy.step, lambda n: policy.make_env(n, phase="test"),
                   num_cases=run.eval_cases, batch_size=min(run.eval_batch, run.eval_cases),
                   device=run.spec.device, progress=run.train.progress)

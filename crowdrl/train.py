@@ -295,6 +295,7 @@ class TrainResult:
     wall_s: float
     interrupted: bool
     last: dict[str, float]
+    model: Any = None  # the trained ActorCritic (the weights of model.pt); None if interrupted
 
 
 def _td_to_cpu_dict(td: TensorDictBase) -> dict[str, Any]:
@@ -466,7 +467,8 @@ def train(spec: RunSpec, cfg: TrainConfig, run_dir: str | Path, *,
         save_torch_atomic({"model": ac.state_dict(), "config": _config_record(spec, cfg)},
                           run_dir / "model.pt")
     return TrainResult(run_dir, update, frames, stats.total_episodes,
-                       wall0 + time.perf_counter() - t_start, interrupted, last)
+                       wall0 + time.perf_counter() - t_start, interrupted, last,
+                       None if interrupted else ac)
 
 
 def rollout(env: TransformedEnv, ac, td: TensorDictBase, cfg: TrainConfig,

@@ -58,6 +58,28 @@ def test_multirun_writes_every_run(grid):
         assert set(marker["native"]) == {"gst", "orca", "scenario", "sf"}
 
 
+def test_the_in_memory_evaluation_is_model_pt_s(grid):
+    """The run evaluates the policy it just trained; model.pt read back gives the same eval."""
+    import torch
+
+    from crowdrl.evaluate import evaluate
+    from crowdrl.policy import load
+
+    sweep, _ = grid
+    d = sweep / "constvel-tgrf-orca-s0"
+    saved = json.loads((d / "eval.json").read_text())
+    policy = load(d)
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)  # as the run (train.threads=1): the same float reduction order
+    try:
+        again = evaluate(policy.step, lambda n: policy.make_env(n, phase="test"), num_cases=6,
+                         batch_size=6, progress=False).summary
+    finally:
+        torch.set_num_threads(threads)
+    for k in ("SR", "CR", "TR", "NT", "PL", "ITR"):
+        assert again[k] == saved[k], k
+
+
 def test_multirun_builds_the_report(grid):
     sweep, out = grid
     report = sweep / "report" / "report.md"
