@@ -61,7 +61,6 @@ def attention_alone(repeats: int) -> list[dict]:
 
 
 def ppo_minibatch(repeats: int) -> dict:
-    from crowdrl.methods import get_method
     from crowdrl.train import (
         EpisodeStats,
         RunSpec,
@@ -77,7 +76,7 @@ def ppo_minibatch(repeats: int) -> dict:
     cfg = preset("cpu")
     spec = RunSpec(method="constvel")
     env = make_env(spec, cfg.num_envs)
-    ac = make_actor_critic(get_method(spec.method), env, cfg.net_size, "cpu")
+    ac = make_actor_critic(spec, cfg.net_size)
     cenv = with_recurrent_state(env, ac)
     loss_module = make_loss(ac, cfg)
     stats = EpisodeStats(cfg.num_envs, env.reward_fn.term_names, torch.device("cpu"))

@@ -18,7 +18,6 @@ import torch
 
 from crowdrl._native import native_status
 from crowdrl.machine import cpu_model
-from crowdrl.methods import get_method
 from crowdrl.train import RunSpec, make_actor_critic, make_env, with_recurrent_state
 
 
@@ -40,7 +39,7 @@ def main() -> None:
     else:
         spec = RunSpec(method=args.method, humans=args.humans)
         env = make_env(spec, 1, phase="test")
-        ac = make_actor_critic(get_method(args.method), env, args.size, "cpu").eval()
+        ac = make_actor_critic(spec, args.size).eval()
 
         def act(td):
             with torch.no_grad():

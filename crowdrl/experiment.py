@@ -112,11 +112,25 @@ def predictor_options(method: Method, options: dict[str, Any]) -> dict[str, Any]
     return {}
 
 
-def make_actor_critic(method: Method, env: CrowdNavEnv, net_size: str, device: str):
+def observation_layout(spec: RunSpec) -> tuple[int, int]:
+    """``(N humans, edge dim)`` of a run's ``spatial_edges`` from its spec alone (no env, no
+    predictor built): the edge dim is ``2 (K + 1)``, K the method's predictor horizon."""
+    from crowdrl.predict.base import predictor_horizon
+    from crowdrl.sim.config import SimConfig
+
+    cfg = SimConfig().replace(human_model=spec.humans, kinematics=spec.kinematics,
+                              **(spec.env_overrides or {}))
+    return int(cfg.num_humans), 2 * (predictor_horizon(get_method(spec.method).predictor) + 1)
+
+
+def make_actor_critic(spec: RunSpec, net_size: str, device: str | None = None):
+    """The run's actor-critic (untrained), sized from its spec (`observation_layout`)."""
     from crowdrl.policies import build_actor_critic
 
-    return build_actor_critic(method.policy, size=net_size, num_humans=env.cfg.num_humans,
-                              edge_dim=env.edge_dim, device=device)
+    num_humans, edge_dim = observation_layout(spec)
+    return build_actor_critic(get_method(spec.method).policy, size=net_size,
+                              num_humans=num_humans, edge_dim=edge_dim,
+                              device=device or spec.device)
 
 
 def with_recurrent_state(env: CrowdNavEnv, ac) -> TransformedEnv:

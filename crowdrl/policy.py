@@ -17,7 +17,13 @@ import torch
 from tensordict import TensorDict, TensorDictBase
 from torchrl.envs import TransformedEnv
 
-from crowdrl.experiment import RunSpec, env_kwargs, make_actor_critic, make_env
+from crowdrl.experiment import (
+    RunSpec,
+    env_kwargs,
+    make_actor_critic,
+    make_env,
+    observation_layout,
+)
 from crowdrl.io import load_torch
 from crowdrl.methods import get_method, with_legacy_options
 
@@ -32,14 +38,12 @@ class LoadedPolicy:
         e.g. by a run evaluating what it just trained)."""
         self.spec, self.train = spec, dict(train)
         self.method = get_method(spec.method)
-        probe = make_env(spec, 1, phase="test")
         # [N humans, edge dim]: 2 without predictions, 2 (K + 1) with them
-        self.edges_shape = (probe.cfg.num_humans, probe.edge_dim)
+        self.edges_shape = observation_layout(spec)
         if model is None:
             if state_dict is None:
                 raise ValueError("LoadedPolicy: pass the weights (state_dict) or the model")
-            model = make_actor_critic(self.method, probe, self.train.get("net_size", "paper"),
-                                      spec.device)
+            model = make_actor_critic(spec, self.train.get("net_size", "paper"))
             model.load_state_dict(state_dict)
         self.ac = model
         self.ac.eval()

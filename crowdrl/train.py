@@ -352,7 +352,7 @@ def train(spec: RunSpec, cfg: TrainConfig, run_dir: str | Path, *,
     ``logger`` also sends the ``progress.csv`` and ``curve.csv`` rows to TensorBoard / W&B /
     MLflow (torchrl's loggers, in ``run_dir/<logger>/``)."""
     cfg.validate()
-    method = get_method(spec.method)
+    get_method(spec.method)  # an unknown method fails here, before anything is written
     run_dir = Path(run_dir)
     ckpt_path = run_dir / "checkpoints" / "last.pt"
     saved = None
@@ -366,7 +366,7 @@ def train(spec: RunSpec, cfg: TrainConfig, run_dir: str | Path, *,
     device = torch.device(spec.device)
 
     env = make_env(spec, cfg.num_envs)
-    ac = make_actor_critic(method, env, cfg.net_size, spec.device)
+    ac = make_actor_critic(spec, cfg.net_size)
     collect_env = with_recurrent_state(env, ac)
     loss_module = make_loss(ac, cfg)
     params = list(ac.parameters())

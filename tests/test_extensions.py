@@ -147,3 +147,25 @@ def test_registries_share_one_behaviour():
     assert lookup(table, "a", kind="thing", adder="add") is abs
     with pytest.raises(ValueError, match=r"unknown thing 'b'; registered: \['a'\] \(add adds"):
         lookup(table, "b", kind="thing", adder="add")
+
+
+def test_a_policy_is_sized_from_its_spec(monkeypatch):
+    """observation_layout(spec) is the env's layout for every method, and loading a policy
+    builds no environment."""
+    import crowdrl.policy as P
+    from crowdrl.experiment import RunSpec, make_env, observation_layout
+    from crowdrl.methods import METHODS
+
+    for name in ("dsrnn", "nopred", "constvel", "truth", "gst"):
+        assert name in METHODS
+        spec = RunSpec(method=name, env_overrides={"num_humans": 7})
+        env = make_env(spec, 1)
+        assert observation_layout(spec) == (env.cfg.num_humans, env.edge_dim) == (
+            7, 2 if METHODS[name].predictor == "none" else 12), name
+
+    def no_env(*a, **k):
+        raise AssertionError("loading a policy built an environment")
+
+    monkeypatch.setattr(P, "make_env", no_env)
+    policy = P.load("pretrained:constvel-tgrf-orca")
+    assert policy.edges_shape == (20, 12)

@@ -49,12 +49,11 @@ def test_ppo_smoke_loss_finite_and_parameters_change(tmp_path, method):
     with pytest.raises(ValueError, match=r"spatial_edges is \[5 humans, (2|12)\] but this policy"):
         pol(other)
     saved = torch.load(tmp_path / "run" / "model.pt", weights_only=True)["model"]
-    from crowdrl.methods import get_method
     from crowdrl.train import make_actor_critic, make_env
 
     torch.manual_seed(3)
-    env = make_env(_spec(method), 1)
-    init = make_actor_critic(get_method(method), env, "small", "cpu").state_dict()
+    make_env(_spec(method), 1)  # as train does: the env first, then the network
+    init = make_actor_critic(_spec(method), "small").state_dict()
     changed = [k for k in saved if not torch.equal(saved[k], init[k])]
     assert changed, "no parameter changed during training"
 
@@ -119,7 +118,6 @@ def test_no_pred_method_zeroes_r_pred(tmp_path, capsys):
 def test_rollout_carries_the_recurrent_state():
     """The hidden state fed at step t is the one the policy produced at t-1 (zeros only at
     episode starts), so the rollout and the sequence-mode update see the same network."""
-    from crowdrl.methods import get_method
     from crowdrl.train import (
         EpisodeStats,
         make_actor_critic,
@@ -130,7 +128,7 @@ def test_rollout_carries_the_recurrent_state():
 
     spec, cfg = _spec(), _cfg(rollout_len=5)
     env = make_env(spec, cfg.num_envs)
-    ac = make_actor_critic(get_method(spec.method), env, "small", "cpu")
+    ac = make_actor_critic(spec, "small")
     stats = EpisodeStats(cfg.num_envs, env.reward_fn.term_names, torch.device("cpu"))
     collect_env = with_recurrent_state(env, ac)
     td = collect_env.reset()

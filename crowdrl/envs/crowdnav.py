@@ -21,6 +21,7 @@ from crowdrl.predict.base import (
     PRED_STEPS,
     Predictor,
     make_predictor,
+    predictor_horizon,
     seen_velocity_step,
 )
 from crowdrl.sim import core
@@ -94,8 +95,12 @@ class CrowdNavEnv(EnvBase):
         if predictor_options and not isinstance(predictor, str):
             raise ValueError("predictor_options apply only to a predictor given by name")
         if isinstance(predictor, str):
-            predictor = make_predictor(predictor, dt=cfg.dt, humans=humans, device=device,
-                                       **(predictor_options or {}))
+            name, predictor = predictor, make_predictor(predictor, dt=cfg.dt, humans=humans,
+                                                        device=device, **(predictor_options or {}))
+            k = predictor.horizon if predictor is not None else 0
+            if k != predictor_horizon(name):
+                raise ValueError(f"predictor {name!r} predicts {k} steps but was registered with "
+                                 f"horizon={predictor_horizon(name)} (register_predictor)")
         self.predictor: Predictor | None = predictor
         if self.predictor is not None:
             self.predictor = self.predictor.to(self.device)

@@ -156,12 +156,23 @@ PREDICTORS: dict[str, Callable[..., Predictor | None]] = {
     "truth": lambda **_: TruthPredictor(),
     "gst": _gst,
 }
+PREDICTOR_HORIZONS: dict[str, int] = {"none": 0, "const_vel": PRED_STEPS, "truth": PRED_STEPS,
+                                      "gst": PRED_STEPS}
 
 
 def register_predictor(name: str, factory: Callable[..., Predictor | None], *,
-                       replace: bool = False) -> None:
-    """Make ``name`` a predictor of `make_predictor` (and so of ``CrowdNavEnv(predictor=...)``)."""
+                       horizon: int = PRED_STEPS, replace: bool = False) -> None:
+    """Make ``name`` a predictor of `make_predictor` (and so of ``CrowdNavEnv(predictor=...)``);
+    ``horizon`` is the K of the predictors it builds (the observation's layout: a policy is
+    sized from it without building one)."""
     add(PREDICTORS, name, factory, kind="predictor", replace=replace)
+    PREDICTOR_HORIZONS[name] = int(horizon)
+
+
+def predictor_horizon(name: str) -> int:
+    """K of the registered predictor ``name`` (0 for ``none``)."""
+    lookup(PREDICTORS, name, kind="predictor", adder="register_predictor")
+    return PREDICTOR_HORIZONS[name]
 
 
 def make_predictor(name: str, *, dt: float = 0.25, humans: str = "orca",
