@@ -16,6 +16,7 @@ from __future__ import annotations
 import math
 import time
 from collections import deque
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, fields, replace
 from pathlib import Path
 from typing import Any
@@ -345,14 +346,23 @@ def _log_row(tracker, prefix: str, row: dict[str, Any]) -> None:
             tracker.log_scalar(f"{prefix}/{k}", float(v), step=int(row["frames"]))
 
 
+EvalHook = Callable[[RunSpec, "TrainConfig", Any, int, int, int], dict[str, Any]]
+
+
 def train(spec: RunSpec, cfg: TrainConfig, run_dir: str | Path, *,
-          resume: bool = True, logger: str = "csv") -> TrainResult:
+          resume: bool = True, logger: str = "csv",
+          eval_hook: EvalHook | None = None) -> TrainResult:
     """Train ``spec.method`` with PPO into ``run_dir`` (resuming from its last checkpoint).
 
     ``logger`` also sends the ``progress.csv`` and ``curve.csv`` rows to TensorBoard / W&B /
-    MLflow (torchrl's loggers, in ``run_dir/<logger>/``)."""
+    MLflow (torchrl's loggers, in ``run_dir/<logger>/``). ``eval_hook(spec, cfg, ac, update,
+    frames, episodes) -> row`` makes the learning-curve point every ``eval_every`` updates
+    (default: `crowdrl.experiment.learning_curve_point`, the test protocol on ``eval_cases``);
+    this module is PPO only."""
     cfg.validate()
     get_method(spec.method)  # an unknown method fails here, before anything is written
+    if eval_hook is None:
+        from crowdrl.experiment import learning_curve_point as eval_hook
     run_dir = Path(run_dir)
     ckpt_path = run_dir / "checkpoints" / "last.pt"
     saved = None
@@ -439,7 +449,7 @@ def train(spec: RunSpec, cfg: TrainConfig, run_dir: str | Path, *,
                 append_csv(run_dir / "progress.csv", last)
                 _log_row(tracker, "train", last)
             if cfg.eval_every and (update % cfg.eval_every == 0 or update == cfg.num_updates):
-                row = learning_curve_point(spec, cfg, ac, update, frames, stats.total_episodes)
+                row = eval_hook(spec, cfg, ac, update, frames, stats.total_episodes)
                 # training wall time so far, this and earlier evaluations included
                 row["wall_s"] = wall0 + time.perf_counter() - t_start
                 append_csv(run_dir / "curve.csv", row)
@@ -550,31 +560,6 @@ def ppo_update(batch: TensorDictBase, ac, loss_module: ClipPPOLoss, optim, param
             n += 1
     return ({k: v / n for k, v in totals.items()},
             {"update_forward_s": t_fwd, "update_backward_s": t_bwd})
-
-
-def learning_curve_point(spec: RunSpec, cfg: TrainConfig, ac, update: int, frames: int,
-                         episodes: int) -> dict[str, Any]:
-    """Evaluate the current policy (mean actions) on ``eval_cases`` test cases from
-    ``eval_case_offset`` on."""
-    from crowdrl.evaluate import evaluate
-
-    def policy(td: TensorDictBase) -> TensorDictBase:
-        with torch.no_grad():
-            return ac.act(td, deterministic=True)
-
-    was_training = ac.training
-    ac.eval()
-    rng = torch.get_rng_state()
-    res = evaluate(policy, lambda n: make_env(spec, n, phase="test",
-                                              compute_intrusion=cfg.eval_intrusion),
-                   num_cases=cfg.eval_cases, batch_size=min(cfg.eval_batch, cfg.eval_cases),
-                   case_offset=cfg.eval_case_offset, device=spec.device, progress=False)
-    torch.set_rng_state(rng)
-    ac.train(was_training)
-    s = res.summary
-    return {"update": update, "frames": frames, "episodes": episodes,
-            **{k: s[k] for k in ("SR", "CR", "TR", "NT", "PL", "ITR", "SD")
-               if k in s and (cfg.eval_intrusion or k not in ("ITR", "SD"))}}
 
 
 def preset(name: str, **overrides: Any) -> TrainConfig:
