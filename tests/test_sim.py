@@ -307,3 +307,36 @@ def test_surface_distance():
     d = surface_distance(torch.zeros(1, 2), 0.3, torch.tensor([[[1.0, 0.0]]]),
                          torch.tensor([[0.4]]))
     assert torch.allclose(d, torch.tensor([[0.3]]))
+
+
+def test_the_env_state_is_docs_design_md_s_table():
+    """Every key of an environment's state is in crowdrl.sim.core.EnvState and has the shape
+    docs/design.md's state table gives it (B envs, N humans, M history, K predicted steps)."""
+    import re
+    from pathlib import Path
+
+    from crowdrl.envs import CrowdNavEnv
+    from crowdrl.sim.core import STATE_KEYS, EnvState, SimState
+
+    text = (Path(__file__).resolve().parents[1] / "docs" / "design.md").read_text()
+    table = text.split("## Simulator state")[1].split("\n## ")[0]
+    want = {}
+    for line in table.splitlines():
+        cells = [c.strip() for c in line.strip("|").split("|")]
+        if len(cells) < 2 or not cells[0].startswith("`"):
+            continue
+        keys = re.findall(r"`(\w+)`", cells[0])
+        shapes = re.findall(r"`\[([^\]]*)\]`", cells[1])
+        for k, shape in zip(keys, shapes * len(keys) if len(shapes) == 1 else shapes,
+                            strict=True):
+            want[k] = shape
+    assert set(want) == set(EnvState.__annotations__)
+    assert STATE_KEYS == tuple(SimState.__annotations__)
+    env = CrowdNavEnv(3, predictor="const_vel", num_humans=4)
+    env.reset()
+    dims = {"B": 3, "N": 4, "M": env.M, "K": env.K}
+    for k, v in env.state.items():
+        assert k in want, k
+        shape = tuple(dims[d] if d in dims else int(d) for d in want[k].replace(" ", "").split(","))
+        assert tuple(v.shape) == shape, (k, tuple(v.shape), want[k])
+    assert set(STATE_KEYS) <= set(env.state)

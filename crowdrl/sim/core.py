@@ -7,7 +7,10 @@ per-env RNG). The environment (``crowdrl.envs.crowdnav``) orders these calls as 
 
 from __future__ import annotations
 
+from typing import TypedDict
+
 import torch
+from torch import Tensor
 
 from crowdrl.sim.config import SimConfig
 from crowdrl.sim.geometry import (
@@ -21,11 +24,42 @@ from crowdrl.sim.outcome import Outcome
 from crowdrl.sim.rng import BatchRNG
 from crowdrl.sim.scenario import goal_change_draw, resample_humans
 
-State = dict[str, torch.Tensor]
 
-STATE_KEYS = ("robot_pos", "robot_vel", "robot_goal", "robot_theta", "robot_v", "human_pos",
-              "human_vel", "human_goal", "human_radius", "human_v_pref", "neighbor_dist", "time",
-              "step_count")
+class SimState(TypedDict):
+    """The simulator state: batch-first tensors, ``B`` envs, ``N`` humans (docs/design.md's
+    table; `tests/test_sim.py` checks them against it). A plain typed dict: a tensorclass costs
+    ~2.6 us per field read and ~8.8 us per write against ~0.1 us here (measured, tensordict
+    0.15), about 1 ms of a 13 ms env step at B = 128."""
+
+    robot_pos: Tensor  # [B, 2] m, world frame
+    robot_vel: Tensor  # [B, 2] m/s
+    robot_goal: Tensor  # [B, 2]
+    robot_theta: Tensor  # [B] heading (rad)
+    robot_v: Tensor  # [B] unicycle speed (m/s)
+    human_pos: Tensor  # [B, N, 2]
+    human_vel: Tensor  # [B, N, 2]
+    human_goal: Tensor  # [B, N, 2]
+    human_radius: Tensor  # [B, N]
+    human_v_pref: Tensor  # [B, N]
+    neighbor_dist: Tensor  # [B] ORCA neighbour distance
+    time: Tensor  # [B] simulated seconds since reset
+    step_count: Tensor  # [B] int64 steps since reset
+
+
+class EnvState(SimState, total=False):
+    """`SimState` plus what `crowdrl.envs.CrowdNavEnv` keeps between steps (M history steps,
+    K predicted steps)."""
+
+    potential: Tensor  # [B] D_prev of r_pot
+    pos_hist: Tensor  # [B, M, N, 2] observed human positions, oldest first
+    vis_hist: Tensor  # [B, M, N] bool, which of them were visible
+    seen_vel: Tensor  # [B, N, 2] last observed velocities (const_vel predictors)
+    pred_pos: Tensor  # [B, N, K, 2] the last predictions (methods with a predictor)
+    pred_mask: Tensor  # [B, N] bool
+
+
+State = SimState
+STATE_KEYS = tuple(SimState.__annotations__)
 
 
 def human_velocities(state: State, cfg: SimConfig) -> torch.Tensor:
