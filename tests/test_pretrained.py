@@ -15,7 +15,7 @@ from crowdrl.run import COMPLETE
 from crowdrl.train import RunSpec, make_env, preset, train
 
 # the campaign's seed-0 runs behind them; gst-tgrf-orca / gst-tgrf-sf join when theirs finish
-REQUIRED = ("constvel-tgrf-orca", "constvel-tgrf-sf")
+REQUIRED = ("constvel-tgrf-orca", "gst-tgrf-orca", "constvel-tgrf-sf", "gst-tgrf-sf")
 
 
 def test_required_policies_are_shipped():
