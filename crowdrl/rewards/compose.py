@@ -115,27 +115,26 @@ def _r_pred(state: TensorDictBase, reward: RewardFunction) -> Tensor:
                     radius=cfg.pred_radius, exponent_offset=cfg.pred_exponent_offset)
 
 
-def _unicycle_inputs(state: TensorDictBase) -> None:
+def _unicycle(state: TensorDictBase, reward: RewardFunction, term, key: str,
+              factor: float) -> Tensor:
+    """``term(state[key], factor)`` for a unicycle robot, 0 for a holonomic one."""
+    if reward.kinematics != "unicycle":
+        return torch.zeros_like(state["d_min"])
     if "cmd_dtheta" not in state.keys() or "cmd_v" not in state.keys():
         raise ValueError("unicycle kinematics: the step's state needs cmd_dtheta and cmd_v")
+    return term(state[key], factor)
 
 
 @register_term("r_spin", when="always")
 def _r_spin(state: TensorDictBase, reward: RewardFunction) -> Tensor:
     """Unicycle rotation penalty (0 for a holonomic robot)."""
-    if reward.kinematics != "unicycle":
-        return torch.zeros_like(state["d_min"])
-    _unicycle_inputs(state)
-    return T.r_spin(state["cmd_dtheta"], reward.config.spin_factor)
+    return _unicycle(state, reward, T.r_spin, "cmd_dtheta", reward.config.spin_factor)
 
 
 @register_term("r_back", when="always")
 def _r_back(state: TensorDictBase, reward: RewardFunction) -> Tensor:
     """Unicycle reversing penalty (0 for a holonomic robot)."""
-    if reward.kinematics != "unicycle":
-        return torch.zeros_like(state["d_min"])
-    _unicycle_inputs(state)
-    return T.r_back(state["cmd_v"], reward.config.back_factor)
+    return _unicycle(state, reward, T.r_back, "cmd_v", reward.config.back_factor)
 
 
 def step_state(**tensors: Tensor | None) -> TensorDict:
