@@ -121,13 +121,27 @@ def record_episode(env: Any, policy: Any = None, max_steps: int = 200,
     return snaps, outcome
 
 
+# a single run's rendered test episode (written by crowdrl.run, shown by the report)
+EPISODE_GIF = "episode.gif"
+
+
+def render_run_episode(policy: Any, out: str | Path, *, case_id: int = 0,
+                       fps: int = 8) -> tuple[Path, int, int]:
+    """Render test case ``case_id`` driven by ``policy`` (a `crowdrl.policy.LoadedPolicy`) to
+    ``out``; returns ``(path, frames, outcome code)``."""
+    env = policy.make_env(1, phase="test")
+    snaps, outcome = record_episode(env, policy, case_id=case_id)
+    return save_episode(snaps, env.cfg, out, fps=fps), len(snaps), outcome
+
+
 def main(argv: list[str] | None = None) -> None:
     from crowdrl.envs import CrowdNavEnv
     from crowdrl.sim.outcome import Outcome
 
     ap = argparse.ArgumentParser(description="Render one simulated crowd-navigation episode.")
     ap.add_argument("--out", default="results/episode.gif", help=".gif or .mp4")
-    ap.add_argument("--humans", default="orca", choices=("orca", "sf"))
+    ap.add_argument("--humans", default=None,
+                    help="orca | sf (default: the run's, else orca)")
     ap.add_argument("--predictor", default="const_vel",
                     choices=("none", "const_vel", "truth", "gst"))
     ap.add_argument("--case", type=int, default=0, help="test case id")
@@ -140,9 +154,10 @@ def main(argv: list[str] | None = None) -> None:
         from crowdrl.policy import load
 
         policy = load(args.run)
-        env = policy.make_env(1, phase="test", humans=args.humans)
+        env = policy.make_env(1, phase="test", humans=args.humans or policy.spec.humans)
     else:
-        env = CrowdNavEnv(1, humans=args.humans, phase="test", predictor=args.predictor)
+        env = CrowdNavEnv(1, humans=args.humans or "orca", phase="test",
+                          predictor=args.predictor)
     snaps, outcome = record_episode(env, policy, case_id=args.case)
     path = save_episode(snaps, env.cfg, args.out, fps=args.fps)
     print(f"wrote {path} ({len(snaps)} frames, outcome {Outcome(outcome).name})")

@@ -254,6 +254,25 @@ class ReportCallback(Callback):
 register_configs()
 
 
+def render_episode(run: ResolvedRun) -> None:
+    """A single run's first test episode as ``<run>/episode.gif`` (the report embeds it);
+    a failure is reported, not raised (the run is done)."""
+    from crowdrl.policy import load
+    from crowdrl.render import EPISODE_GIF, render_run_episode
+    from crowdrl.sim.outcome import Outcome
+
+    out = run.run_dir / EPISODE_GIF
+    if out.exists():
+        return
+    try:
+        path, frames, outcome = render_run_episode(load(run.run_dir, device=run.spec.device),
+                                                   out)
+        print(f"[crowdrl] {run.run_dir.name}: test case 0 rendered to {path} ({frames} frames, "
+              f"{Outcome(outcome).name.lower()})")
+    except Exception as e:  # noqa: BLE001 - e.g. no Pillow; the run and its report stand
+        print(f"[crowdrl] {run.run_dir.name}: rendering test case 0 failed: {e}")
+
+
 def _debug() -> bool:
     return os.environ.get("HYDRA_FULL_ERROR") == "1" or os.environ.get("CROWDRL_DEBUG") == "1"
 
@@ -282,6 +301,7 @@ def main(cfg: DictConfig) -> None:
     if cfg.report and not multirun:
         from crowdrl.report.cli import build_report
 
+        render_episode(run)
         out = build_report(run.run_dir.parent)
         print(f"[crowdrl] report: {out / 'report.md'}")
 

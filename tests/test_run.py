@@ -80,6 +80,22 @@ def test_the_in_memory_evaluation_is_model_pt_s(grid):
         assert again[k] == saved[k], k
 
 
+def test_a_single_run_renders_a_test_episode_into_its_report(tmp_path):
+    """The main job (no -m): <run>/episode.gif, an animated GIF of test case 0, embedded in the
+    sweep's report.md."""
+    from PIL import Image
+
+    _run(*FAST, f"results_dir={tmp_path}", "sweep=single")
+    run = tmp_path / "single" / "constvel-tgrf-orca-s0"
+    with Image.open(run / "episode.gif") as gif:
+        assert gif.is_animated and gif.n_frames > 2
+    md = (tmp_path / "single" / "report" / "report.md").read_text()
+    assert "### A test episode" in md
+    assert "](figures/episode_constvel-tgrf-orca-s0.gif)" in md
+    assert (tmp_path / "single" / "report" / "figures" / "episode_constvel-tgrf-orca-s0.gif"
+            ).exists()
+
+
 def test_multirun_builds_the_report(grid):
     sweep, out = grid
     report = sweep / "report" / "report.md"

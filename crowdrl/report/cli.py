@@ -175,9 +175,32 @@ def _balance_section(progress: pd.DataFrame, d: Path, out: Path, built: _Built) 
     return lines
 
 
+def _episode_section(runs: list[Run], d: Path, out: Path) -> list[str]:
+    """The rendered test episodes of the runs that have one (``<run>/episode.gif``, written by
+    a single ``crowdrl.run``), copied next to the report."""
+    import shutil
+
+    from crowdrl.render import EPISODE_GIF
+
+    gifs = [(r, r.path / EPISODE_GIF) for r in runs if (r.path / EPISODE_GIF).is_file()]
+    if not gifs:
+        return []
+    lines = ["### A test episode\n",
+             "Test case 0 driven by the run's final policy (mean actions), as "
+             "`python -m crowdrl.render --run RUN` draws it.\n"]
+    for r, gif in gifs:
+        dest = d / "figures" / f"episode_{_safe(r.rel)}.gif"
+        dest.parent.mkdir(parents=True, exist_ok=True)
+        shutil.copyfile(gif, dest)
+        lines.append(f"**`{r.rel}`**\n\n![test episode of {r.rel}]"
+                     f"({dest.relative_to(out).as_posix()})\n")
+    return lines
+
+
 def _sweep_section(runs: list[Run], d: Path, out: Path, built: _Built) -> list[str]:
     summary = summary_frame(runs)
     lines = _tables_section(summary, checkpoint_frame(runs), d, out, built)
+    lines += _episode_section([r for r in runs if r.status == "complete"], d, out)
     lines += _fig8_section(learning_frame(runs), d, out, built)
     lines += _aggregates_section(summary, d, out)
     lines += _episodes_section(episodes_frame(runs), d, out, built)
