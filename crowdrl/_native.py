@@ -210,11 +210,12 @@ class NativeExtension:
         return "torch" if os.environ.get(self.env_var, "1") == "0" else "auto"
 
     def applies(self, backend: str | None, *tensors: Any, dtype: Any = None,
-                grad_ok: bool = False) -> bool:
+                device: Any = None, grad_ok: bool = False) -> bool:
         """Whether a call with ``backend`` on ``tensors`` runs the native kernel.
 
         ``None`` is the process default (`default_backend`). ``"auto"``: CPU tensors, float32 /
-        float64 (``dtype``, else the first tensor's), no autograd through them (unless
+        float64 (``dtype``, else the first tensor's; ``device`` for a call with no tensor yet),
+        no autograd through them (unless
         ``grad_ok``) and the extension builds. ``"native"`` raises instead of falling back:
         ValueError for a non-CPU tensor, TypeError for another dtype, RuntimeError with the build
         error when it does not build.
@@ -225,7 +226,10 @@ class NativeExtension:
         backend = self.default_backend() if backend is None else backend
         if backend == "torch":
             return False
-        device = next((t.device for t in tensors if t.device.type != "cpu"), torch.device("cpu"))
+        devices = [t.device for t in tensors]
+        if device is not None:
+            devices.append(torch.device(device))
+        device = next((d for d in devices if d.type != "cpu"), torch.device("cpu"))
         dtype = tensors[0].dtype if dtype is None and tensors else dtype
         floating = dtype in (torch.float32, torch.float64)
         needs_grad = (not grad_ok and torch.is_grad_enabled()

@@ -35,8 +35,7 @@ def derive_key(*parts: int | torch.Tensor, device: torch.device | str = "cpu",
                backend: str | None = None) -> torch.Tensor:
     """Hash integers (or int64 tensors, broadcast) into a 32-bit key tensor (``backend``: see
     `crowdrl._native`; the native one computes the same bits)."""
-    probe = torch.empty(0, device=device)
-    if parts and scenario_native.EXT.applies(backend, probe, dtype=torch.float32):
+    if parts and scenario_native.EXT.applies(backend, dtype=torch.float32, device=device):
         return scenario_native.derive_key(
             [torch.as_tensor(p, dtype=torch.int64, device=device) for p in parts])
     h = torch.zeros((), dtype=torch.int64, device=device)
