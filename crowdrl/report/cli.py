@@ -17,6 +17,7 @@ from pathlib import Path
 
 import pandas as pd
 
+from crowdrl.report import claims as C
 from crowdrl.report import figures as F
 from crowdrl.report import tables as T
 from crowdrl.report.collect import (
@@ -88,7 +89,48 @@ def _tables_section(summary: pd.DataFrame, ckpts: pd.DataFrame, d: Path, out: Pa
                                                   "Reward"))
         built.tables_md.append(md)
         lines += [f"**{title}** ({humans_label(h)}) — {_links(paths, out)}\n", md]
+        lines += _comparison(raw, h, d, out)
     return lines
+
+
+def _comparison(raw: pd.DataFrame, humans: str, d: Path, out: Path) -> list[str]:
+    """Every row of the paper's table beside crowdrl's numbers for it."""
+    stem, title = T.table_name(humans)
+    cmp = T.comparison_frame(raw, humans)
+    if cmp.empty:
+        return []
+    shown = T.format_comparison(cmp)
+    caption = (f"{title} beside the paper: for each of the paper's rows (and crowdrl's extra "
+               "rows), the published number, crowdrl's number with the paper's statistic "
+               "(Mean(σ) over the checkpoint series; the best checkpoint's metrics) and "
+               "crowdrl's seed mean of the final models [95% CI]. '–': no crowdrl runs, or a "
+               "row the paper does not have. The paper's 'without TGRF' rows stand beside "
+               "crowdrl's `liu` (and `liu_fork`) runs.")
+    md = f"{caption}\n\n{T.markdown_table(shown, 'Reward')}"
+    paths = T.write_table(cmp, d / "tables" / f"{stem}_vs_paper", markdown=md,
+                          latex=T.latex_table(shown, f"{title} beside the paper",
+                                              f"tab:{stem}_vs_paper", "Reward"))
+    return [f"**{title} beside the paper** ({humans_label(humans)}) — {_links(paths, out)}\n",
+            md]
+
+
+def _claims_section(runs: list[Run], out: Path) -> list[str]:
+    """The paper's claims over every complete run (campaign by campaign)."""
+    cells, notes = C.claims_frame(summary_frame(runs), checkpoint_frame(runs))
+    md = C.claims_markdown(cells, notes)
+    paths = T.write_table(cells, out / "tables" / "claims", markdown=md)
+    verdicts = T.write_text_atomic(out / "tables" / "claim_verdicts.csv",
+                                   C.claim_verdicts(cells).to_csv(index=False))
+    return ["## The paper's claims\n",
+            "Each claim is split into cells; a cell pairs seed s of one group of complete runs "
+            "with seed s of the other and is **reproduced** when the Student-t 95% CI of the "
+            "mean paired difference (signed so that positive is the paper's direction) lies "
+            "above 0, **not reproduced** when it lies below 0, **unclear** otherwise (or with "
+            "fewer than 2 paired seeds). A claim is reproduced when all its cells are, not "
+            "reproduced when any is. P(A better) is the probability of improvement of the two "
+            "seed sets with a bootstrap CI; the paper's numbers are its Mean(σ) cells (Fig. 8: "
+            "the maximum SRs its text gives). See `crowdrl.report.claims`.\n",
+            f"Files: {_links(paths, out)} · {_link(verdicts, out)}\n", md]
 
 
 def _fig8_section(curves: pd.DataFrame, d: Path, out: Path, built: _Built) -> list[str]:
@@ -251,6 +293,7 @@ def _build(results_dir: str | Path, out: str | Path | None, figures: bool) -> _B
              "*(reconstruction)* are rewards rebuilt here because the original could not be "
              "retrieved (config `reward.is_reconstruction: true`).\n"]
     lines += _inventory(runs, dest)
+    lines += _claims_section(runs, dest)
     ok = [r for r in runs if r.identified]
     sweeps = sorted({r.sweep for r in ok})
     if not ok:

@@ -25,6 +25,7 @@ from crowdrl.report.collect import (
     reward_label,
     reward_order,
 )
+from crowdrl.report.paper import PAPER_TABLES, paper_cell
 from crowdrl.report.stats import (
     average_probability_of_improvement,
     bootstrap_ci,
@@ -386,6 +387,87 @@ def table_notes(t: pd.DataFrame) -> str:
     if cases:
         lines.append(f"- Test cases per checkpoint evaluation: {', '.join(cases)}.")
     return "\n".join(lines) + ("\n" if lines else "")
+
+
+# ---------------------------------------------------------------------------- paper vs crowdrl
+PAPER_GROUP_REWARD = {"tgrf": "tgrf", "without": "liu"}  # the paper's rows without crowdrl runs
+COMPARED = (("NT", "NT (s)"), ("PL", "PL (m)"), ("ITR", "ITR (%)"))
+
+
+def comparison_frame(t: pd.DataFrame, humans: str) -> pd.DataFrame:
+    """Every row of the paper's Table I / II beside crowdrl's numbers for it.
+
+    ``t``: the `paper_table` of the human model. Rows: crowdrl's reward x method groups, plus
+    each paper row that no crowdrl group stands for (crowdrl columns NaN). ``paper_*``: the
+    published cell (SR in %); ``ours_*``: crowdrl's paper statistic (checkpoint series) and its
+    seed statistic (final models), as in `paper_table`.
+    """
+    rows: list[dict[str, Any]] = []
+    covered = set()
+    for r in t.itertuples(index=False):
+        cell = paper_cell(humans, r.reward, r.method) if not r.reconstruction else None
+        if cell is not None:
+            covered.add((r.reward if r.reward == "tgrf" else "liu", r.method))
+        rows.append({"reward": r.reward, "reconstruction": r.reconstruction,
+                     "reward_label": r.reward_label, "method": r.method,
+                     "method_label": r.method_label, "n_seeds": r.n_seeds,
+                     **{f"paper_{k}": getattr(cell, k) if cell else math.nan
+                        for k in ("SR_mean", "SR_std", "SR", "NT", "PL", "ITR")},
+                     "ours_SR_mean": r.paper_SR_mean_pct, "ours_SR_std": r.paper_SR_std_pct,
+                     "ours_best_SR": 100 * r.paper_best_SR,
+                     **{f"ours_best_{k}": getattr(r, f"paper_best_{k}") for k, _ in COMPARED},
+                     "seed_spread": r.seed_spread,
+                     **{f"seed_{k}_{q}": getattr(r, f"seed_{k}_{q}") * (100 if k == "SR" else 1)
+                        for k in ("SR", *(k for k, _ in COMPARED)) for q in ("mean", "lo", "hi")}})
+    for (h, group, m), cell in PAPER_TABLES.items():
+        reward = PAPER_GROUP_REWARD[group]
+        if h != humans or (reward, m) in covered:
+            continue
+        rows.append({"reward": reward, "reconstruction": False,
+                     "reward_label": reward_label(reward), "method": m,
+                     "method_label": method_label(m), "n_seeds": 0,
+                     **{f"paper_{k}": getattr(cell, k)
+                        for k in ("SR_mean", "SR_std", "SR", "NT", "PL", "ITR")}})
+    out = pd.DataFrame(rows)
+    if out.empty:
+        return out
+    order = sorted(range(len(out)), key=lambda i: (reward_order(out["reward"][i]),
+                                                   bool(out["reconstruction"][i]),
+                                                   method_order(out["method"][i])))
+    return out.iloc[order].reset_index(drop=True)
+
+
+def format_comparison(c: pd.DataFrame) -> pd.DataFrame:
+    """The string table of `comparison_frame`: per metric the paper's number, crowdrl's with the
+    paper's statistic, and crowdrl's seed mean [95% CI] (a range for 2 seeds)."""
+    def seed(r: Any, k: str, digits: int) -> str:
+        d = r._asdict()
+        if not r.n_seeds or not math.isfinite(d.get(f"seed_{k}_mean", math.nan)):
+            return DASH
+        return _spread_cell(d[f"seed_{k}_mean"], r.seed_spread, d[f"seed_{k}_lo"],
+                            d[f"seed_{k}_hi"], digits)
+
+    def ms(m: float, s: float) -> str:
+        return DASH if not math.isfinite(m) else f"{fmt(m, 1)} ({fmt(s, 1)})"
+
+    cols = ["Reward", "Method", "Mean(σ) of SR: paper", "Mean(σ) of SR: crowdrl, paper stat.",
+            "SR (%): paper", "SR (%): crowdrl, best ckpt", "SR (%): crowdrl, seed mean"]
+    for _, label in COMPARED:
+        cols += [f"{label}: paper", f"{label}: crowdrl, best ckpt",
+                 f"{label}: crowdrl, seed mean"]
+    rows = []
+    for r in c.itertuples(index=False):
+        d = r._asdict()
+        mine = bool(r.n_seeds)
+        row = [r.reward_label, r.method_label, ms(r.paper_SR_mean, r.paper_SR_std),
+               ms(d.get("ours_SR_mean", math.nan), d.get("ours_SR_std", math.nan)) if mine
+               else DASH, fmt(r.paper_SR, 1), fmt(d.get("ours_best_SR"), 1) if mine else DASH,
+               seed(r, "SR", 1)]
+        for k, _ in COMPARED:
+            row += [fmt(d[f"paper_{k}"]), fmt(d.get(f"ours_best_{k}")) if mine else DASH,
+                    seed(r, k, 2)]
+        rows.append(row)
+    return pd.DataFrame(rows, columns=cols)
 
 
 # ---------------------------------------------------------------------------- aggregates

@@ -1,0 +1,183 @@
+"""The paper's numbers and the claim verdicts of the report (crowdrl.report.paper / .claims)."""
+
+from __future__ import annotations
+
+import math
+import re
+from pathlib import Path
+
+import pandas as pd
+import pytest
+
+from crowdrl.report import claims as C
+from crowdrl.report.cli import build_report
+from crowdrl.report.paper import PAPER_TABLES, paper_cell
+from crowdrl.report.tables import comparison_frame, format_comparison, paper_table
+
+DATA = Path(__file__).parent / "data"
+LABELS = {"DS-RNN": "dsrnn", "No pred + HH Attn": "nopred", "Const vel + HH Attn": "constvel",
+          "Truth + HH Attn": "truth", "GST + HH Attn": "gst"}
+T975_DF2 = 4.302652729911275  # Student t, 0.975 quantile, 2 degrees of freedom
+
+
+def parse_paper_tables(tex: str) -> dict[tuple[str, str, str], tuple[float, ...]]:
+    """The cells of the paper's two tables: the first is ORCA, the second SF; within each, the
+    rows before ``\\botrule`` are "without TGRF", those after it "with TGRF"."""
+    out = {}
+    tables = tex.split(r"\begin{table}")[1:]
+    assert len(tables) == 2
+    for humans, body in zip(("orca", "sf"), tables, strict=True):
+        without, with_ = body.split(r"\botrule")
+        for group, part in (("without", without), ("tgrf", with_)):
+            for label, key in LABELS.items():
+                m = re.search(re.escape(label) + r"\s*&\s*([\d.]+)\s*\(([\d.]+)\)\s*&\s*([\d.]+)"
+                              r"\s*&\s*([\d.]+)\s*&\s*([\d.]+)\s*&\s*([\d.]+)", part)
+                if m:
+                    out[(humans, group, key)] = tuple(float(x) for x in m.groups())
+    return out
+
+
+def test_paper_tables_match_the_papers_latex():
+    cells = parse_paper_tables((DATA / "tgrf_paper_tables.tex").read_text())
+    assert len(cells) == 18  # 5 + 5 ORCA rows, 4 + 4 SF rows (no Truth under SF)
+    assert set(cells) == set(PAPER_TABLES)
+    for key, values in cells.items():
+        c = PAPER_TABLES[key]
+        assert (c.SR_mean, c.SR_std, c.SR, c.NT, c.PL, c.ITR) == values, key
+    assert paper_cell("orca", "liu_fork", "gst") == PAPER_TABLES[("orca", "without", "gst")]
+    assert paper_cell("sf", "tgrf", "truth") is None
+    assert paper_cell("orca", "scan", "gst") is None
+    assert paper_cell("orca", "tgrf", "gst+sfgst") is None
+
+
+def test_decide_and_combine():
+    assert C.decide(0.1, 5.0, 3) == C.REPRODUCED
+    assert C.decide(-5.0, -0.1, 3) == C.NOT_REPRODUCED
+    assert C.decide(-1.0, 1.0, 3) == C.UNCLEAR
+    assert C.decide(1.0, 2.0, 1) == C.UNCLEAR  # no interval from one seed
+    assert C.decide(math.nan, math.nan, 3) == C.UNCLEAR
+    assert C.combine([C.REPRODUCED, C.REPRODUCED]) == C.REPRODUCED
+    assert C.combine([C.REPRODUCED, C.UNCLEAR]) == C.UNCLEAR
+    assert C.combine([C.REPRODUCED, C.NOT_REPRODUCED, C.UNCLEAR]) == C.NOT_REPRODUCED
+    assert C.combine([]) == C.UNCLEAR
+
+
+def test_paired_difference_pairs_seeds_and_uses_student_t():
+    a = {0: 90.0, 1: 80.0, 2: 85.0, 7: 99.0}  # seed 7 has no partner
+    b = {0: 70.0, 1: 75.0, 2: 70.0, 5: 10.0}
+    mean, lo, hi, n = C.paired_difference(a, b)
+    d = [20.0, 5.0, 15.0]
+    sd = math.sqrt(sum((x - 40 / 3) ** 2 for x in d) / 2)
+    half = T975_DF2 * sd / math.sqrt(3)
+    assert n == 3 and mean == pytest.approx(40 / 3)
+    assert (lo, hi) == (pytest.approx(40 / 3 - half, rel=1e-6), pytest.approx(40 / 3 + half,
+                                                                               rel=1e-6))
+    assert C.paired_difference({0: 1.0}, {1: 1.0})[3] == 0
+
+
+def _rows(humans: str, reward: str, method: str, srs: list[float], itrs: list[float] | None = None,
+          recon: bool = False) -> list[dict]:
+    return [{"run": f"camp/t/{method}-{reward}-{humans}-s{s}", "sweep": "t", "humans": humans,
+             "reward": reward, "reconstruction": recon, "method": method, "seed": s,
+             "status": "complete", "SR": sr, "ITR": (itrs or [5.0] * len(srs))[s],
+             "NT": 15.0, "PL": 20.0} for s, sr in enumerate(srs)]
+
+
+@pytest.fixture(scope="module")
+def synthetic() -> pd.DataFrame:
+    rows = []
+    rows += _rows("orca", "tgrf", "constvel", [0.90, 0.92, 0.91], [3.0, 3.5, 3.2])
+    rows += _rows("orca", "liu", "constvel", [0.70, 0.72, 0.69], [6.0, 6.5, 6.1])  # TGRF better
+    rows += _rows("orca", "tgrf", "nopred", [0.60, 0.70, 0.65], [5.0, 5.0, 5.0])
+    rows += _rows("orca", "liu", "nopred", [0.66, 0.62, 0.67], [4.0, 4.1, 3.9])  # SR mixed
+    rows += _rows("orca", "tgrf", "gst", [0.95, 0.96, 0.94])
+    rows += _rows("orca", "liu", "gst", [0.98, 0.99, 0.975])  # [13] better: not reproduced
+    rows += _rows("orca", "liu", "truth", [0.05, 0.08, 0.02])  # collapses
+    rows += _rows("orca", "scan", "gst", [0.80, 0.82, 0.81], recon=True)
+    return pd.DataFrame(rows)
+
+
+def _cell(cells: pd.DataFrame, claim: str, scope: str) -> pd.Series:
+    hit = cells[(cells["claim"] == claim) & cells["scope"].str.contains(scope, regex=False)]
+    assert len(hit) == 1, (claim, scope, list(cells["scope"]))
+    return hit.iloc[0]
+
+
+def test_claim_cells_verdicts(synthetic: pd.DataFrame):
+    ck = pd.DataFrame([{"run": r, "update": u, "SR": sr * u / 3}
+                       for r, sr in zip(synthetic["run"], synthetic["SR"], strict=True)
+                       for u in (1, 2, 3)])
+    cells, notes = C.claims_frame(synthetic, ck)
+    assert notes == [] and set(cells["campaign"]) == {"camp"}
+    c1 = _cell(cells, "1", "Const vel")
+    assert c1["verdict"] == C.REPRODUCED and c1["n"] == 3
+    assert c1["diff"] == pytest.approx(100 * (0.91 - 0.70333333), abs=1e-6)
+    assert c1["poi"] == 1.0 and c1["paper_diff"] == pytest.approx(87.909 - 65.0)
+    assert _cell(cells, "1", "No pred")["verdict"] == C.UNCLEAR
+    assert _cell(cells, "1", "GST")["verdict"] == C.NOT_REPRODUCED
+    # (4): ITR lower with TGRF for const vel, higher for no pred (signed: liu - tgrf)
+    c4 = _cell(cells, "4", "Const vel")
+    assert c4["verdict"] == C.REPRODUCED and c4["diff"] == pytest.approx(6.2 - 3.2333333)
+    assert _cell(cells, "4", "No pred")["verdict"] == C.NOT_REPRODUCED
+    # (2): GST beats const vel and no pred with TGRF
+    assert _cell(cells, "2", "vs Const vel")["verdict"] == C.REPRODUCED
+    assert _cell(cells, "2", "vs No pred")["verdict"] == C.REPRODUCED
+    # (3): threshold 20%, mean 5%: CI of 20 - SR above 0
+    c3 = _cell(cells, "3", "Truth")
+    assert c3["verdict"] == C.REPRODUCED and c3["a_mean"] == pytest.approx(5.0)
+    # (5): faster (checkpoint means) and higher (final) than the SCAN reconstruction
+    assert _cell(cells, "5", "faster: TGRF vs SCAN")["verdict"] == C.REPRODUCED
+    assert _cell(cells, "5", "higher: TGRF vs SCAN")["verdict"] == C.REPRODUCED
+    assert _cell(cells, "5", "higher: TGRF vs Without")["verdict"] == C.NOT_REPRODUCED
+    v = C.claim_verdicts(cells).set_index("claim")
+    assert v.loc["1", "verdict"] == C.NOT_REPRODUCED  # one method significantly the other way
+    assert (v.loc["1", C.REPRODUCED], v.loc["1", C.NOT_REPRODUCED], v.loc["1", C.UNCLEAR]) \
+        == (1, 1, 1)
+    assert v.loc["2", "verdict"] == C.REPRODUCED and v.loc["3", "verdict"] == C.REPRODUCED
+    md = C.claims_markdown(cells, notes)
+    assert "**(1) TGRF gives a higher SR" in md and "**not reproduced**" in md
+
+
+def test_one_seed_is_unclear_and_repeats_split_by_sweep(synthetic: pd.DataFrame):
+    one = synthetic[synthetic["seed"] == 0]
+    cells, _ = C.claims_frame(one)
+    assert set(cells["verdict"]) == {C.UNCLEAR}
+    again = synthetic.assign(sweep="u", run=synthetic["run"].str.replace("/t/", "/u/"))
+    cells, notes = C.claims_frame(pd.concat([synthetic, again], ignore_index=True))
+    assert len(notes) == 1 and "sweep by sweep" in notes[0]
+    assert set(cells["campaign"]) == {"camp/t", "camp/u"}
+
+
+def test_comparison_table_lists_every_paper_row(synthetic: pd.DataFrame):
+    t = paper_table(synthetic[synthetic["humans"] == "orca"])
+    cmp = comparison_frame(t, "orca")
+    # 10 paper rows (5 methods x 2 reward groups) + crowdrl's SCAN row the paper lacks
+    assert len(cmp) == 11
+    gst = cmp[(cmp["reward"] == "tgrf") & (cmp["method"] == "gst")].iloc[0]
+    assert gst["paper_SR_mean"] == 94.091 and gst["seed_SR_mean"] == pytest.approx(95.0)
+    dsrnn = cmp[(cmp["reward"] == "tgrf") & (cmp["method"] == "dsrnn")].iloc[0]
+    assert dsrnn["n_seeds"] == 0 and dsrnn["paper_ITR"] == 12.19
+    shown = format_comparison(cmp)
+    row = shown[(shown["Reward"] == "With TGRF (Ours)") & (shown["Method"] == "GST + HH Attn")]
+    assert row.iloc[0]["Mean(σ) of SR: paper"] == "94.1 (2.8)"
+    assert row.iloc[0]["SR (%): crowdrl, seed mean"].startswith("95.0 [")
+
+
+def test_report_has_claims_and_paper_side_by_side(tmp_path: Path):
+    from tests.test_report import make_run
+
+    root = tmp_path / "results"
+    for seed, (a, b) in enumerate([(0.9, 0.6), (0.85, 0.62), (0.88, 0.58)]):
+        make_run(root, "gst", "tgrf", seed, a, ckpt=[a / 2, a])
+        make_run(root, "gst", "liu", seed, b, ckpt=[b / 2, b])
+    out = build_report(root, figures=False)
+    md = (out / "report.md").read_text()
+    assert "## The paper's claims" in md
+    cells = pd.read_csv(out / "tables" / "claims.csv")
+    c1 = cells[(cells["claim"] == 1)].iloc[0]
+    assert c1["verdict"] == C.REPRODUCED and c1["n"] == 3
+    assert c1["paper_diff"] == pytest.approx(94.091 - 77.1)
+    verdicts = pd.read_csv(out / "tables" / "claim_verdicts.csv")
+    assert set(verdicts["claim"]) == {1, 4, 5}
+    side = next((out / "tables").glob("table1_orca_vs_paper.md")).read_text()
+    assert "94.1 (2.8)" in side and "77.1 (5.7)" in side
