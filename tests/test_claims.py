@@ -94,6 +94,8 @@ def synthetic() -> pd.DataFrame:
     rows += _rows("orca", "liu", "gst", [0.98, 0.99, 0.975])  # [13] better: not reproduced
     rows += _rows("orca", "liu", "truth", [0.05, 0.08, 0.02])  # collapses
     rows += _rows("orca", "scan", "gst", [0.80, 0.82, 0.81], recon=True)
+    rows += _rows("orca", "tgrf", "gst+sfgst", [0.10, 0.10, 0.10])  # a variant: no claim cell
+    rows += _rows("orca", "liu", "gst+sfgst", [0.90, 0.90, 0.90])
     return pd.DataFrame(rows)
 
 
@@ -109,6 +111,7 @@ def test_claim_cells_verdicts(synthetic: pd.DataFrame):
                        for u in (1, 2, 3)])
     cells, notes = C.claims_frame(synthetic, ck)
     assert notes == [] and set(cells["campaign"]) == {"camp"}
+    assert not cells["scope"].str.contains("SF-trained", regex=False).any()
     c1 = _cell(cells, "1", "Const vel")
     assert c1["verdict"] == C.REPRODUCED and c1["n"] == 3
     assert c1["diff"] == pytest.approx(100 * (0.91 - 0.70333333), abs=1e-6)
@@ -151,8 +154,8 @@ def test_one_seed_is_unclear_and_repeats_split_by_sweep(synthetic: pd.DataFrame)
 def test_comparison_table_lists_every_paper_row(synthetic: pd.DataFrame):
     t = paper_table(synthetic[synthetic["humans"] == "orca"])
     cmp = comparison_frame(t, "orca")
-    # 10 paper rows (5 methods x 2 reward groups) + crowdrl's SCAN row the paper lacks
-    assert len(cmp) == 11
+    # 10 paper rows (5 methods x 2 reward groups) + crowdrl's SCAN and variant rows
+    assert len(cmp) == 13
     gst = cmp[(cmp["reward"] == "tgrf") & (cmp["method"] == "gst")].iloc[0]
     assert gst["paper_SR_mean"] == 94.091 and gst["seed_SR_mean"] == pytest.approx(95.0)
     dsrnn = cmp[(cmp["reward"] == "tgrf") & (cmp["method"] == "dsrnn")].iloc[0]

@@ -173,8 +173,10 @@ def _row(campaign: str, claim: str, humans: str, scope: str, numbers: dict[str, 
 
 
 def _methods(s: pd.DataFrame, humans: str, reward: str) -> list[str]:
+    """The paper's methods among the runs (variants such as ``gst+sfgst`` are crowdrl's labelled
+    extras: in the tables, not in the claims)."""
     g = s[(s["humans"] == humans) & (s["reward"] == reward)]
-    return methods_of(g) if not g.empty else []
+    return [m for m in methods_of(g) if "+" not in m] if not g.empty else []
 
 
 def _humans(s: pd.DataFrame) -> list[str]:
@@ -203,7 +205,7 @@ def claim_cells(summary: pd.DataFrame, campaign: str = ".") -> pd.DataFrame:
                                  higher=False))
         gst = _group(s, h, "tgrf", "gst")  # (2): GST vs every other method, with TGRF
         for m in _methods(s, h, "tgrf"):
-            if m.split("+")[0] == "gst" or gst.empty:
+            if m == "gst" or gst.empty:
                 continue
             rows.append(_row(campaign, "2", h, f"GST + HH Attn vs {method_label(m)} (TGRF)",
                              compare(gst, _group(s, h, "tgrf", m), FINAL_SR),
