@@ -10,6 +10,7 @@ defaults:
   - humans: orca
   - env: default
   - train: demo
+  - optional train_env: ${train}  # train=demo: a 6-human crowd (train_env/demo.yaml)
   - eval: quick
   - _self_
   - override hydra/job_logging: disabled

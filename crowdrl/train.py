@@ -154,10 +154,12 @@ TRAIN_PRESETS: dict[str, TrainConfig] = {
     "cpu": TrainConfig(total_env_steps=4_000_000, num_envs=128, rollout_len=30, lr=3e-4,
                        net_size="small", epochs=5, minibatches=4, checkpoint_every=50,
                        log_every=5, eval_every=0, checkpoint_series=11),
-    # The README's main job: a few minutes end to end on a 2-core CPU (learns little).
-    "demo": TrainConfig(total_env_steps=96_000, num_envs=32, rollout_len=30, lr=3e-4,
-                        net_size="small", epochs=5, minibatches=2, checkpoint_every=20,
-                        log_every=5, eval_every=50, eval_cases=50, eval_batch=50,
+    # The README's main job: a policy that navigates within minutes on a 2-core CPU. train=demo
+    # also selects a 6-human crowd (conf/train_env/demo.yaml); lr 1e-3 learns it ~2x faster per
+    # env-step than 3e-4 (validation cases, docs/training.md).
+    "demo": TrainConfig(total_env_steps=384_000, num_envs=128, rollout_len=30, lr=1e-3,
+                        net_size="small", epochs=5, minibatches=4, checkpoint_every=20,
+                        log_every=5, eval_every=20, eval_cases=50, eval_batch=50,
                         checkpoint_series=3),
     "smoke": TrainConfig(total_env_steps=8 * 10 * 3, num_envs=8, rollout_len=10, lr=3e-4,
                          net_size="small", epochs=2, minibatches=2, checkpoint_every=1,

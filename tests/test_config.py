@@ -59,6 +59,18 @@ def test_composed_values_equal_the_presets():
         assert cfg == asdict(preset), name
 
 
+def test_the_demo_budget_brings_its_small_crowd_and_only_it():
+    """train=demo (the default) selects train_env/demo.yaml: 6 humans; every other budget keeps
+    the paper's 20, and a command-line env.num_humans wins over the demo's."""
+    assert _compose().env.num_humans == 6 and _compose("train=demo").env.num_humans == 6
+    for name in TRAIN_PRESETS:
+        if name != "demo":
+            assert _compose(f"train={name}").env.num_humans == 20, name
+    assert _compose("env.num_humans=9").env.num_humans == 9
+    assert _compose("env=unicycle").env.num_humans == 6
+    assert sorted(p.stem for p in (CONF / "train_env").glob("*.yaml")) == ["demo"]
+
+
 def test_a_users_config_dir_extends_a_python_preset(tmp_path):
     """reward/mine.yaml with ``defaults: [liu, _self_]`` = the liu preset with its changes."""
     (tmp_path / "reward").mkdir()
