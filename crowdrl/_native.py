@@ -262,7 +262,8 @@ def native_status(build: bool = True) -> dict[str, bool | str]:
     """Which native backends this process uses by default: ``{name: True | reason it is not}``.
 
     For benchmark records and bug reports. ``build=True`` builds the missing ones first (the
-    first time only); with ``build=False`` an extension not tried yet reads ``"not loaded yet"``.
+    first time only); with ``build=False`` an extension this process has not used reads ``"not
+    used (not loaded)"``, so a run's record names the backends it ran on without building others.
     """
     import importlib
 
@@ -278,5 +279,5 @@ def native_status(build: bool = True) -> dict[str, bool | str]:
         if ext.op is not None:
             out[name] = True
         else:
-            out[name] = ext.error or "not loaded yet"
+            out[name] = ext.error or "not used (not loaded)"
     return out

@@ -152,7 +152,7 @@ def _train_and_evaluate(run: ResolvedRun) -> dict[str, Any]:
               "frames": result.frames, "updates": result.updates,
               "episodes": result.episodes, "torch": torch.__version__,
               "python": platform.python_version(), "commit": CODE_COMMIT,
-              "native": native_status(), "machine": machine_info(),
+              "native": native_status(build=False), "machine": machine_info(),
               "summary": {k: ev.summary[k] for k in ("SR", "CR", "TR", "NT", "PL", "ITR")
                           if k in ev.summary}}
     write_text_atomic(run.run_dir / COMPLETE, json.dumps(marker, indent=2))

@@ -14,6 +14,21 @@ def test_native_status_lists_every_backend():
         assert value is True or isinstance(value, str)
 
 
+def test_status_without_build_names_an_unused_backend_and_builds_nothing():
+    """A run's COMPLETE records native_status(build=False): an extension the process never
+    used reads "not used (not loaded)" and is not built for the record."""
+    from crowdrl._native import _REGISTRY
+
+    calls = []
+    ext = NativeExtension("testunused", ["/nonexistent.cpp"], lambda: calls.append(1) or "op")
+    ext._load_library = lambda: calls.append("build")
+    try:
+        assert native_status(build=False)["testunused"] == "not used (not loaded)"
+        assert calls == []
+    finally:
+        _REGISTRY.pop("testunused", None)
+
+
 def test_the_environment_switch_only_sets_the_default_backend(monkeypatch):
     """CROWDRL_<NAME>_NATIVE=0 makes None mean "torch" (read at every call, no build); an
     explicit backend is obeyed whatever the switch says."""
