@@ -184,3 +184,26 @@ def test_report_has_claims_and_paper_side_by_side(tmp_path: Path):
     assert set(verdicts["claim"]) == {1, 4, 5}
     side = next((out / "tables").glob("table1_orca_vs_paper.md")).read_text()
     assert "94.1 (2.8)" in side and "77.1 (5.7)" in side
+
+
+def test_runs_in_another_crowd_are_not_set_beside_the_paper(tmp_path: Path):
+    """The demo budget's 6-human runs get their tables, but neither the side-by-side table nor
+    the claims (the paper's crowd is 20)."""
+    import yaml
+
+    from tests.test_report import make_run
+
+    root = tmp_path / "results"
+    for seed in range(3):
+        for reward, sr in (("tgrf", 0.9), ("liu", 0.5)):
+            d = make_run(root, "gst", reward, seed, sr - 0.01 * seed)
+            cfg = yaml.safe_load((d / "config.yaml").read_text())
+            cfg["env"]["num_humans"] = 6
+            (d / "config.yaml").write_text(yaml.safe_dump(cfg))
+    out = build_report(root, figures=False)
+    md = (out / "report.md").read_text()
+    assert "6 complete run(s) with a crowd of 6 humans" in md
+    assert "- Crowd: 6 humans in some runs" in md
+    assert not list((out / "tables").glob("*_vs_paper.*"))
+    assert pd.read_csv(out / "tables" / "claims.csv").empty
+    assert (out / "tables" / "table1_orca.csv").exists()

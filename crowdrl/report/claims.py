@@ -30,7 +30,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from crowdrl.report.collect import humans_label, method_label, reward_label
+from crowdrl.report.collect import PAPER_NUM_HUMANS, humans_label, method_label, reward_label
 from crowdrl.report.paper import FIG8_MAX_SR, paper_cell
 from crowdrl.report.stats import probability_of_improvement_ci, t_ci
 from crowdrl.report.tables import (
@@ -250,6 +250,8 @@ def claims_frame(summary: pd.DataFrame, checkpoints: pd.DataFrame | None = None
                  ) -> tuple[pd.DataFrame, list[str]]:
     """`claim_cells` of every campaign under the report's root, and notes.
 
+    Only runs in the paper's crowd (`PAPER_NUM_HUMANS`) are judged; the others are counted in
+    the notes.
     Runs of one campaign are judged together (Table I, Table II and Fig. 8 sweeps side by
     side); when a run's humans / reward / method / seed repeats in two sweeps of a campaign the
     pairing is ambiguous, so that campaign is judged sweep by sweep (said in the notes).
@@ -259,6 +261,13 @@ def claims_frame(summary: pd.DataFrame, checkpoints: pd.DataFrame | None = None
     s = with_checkpoint_means(summary, checkpoints)
     s["campaign"] = [campaign_of(r) for r in s["run"]]
     frames, notes = [], []
+    if "num_humans" in s.columns:
+        other = s[s["num_humans"] != PAPER_NUM_HUMANS]
+        if not other.empty:
+            sizes = ", ".join(str(n) for n in sorted(set(other["num_humans"])))
+            notes.append(f"{len(other)} complete run(s) with a crowd of {sizes} humans (the "
+                         f"paper's: {PAPER_NUM_HUMANS}) are not judged against its claims.")
+        s = s[s["num_humans"] == PAPER_NUM_HUMANS]
     for camp, g in s.groupby("campaign", sort=True):
         key = ["humans", "reward", "reconstruction", "method", "seed"]
         if g.duplicated(key).any():
@@ -293,11 +302,11 @@ def _pp(v: float, lo: float, hi: float) -> str:
 
 def claims_markdown(cells: pd.DataFrame, notes: list[str] | None = None) -> str:
     """The claims section: per claim its text, the verdict per human model, then its cells."""
-    if cells.empty:
-        return ("No complete runs that any claim compares (it needs, e.g., TGRF and [13] runs "
-                "of one method).\n")
-    verdicts = claim_verdicts(cells)
     parts = [f"- {n}" for n in notes or []]
+    if cells.empty:
+        return "\n".join([*parts, "No complete runs that any claim compares (it needs, e.g., "
+                                   "TGRF and [13] runs of one method in the paper's crowd).\n"])
+    verdicts = claim_verdicts(cells)
     for camp in sorted(set(cells["campaign"])):
         if len(set(cells["campaign"])) > 1 or camp != ".":
             parts.append(f"\n#### Campaign `{camp}`\n")

@@ -21,6 +21,7 @@ from crowdrl.report import claims as C
 from crowdrl.report import figures as F
 from crowdrl.report import tables as T
 from crowdrl.report.collect import (
+    PAPER_NUM_HUMANS,
     TABLE_NUMBERS,
     Run,
     checkpoint_frame,
@@ -79,18 +80,32 @@ def _tables_section(summary: pd.DataFrame, ckpts: pd.DataFrame, d: Path, out: Pa
             lines.append(f"**{title}** ({humans_label(h)}): no complete runs with humans = {h}; "
                          "not produced.\n")
             continue
-        raw = T.paper_table(summary[summary["humans"] == h], ckpts)
+        sh = summary[summary["humans"] == h]
+        raw = T.paper_table(sh, ckpts)
         shown = T.format_paper_table(raw)
         caption = T.table_caption(h)
-        notes = T.table_notes(raw)
+        notes = T.table_notes(raw) + _crowd_note(sh)
         md = f"{caption}\n\n{T.markdown_table(shown, 'Reward')}" + (f"\n{notes}" if notes else "")
         paths = T.write_table(raw, d / "tables" / stem, markdown=md,
                               latex=T.latex_table(shown, T.latex_caption(h), f"tab:{stem}",
                                                   "Reward"))
         built.tables_md.append(md)
         lines += [f"**{title}** ({humans_label(h)}) — {_links(paths, out)}\n", md]
-        lines += _comparison(raw, h, d, out)
+        paper_crowd = sh[sh["num_humans"] == PAPER_NUM_HUMANS]
+        if not paper_crowd.empty:
+            lines += _comparison(T.paper_table(paper_crowd, ckpts), h, d, out)
     return lines
+
+
+def _crowd_note(summary: pd.DataFrame) -> str:
+    """A table note when runs have another crowd size than the paper's (e.g. the demo's 6),
+    which also keeps them out of the side-by-side table and the claims."""
+    sizes = sorted({int(n) for n in summary["num_humans"]} - {PAPER_NUM_HUMANS})
+    if not sizes:
+        return ""
+    return (f"- Crowd: {', '.join(map(str, sizes))} humans in some runs, the paper's "
+            f"{PAPER_NUM_HUMANS} in its tables: those runs are not set beside the paper's "
+            "numbers or judged against its claims.\n")
 
 
 def _comparison(raw: pd.DataFrame, humans: str, d: Path, out: Path) -> list[str]:

@@ -56,6 +56,7 @@ REWARD_LABELS = {"liu": "Without TGRF ([13], CN++ constants)",
                  "tgrf": "With TGRF (Ours)", "dsrnn": "DS-RNN [17]",
                  "scan": "SCAN [16]", "camrl": "CAM-RL [31]"}
 HUMAN_LABELS = {"orca": "ORCA", "sf": "SF"}
+PAPER_NUM_HUMANS = 20  # the paper's crowd (Tables I-II, Fig. 8); the demo budget uses 6
 TABLE_NUMBERS = {"orca": "I", "sf": "II"}
 
 
@@ -129,6 +130,7 @@ class Run:
     reward: str = ""
     reconstruction: bool = False
     humans: str = ""
+    num_humans: int = PAPER_NUM_HUMANS  # env.num_humans: the crowd size
     seed: int = -1
     summary: dict[str, Any] | None = None  # eval.json
     marker: dict[str, Any] | None = None  # COMPLETE
@@ -212,7 +214,8 @@ def _get(cfg: dict[str, Any], dotted: str) -> Any:
 
 
 def parse_config(cfg: dict[str, Any]) -> dict[str, Any]:
-    """The identity of a run from its ``config.yaml``: method, reward, humans, seed, sweep."""
+    """The identity of a run from its ``config.yaml``: method, reward, humans, seed, sweep and
+    crowd size (``env.num_humans``, the paper's 20 when absent)."""
     out = {k: str(_get(cfg, d)) for k, d in (("method", "method.name"),
                                               ("reward", "reward.name"),
                                               ("humans", "humans.model"))}
@@ -227,6 +230,10 @@ def parse_config(cfg: dict[str, Any]) -> dict[str, Any]:
         raise LoadError(f"config.yaml: reward.is_reconstruction {rec!r} is not a boolean")
     out["reconstruction"] = rec
     out["sweep"] = str(cfg.get("sweep") or "")
+    n = (cfg.get("env") or {}).get("num_humans", PAPER_NUM_HUMANS)
+    if isinstance(n, bool) or not isinstance(n, int):
+        raise LoadError(f"config.yaml: env.num_humans {n!r} is not an integer")
+    out["num_humans"] = n
     return out
 
 
@@ -422,11 +429,12 @@ def summary_frame(runs: list[Run]) -> pd.DataFrame:
         s = r.summary
         row = _ids(r)
         row["num_cases"] = s.get("num_cases")
+        row["num_humans"] = r.num_humans
         for k in EVAL_NUMERIC:
             v = s.get(k)
             row[k] = math.nan if v is None else float(v)
         rows.append(row)
-    cols = [*ID_COLUMNS, "num_cases", *EVAL_NUMERIC]
+    cols = [*ID_COLUMNS, "num_cases", "num_humans", *EVAL_NUMERIC]
     return pd.DataFrame(rows, columns=cols)
 
 
