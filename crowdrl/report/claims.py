@@ -41,7 +41,7 @@ from crowdrl.report.tables import (
     humans_of,
     markdown_table,
     methods_of,
-    whole_percent,
+    run_paper_statistic,
 )
 
 REPRODUCED, NOT_REPRODUCED, UNCLEAR = "reproduced", "not reproduced", "unclear"
@@ -143,20 +143,20 @@ def with_checkpoint_means(summary: pd.DataFrame, checkpoints: pd.DataFrame | Non
     out = summary.copy()
     means: dict[str, float] = {}
     if checkpoints is not None and not checkpoints.empty:
-        means = {str(r): float(np.mean(whole_percent(g["SR"])))
+        means = {str(r): run_paper_statistic(g.sort_values("update"))["SR_mean_pct"]
                  for r, g in checkpoints.groupby("run", sort=False)}
     out["ckpt_SR_mean"] = [means.get(str(r), math.nan) for r in out["run"]]
     return out
 
 
-def _group(s: pd.DataFrame, humans: str, reward: str, method: str) -> pd.DataFrame:
-    return s[(s["humans"] == humans) & (s["reward"] == reward) & (s["method"] == method)
-             & ~s["reconstruction"].astype(bool)]
-
-
-def _recon_group(s: pd.DataFrame, humans: str, reward: str, method: str) -> pd.DataFrame:
-    """Runs of ``reward`` whether reconstructed or not (SCAN and CAM-RL are reconstructions)."""
-    return s[(s["humans"] == humans) & (s["reward"] == reward) & (s["method"] == method)]
+def _group(s: pd.DataFrame, humans: str, reward: str, method: str,
+           reconstruction: bool | None = False) -> pd.DataFrame:
+    """Runs of one humans / reward / method; ``reconstruction=None``: reconstructed or not
+    (SCAN and CAM-RL are reconstructions)."""
+    m = (s["humans"] == humans) & (s["reward"] == reward) & (s["method"] == method)
+    if reconstruction is not None:
+        m &= s["reconstruction"].astype(bool) == reconstruction
+    return s[m]
 
 
 def _paper(humans: str, reward: str, method: str, field: str) -> float:
@@ -227,7 +227,7 @@ def claim_cells(summary: pd.DataFrame, campaign: str = ".") -> pd.DataFrame:
                 _paper(h, other, "truth", "SR_mean"), COLLAPSE_SR, higher=False))
     tg = _group(s, "orca", "tgrf", "gst")  # (5): Fig. 8
     for other in FIG8_OTHERS:
-        b = _recon_group(s, "orca", other, "gst")
+        b = _group(s, "orca", other, "gst", reconstruction=None)
         if tg.empty or b.empty:
             continue
         label = reward_label(other, bool(b["reconstruction"].astype(bool).any()))

@@ -93,7 +93,8 @@ def _tables_section(summary: pd.DataFrame, ckpts: pd.DataFrame, d: Path, out: Pa
         lines += [f"**{title}** ({humans_label(h)}) — {_links(paths, out)}\n", md]
         paper_crowd = sh[sh["num_humans"] == PAPER_NUM_HUMANS]
         if not paper_crowd.empty:
-            lines += _comparison(T.paper_table(paper_crowd, ckpts), h, d, out)
+            same = len(paper_crowd) == len(sh)
+            lines += _comparison(raw if same else T.paper_table(paper_crowd, ckpts), h, d, out)
     return lines
 
 

@@ -10,7 +10,7 @@ compares with this dictionary.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 
 
 @dataclass(frozen=True)
@@ -45,6 +45,8 @@ _ROWS = {  # (humans, reward group): {method: (SR_mean, SR_std, SR, NT, PL, ITR)
                      "constvel": (95.273, 1.911, 98.0, 17.00, 23.55, 5.39),
                      "gst": (92.909, 3.579, 96.0, 15.37, 21.91, 5.81)},
 }
+
+PAPER_FIELDS = tuple(f.name for f in fields(PaperCell))
 
 PAPER_TABLES: dict[tuple[str, str, str], PaperCell] = {
     (h, g, m): PaperCell(*v) for (h, g), rows in _ROWS.items() for m, v in rows.items()}

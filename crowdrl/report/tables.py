@@ -25,7 +25,7 @@ from crowdrl.report.collect import (
     reward_label,
     reward_order,
 )
-from crowdrl.report.paper import PAPER_TABLES, paper_cell
+from crowdrl.report.paper import PAPER_FIELDS, PAPER_TABLES, paper_cell, paper_reward_group
 from crowdrl.report.stats import (
     average_probability_of_improvement,
     bootstrap_ci,
@@ -390,7 +390,7 @@ def table_notes(t: pd.DataFrame) -> str:
 
 
 # ---------------------------------------------------------------------------- paper vs crowdrl
-PAPER_GROUP_REWARD = {"tgrf": "tgrf", "without": "liu"}  # the paper's rows without crowdrl runs
+PAPER_GROUP_REWARD = {"tgrf": "tgrf", "without": "liu"}  # the reward shown for a paper-only row
 COMPARED = (("NT", "NT (s)"), ("PL", "PL (m)"), ("ITR", "ITR (%)"))
 
 
@@ -407,12 +407,12 @@ def comparison_frame(t: pd.DataFrame, humans: str) -> pd.DataFrame:
     for r in t.itertuples(index=False):
         cell = paper_cell(humans, r.reward, r.method) if not r.reconstruction else None
         if cell is not None:
-            covered.add((r.reward if r.reward == "tgrf" else "liu", r.method))
+            covered.add((paper_reward_group(r.reward), r.method))
         rows.append({"reward": r.reward, "reconstruction": r.reconstruction,
                      "reward_label": r.reward_label, "method": r.method,
                      "method_label": r.method_label, "n_seeds": r.n_seeds,
                      **{f"paper_{k}": getattr(cell, k) if cell else math.nan
-                        for k in ("SR_mean", "SR_std", "SR", "NT", "PL", "ITR")},
+                        for k in PAPER_FIELDS},
                      "ours_SR_mean": r.paper_SR_mean_pct, "ours_SR_std": r.paper_SR_std_pct,
                      "ours_best_SR": 100 * r.paper_best_SR,
                      **{f"ours_best_{k}": getattr(r, f"paper_best_{k}") for k, _ in COMPARED},
@@ -420,14 +420,13 @@ def comparison_frame(t: pd.DataFrame, humans: str) -> pd.DataFrame:
                      **{f"seed_{k}_{q}": getattr(r, f"seed_{k}_{q}") * (100 if k == "SR" else 1)
                         for k in ("SR", *(k for k, _ in COMPARED)) for q in ("mean", "lo", "hi")}})
     for (h, group, m), cell in PAPER_TABLES.items():
-        reward = PAPER_GROUP_REWARD[group]
-        if h != humans or (reward, m) in covered:
+        if h != humans or (group, m) in covered:
             continue
+        reward = PAPER_GROUP_REWARD[group]
         rows.append({"reward": reward, "reconstruction": False,
                      "reward_label": reward_label(reward), "method": m,
                      "method_label": method_label(m), "n_seeds": 0,
-                     **{f"paper_{k}": getattr(cell, k)
-                        for k in ("SR_mean", "SR_std", "SR", "NT", "PL", "ITR")}})
+                     **{f"paper_{k}": getattr(cell, k) for k in PAPER_FIELDS}})
     out = pd.DataFrame(rows)
     if out.empty:
         return out
