@@ -184,6 +184,9 @@ def test_report_has_claims_and_paper_side_by_side(tmp_path: Path):
     assert set(verdicts["claim"]) == {1, 4, 5}
     side = next((out / "tables").glob("table1_orca_vs_paper.md")).read_text()
     assert "94.1 (2.8)" in side and "77.1 (5.7)" in side
+    with_figures = build_report(root, tmp_path / "fig")
+    assert (with_figures / "figures" / "claims.png").exists()
+    assert "![claims" in (with_figures / "report.md").read_text()
 
 
 def test_runs_in_another_crowd_are_not_set_beside_the_paper(tmp_path: Path):
@@ -207,3 +210,24 @@ def test_runs_in_another_crowd_are_not_set_beside_the_paper(tmp_path: Path):
     assert not list((out / "tables").glob("*_vs_paper.*"))
     assert pd.read_csv(out / "tables" / "claims.csv").empty
     assert (out / "tables" / "table1_orca.csv").exists()
+
+
+def test_claims_forest_plot_draws_every_cell(synthetic: pd.DataFrame, tmp_path: Path):
+    """One row per cell: its CI segment and point in the verdict's colour, the paper's
+    difference as a diamond; the report embeds it."""
+    from matplotlib.colors import to_rgba
+
+    from crowdrl.report import figures as F
+
+    cells, _ = C.claims_frame(synthetic)
+    fig = F.claims_figure(cells, "camp")
+    ax = fig.axes[0]
+    assert len(ax.get_yticklabels()) == len(cells)
+    points = [ln for ln in ax.lines if ln.get_marker() == "o" and len(ln.get_xdata()) == 1]
+    assert len(points) == cells["diff"].notna().sum()
+    top = cells.iloc[0]  # drawn at the top row (y = n - 1)
+    at_top = next(ln for ln in points if ln.get_ydata()[0] == len(cells) - 1)
+    assert at_top.get_xdata()[0] == pytest.approx(top["diff"])
+    assert to_rgba(at_top.get_color()) == to_rgba(F.VERDICT_COLORS[top["verdict"]])
+    diamonds = [ln for ln in ax.lines if ln.get_marker() == "D" and len(ln.get_xdata()) == 1]
+    assert len(diamonds) == cells["paper_diff"].notna().sum()

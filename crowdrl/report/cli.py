@@ -130,13 +130,29 @@ def _comparison(raw: pd.DataFrame, humans: str, d: Path, out: Path) -> list[str]
             md]
 
 
-def _claims_section(runs: list[Run], out: Path) -> list[str]:
+def _claims_figures(cells: pd.DataFrame, out: Path, built: _Built) -> list[str]:
+    """One forest plot per campaign (embedded), or the no-figures line."""
+    if cells.empty:
+        return []
+    if not built.figures:
+        return [NO_FIGURES]
+    lines = []
+    for camp in sorted(set(cells["campaign"])):
+        stem = "claims" if camp == "." else f"claims_{_safe(camp)}"
+        paths = F.save_figure(F.claims_figure(cells, camp), out / "figures" / stem)
+        lines.append(f"![claims, campaign {camp}]({paths[0].relative_to(out).as_posix()}) "
+                     f"({_links(paths, out)})\n")
+    return lines
+
+
+def _claims_section(runs: list[Run], out: Path, built: _Built) -> list[str]:
     """The paper's claims over every complete run (campaign by campaign)."""
     cells, notes = C.claims_frame(summary_frame(runs), checkpoint_frame(runs))
     md = C.claims_markdown(cells, notes)
     paths = T.write_table(cells, out / "tables" / "claims", markdown=md)
     verdicts = T.write_text_atomic(out / "tables" / "claim_verdicts.csv",
                                    C.claim_verdicts(cells).to_csv(index=False))
+    figures = _claims_figures(cells, out, built)
     return ["## The paper's claims\n",
             "Each claim is split into cells; a cell pairs seed s of one group of complete runs "
             "with seed s of the other and is **reproduced** when the Student-t 95% CI of the "
@@ -146,7 +162,7 @@ def _claims_section(runs: list[Run], out: Path) -> list[str]:
             "reproduced when any is. P(A better) is the probability of improvement of the two "
             "seed sets with a bootstrap CI; the paper's numbers are its Mean(σ) cells (Fig. 8: "
             "the maximum SRs its text gives). See `crowdrl.report.claims`.\n",
-            f"Files: {_links(paths, out)} · {_link(verdicts, out)}\n", md]
+            f"Files: {_links(paths, out)} · {_link(verdicts, out)}\n", *figures, md]
 
 
 def _fig8_section(curves: pd.DataFrame, d: Path, out: Path, built: _Built) -> list[str]:
@@ -309,7 +325,7 @@ def _build(results_dir: str | Path, out: str | Path | None, figures: bool) -> _B
              "*(reconstruction)* are rewards rebuilt here because the original could not be "
              "retrieved (config `reward.is_reconstruction: true`).\n"]
     lines += _inventory(runs, dest)
-    lines += _claims_section(runs, dest)
+    lines += _claims_section(runs, dest, built)
     ok = [r for r in runs if r.identified]
     sweeps = sorted({r.sweep for r in ok})
     if not ok:

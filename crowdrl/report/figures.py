@@ -6,6 +6,7 @@
 * `histogram_figure`: per-episode metric distributions of the test episodes, one outline per
   reward.
 * `balance_figure`: mean per-step r_disc, r_pred and r_pot over training, one panel per reward.
+* `claims_figure`: a forest plot of the claims' cells (paired difference, CI, verdict, paper).
 """
 
 from __future__ import annotations
@@ -310,4 +311,40 @@ def balance_figure(progress: pd.DataFrame, humans: str, method: str) -> Figure:
     fig.suptitle(f"Reward-term balance during training, {method_label(method)}, humans "
                  f"{humans_label(humans)} (mean over seeds)", fontsize=10)
     fig.tight_layout(rect=(0, 0.07, 1, 0.93))
+    return fig
+
+
+# ---------------------------------------------------------------------------- claims
+VERDICT_COLORS = {"reproduced": "C2", "not reproduced": "C3", "unclear": "0.5"}
+
+
+def claims_figure(cells: pd.DataFrame, campaign: str) -> Figure:
+    """Forest plot of one campaign's claim cells (`crowdrl.report.claims.claim_cells`): per
+    cell the mean paired difference with its 95% t-CI, signed so that > 0 is the paper's
+    direction and coloured by verdict, beside the paper's own difference (hollow diamond)."""
+    c = cells[cells["campaign"] == campaign].reset_index(drop=True)
+    fig = Figure(figsize=(8, 1.2 + 0.28 * max(len(c), 1)))
+    ax = fig.subplots()
+    y = np.arange(len(c))[::-1]
+    for yi, r in zip(y, c.itertuples(), strict=True):
+        color = VERDICT_COLORS.get(r.verdict, "0.5")
+        if math.isfinite(r.diff_lo) and math.isfinite(r.diff_hi):
+            ax.plot([r.diff_lo, r.diff_hi], [yi, yi], color=color, linewidth=2)
+        if math.isfinite(r.diff):
+            ax.plot(r.diff, yi, "o", color=color, markersize=5)
+        if math.isfinite(r.paper_diff):
+            ax.plot(r.paper_diff, yi, "D", markerfacecolor="none", markeredgecolor="k",
+                    markersize=5)
+    ax.axvline(0.0, color="k", linewidth=0.8)
+    ax.set_yticks(y, [f"({r.claim}) {humans_label(r.humans)} · {r.scope}" for r in c.itertuples()],
+                  fontsize=7)
+    ax.set_xlabel("signed difference (percentage points; > 0 = the paper's direction)")
+    ax.grid(axis="x", alpha=0.3)
+    handles = [ax.plot([], [], "o-", color=col, label=v)[0] for v, col in VERDICT_COLORS.items()]
+    handles.append(ax.plot([], [], "D", markerfacecolor="none", markeredgecolor="k",
+                           label="paper")[0])
+    ax.legend(handles=handles, fontsize=7, loc="best")
+    where = "" if campaign == "." else f", campaign `{campaign}`"
+    fig.suptitle(f"The paper's claims{where}: mean paired difference over seeds, 95% t-CI")
+    fig.tight_layout()
     return fig
