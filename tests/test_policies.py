@@ -168,6 +168,32 @@ def test_small_attention_matches_sdpa_values_and_gradients() -> None:
         masked_attention(*qkv, valid, impl="flash")
 
 
+def test_packed_attention_is_the_padded_attention_of_the_valid_rows() -> None:
+    """PackedAttention = masked attention over the zero-padded grid, read at the valid rows;
+    forward and backward (torch's gradcheck on the hand-written backward)."""
+    from crowdrl.policies.attention import PackedAttention, masked_attention, packed_attention
+
+    g = torch.Generator().manual_seed(1)
+    P, h, n, d = 5, 2, 6, 4
+    valid = torch.arange(n) < torch.tensor([1, 6, 3, 4, 2]).unsqueeze(-1)
+    rows, cols = valid.nonzero(as_tuple=True)
+    R = rows.numel()
+    qkv = torch.randn(R, 3, h, d, generator=g, dtype=torch.float64, requires_grad=True)
+    w = torch.randn(R, h * d, generator=g, dtype=torch.float64)
+    z = packed_attention(qkv, rows, cols, valid)
+    (gz,) = torch.autograd.grad((z * w).sum(), qkv)
+    dense = torch.zeros(P, n, 3, h, d, dtype=torch.float64)
+    dense[rows, cols] = qkv.detach()
+    dense.requires_grad_()
+    q, k, v = dense.permute(2, 0, 3, 1, 4)
+    ref = masked_attention(q, k, v, valid, impl="sdpa").transpose(1, 2)[rows, cols]
+    (gref,) = torch.autograd.grad((ref.reshape(R, h * d) * w).sum(), dense)
+    torch.testing.assert_close(z, ref.reshape(R, h * d))
+    torch.testing.assert_close(gz, gref[rows, cols])
+    assert torch.autograd.gradcheck(
+        lambda x: PackedAttention.apply(x, rows, cols, valid, 0.3), (qkv.detach().requires_grad_(),))
+
+
 def test_reset_gru_matches_nn_gru() -> None:
     torch.manual_seed(0)
     g = ResetGRU(5, 7)

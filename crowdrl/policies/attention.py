@@ -6,6 +6,11 @@ sequences-steps per minibatch; `benchmarks/attention.py`). `SmallAttention` comp
 softmax(q k^T / sqrt(d) + mask) v with batched matrix products on contiguous operands, forward
 and backward written out, ~2.5x faster on the CPU there. On other devices the fused kernel is
 used. Both compute the same function; they differ by float rounding (~1e-6), not bit for bit.
+
+`PackedAttention` (HH Attn's packed CPU path) takes and returns only the detected humans' rows
+and scatters / gathers them straight into the layout the products read: bit-identical to
+padding the rows and calling `SmallAttention`, with ~2/3 less data movement (the padded
+tensors' permute copies and their backward); the PPO update ~15% faster at the `cpu` preset.
 """
 
 from __future__ import annotations
@@ -17,31 +22,44 @@ import torch.nn.functional as F
 from torch import Tensor
 
 
+def _attend(q: Tensor, k: Tensor, v: Tensor, valid: Tensor, scale: float) -> tuple[Tensor, Tensor]:
+    """``(softmax(q k^T * scale, masked) v, the softmax)`` for ``[B, N, d]`` operands."""
+    B, N, _ = q.shape
+    s = torch.bmm(q, k.transpose(1, 2).contiguous()).view(valid.shape[0], -1, N, N)
+    s = s.mul_(scale).masked_fill_(~valid[:, None, None, :], float("-inf"))
+    p = torch.softmax(s, -1).view(B, N, N)
+    return torch.bmm(p, v), p
+
+
+def _attend_backward(q: Tensor, k: Tensor, v: Tensor, p: Tensor, do: Tensor, scale: float,
+                     out: tuple[Tensor, Tensor, Tensor]) -> None:
+    """Gradients of `_attend` w.r.t. (q, k, v), written into ``out`` (contiguous ``[B, N, d]``)."""
+    gq, gk, gv = out
+    torch.bmm(p.transpose(1, 2).contiguous(), do, out=gv)
+    dp = torch.bmm(do, v.transpose(1, 2).contiguous())
+    ds = p * (dp - (dp * p).sum(-1, keepdim=True))
+    ds.mul_(scale)
+    torch.bmm(ds, k, out=gq)
+    torch.bmm(ds.transpose(1, 2).contiguous(), q, out=gk)
+
+
 class SmallAttention(torch.autograd.Function):
     """``softmax(q k^T * scale, masked) v`` for ``[B, N, d]`` operands; ``masked`` ``[B', N]``
     (True = may be attended; every row needs at least one) broadcast over ``B = B' * heads``."""
 
     @staticmethod
     def forward(ctx, q: Tensor, k: Tensor, v: Tensor, valid: Tensor, scale: float) -> Tensor:
-        B, N, _ = q.shape
-        s = torch.bmm(q, k.transpose(1, 2).contiguous()).view(valid.shape[0], -1, N, N)
-        s = s.mul_(scale).masked_fill_(~valid[:, None, None, :], float("-inf"))
-        p = torch.softmax(s, -1).view(B, N, N)
+        z, p = _attend(q, k, v, valid, scale)
         ctx.save_for_backward(q, k, v, p)
         ctx.scale = scale
-        return torch.bmm(p, v)
+        return z
 
     @staticmethod
     def backward(ctx, grad_out: Tensor):
         q, k, v, p = ctx.saved_tensors
-        do = grad_out.contiguous()
-        dv = torch.bmm(p.transpose(1, 2).contiguous(), do)
-        dp = torch.bmm(do, v.transpose(1, 2).contiguous())
-        ds = p * (dp - (dp * p).sum(-1, keepdim=True))
-        ds.mul_(ctx.scale)
-        dq = torch.bmm(ds, k)
-        dk = torch.bmm(ds.transpose(1, 2).contiguous(), q)
-        return dq, dk, dv, None, None
+        grads = tuple(torch.empty_like(x) for x in (q, k, v))
+        _attend_backward(q, k, v, p, grad_out.contiguous(), ctx.scale, grads)
+        return *grads, None, None
 
 
 IMPLS = ("auto", "small", "sdpa")
@@ -60,3 +78,45 @@ def masked_attention(q: Tensor, k: Tensor, v: Tensor, valid: Tensor, impl: str =
     P, h, N, d = q.shape
     flat = [x.reshape(P * h, N, d) for x in (q, k, v)]
     return SmallAttention.apply(*flat, valid, 1.0 / math.sqrt(d)).view(P, h, N, d)
+
+
+class PackedAttention(torch.autograd.Function):
+    """Multi-head attention over padded rows whose inputs and outputs are the packed rows only.
+
+    ``qkv`` ``[R, 3, h, d]`` holds (q, k, v) of the R valid positions ``(rows[r], cols[r])`` of a
+    ``[P, N]`` grid (``valid``, True at exactly those positions); the result is the attention
+    output of those positions, ``[R, h * d]``. Forward and backward scatter the packed rows
+    straight into (and gather them from) the ``[3, P * h, N, d]`` layout the batched products
+    read, so no padded tensor is permuted or copied twice. Same arithmetic as `SmallAttention`
+    on the scattered operands (the padded rows are zeros).
+    """
+
+    @staticmethod
+    def forward(ctx, qkv: Tensor, rows: Tensor, cols: Tensor, valid: Tensor, scale: float
+                ) -> Tensor:
+        R, _, h, d = qkv.shape
+        P, N = valid.shape
+        dense = qkv.new_zeros(3, P, h, N, d)
+        dense.permute(1, 3, 0, 2, 4).index_put_((rows, cols), qkv)
+        q, k, v = (x.view(P * h, N, d) for x in dense.unbind(0))
+        z, p = _attend(q, k, v, valid, scale)
+        ctx.save_for_backward(dense, p, rows, cols)
+        ctx.scale = scale
+        return z.view(P, h, N, d).permute(0, 2, 1, 3)[rows, cols].reshape(R, h * d)
+
+    @staticmethod
+    def backward(ctx, grad_out: Tensor):
+        dense, p, rows, cols = ctx.saved_tensors
+        _, P, h, N, d = dense.shape
+        q, k, v = (x.view(P * h, N, d) for x in dense.unbind(0))
+        do = grad_out.new_zeros(P, h, N, d)
+        do.permute(0, 2, 1, 3).index_put_((rows, cols), grad_out.view(-1, h, d))
+        g = torch.empty_like(dense)
+        _attend_backward(q, k, v, p, do.view(P * h, N, d), ctx.scale,
+                         tuple(x.view(P * h, N, d) for x in g.unbind(0)))
+        return g.permute(1, 3, 0, 2, 4)[rows, cols], None, None, None, None
+
+
+def packed_attention(qkv: Tensor, rows: Tensor, cols: Tensor, valid: Tensor) -> Tensor:
+    """`PackedAttention`: ``[R, 3, h, d]`` packed (q, k, v) -> ``[R, h * d]`` (CPU path)."""
+    return PackedAttention.apply(qkv, rows, cols, valid, 1.0 / math.sqrt(qkv.shape[-1]))

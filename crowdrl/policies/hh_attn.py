@@ -41,7 +41,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from .attention import masked_attention
+from .attention import masked_attention, packed_attention
 from .common import (
     ResetGRU,
     TrunkBase,
@@ -230,13 +230,11 @@ class HHAttnNet(TrunkBase):
         sa = self.spatial_attn
         A, h = sa.attn_size, sa.heads
         qkv = sa.qkv(sa.embedding_layer(x), (w[0], w[1]) if fuse else None)
-        if pack:
-            qkv = qkv.new_zeros(P * N, 3 * A).index_copy_(0, idx, qkv)
-        q, k, v = qkv.view(P, N, 3, h, A // h).permute(2, 0, 3, 1, 4)  # [P, h, N, dh] each
-        z = masked_attention(q, k, v, valid)
-        z = z.transpose(1, 2).reshape(P * N, A)
-        if pack:
-            z = z.index_select(0, idx)
+        if pack:  # the detected rows' (q, k, v) in, their attention output out
+            z = packed_attention(qkv.view(-1, 3, h, A // h), idx // N, idx % N, valid)
+        else:
+            q, k, v = qkv.view(P, N, 3, h, A // h).permute(2, 0, 3, 1, 4)  # [P, h, N, dh]
+            z = masked_attention(q, k, v, valid).transpose(1, 2).reshape(P * N, A)
         feat = self._spatial_out(z, (w[2], w[3]) if fuse else None)
         key = self.attn.spatial_edge_layer(feat)
         if pack:
