@@ -1,0 +1,36 @@
+"""crowdrl.docfigures.tuning: the preset-candidate table (first hit, finals) and its figure."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import pandas as pd
+
+from crowdrl.docfigures.tuning import plot, summarize
+
+
+def _run(root: Path, seed: int, val_sr: list[float], test_sr: list[float] | None) -> None:
+    d = root / f"constvel-tgrf-orca-s{seed}"
+    d.mkdir(parents=True)
+    frames = [100 * (i + 1) for i in range(len(val_sr))]
+    pd.DataFrame({"frames": frames, "SR": val_sr, "wall_s": [60.0 * f / 100 for f in frames]}
+                 ).to_csv(d / "curve.csv", index=False)
+    pd.DataFrame({"env_steps_per_s": [10.0, 30.0, 20.0]}).to_csv(d / "progress.csv", index=False)
+    if test_sr is not None:
+        pd.DataFrame({"frames": [200 * (i + 1) for i in range(len(test_sr))], "SR": test_sr}
+                     ).to_csv(d / "checkpoint_evals.csv", index=False)
+
+
+def test_summary_first_hit_and_finals(tmp_path: Path):
+    a = tmp_path / "cand_a"
+    _run(a, 0, [0.1, 0.86, 0.8, 0.9], [0.5, 0.87])
+    _run(a, 1, [0.1, 0.2, 0.3, 0.4], None)
+    t = summarize([a], 0.85).set_index("seed")
+    assert t.loc[0, "val_steps_to_target"] == 200 and t.loc[0, "val_minutes_to_target"] == 2.0
+    assert t.loc[0, "val_final_SR"] == 0.9
+    assert math.isclose(t.loc[0, "val_last3_SR"], (0.86 + 0.8 + 0.9) / 3)
+    assert t.loc[0, "test_steps_to_target"] == 400 and t.loc[0, "test_final_SR"] == 0.87
+    assert t.loc[0, "env_steps_per_s"] == 20.0 and t.loc[0, "wall_minutes"] == 4.0
+    assert math.isnan(t.loc[1, "val_steps_to_target"]) and math.isnan(t.loc[1, "test_final_SR"])
+    assert plot([a], 0.85, tmp_path / "f.png").stat().st_size > 0
