@@ -25,12 +25,14 @@ import platform
 import statistics
 import tempfile
 import time
+from dataclasses import asdict
 from pathlib import Path
 
 import torch
 import torchrl
 
 from crowdrl._native import native_status
+from crowdrl.io import code_commit
 from crowdrl.machine import cpu_model
 from crowdrl.train import RunSpec, preset, train
 
@@ -95,7 +97,10 @@ def main() -> None:
             ap.error(f"--set expects KEY=VALUE, got {kv!r}")
         k, v = kv.split("=", 1)
         overrides[k] = _value(v)
-    preset(args.preset, **overrides).validate()  # bad overrides fail before any training
+    try:  # bad overrides fail before any training, in one line
+        preset(args.preset, **overrides).validate()
+    except (ValueError, TypeError) as e:
+        ap.error(f"--preset / --set: {e}")
     with tempfile.TemporaryDirectory() as tmp:
         out = args.out_dir or Path(tmp)
         runs = [run_seed(s, args, overrides, out) for s in args.seeds]
@@ -110,7 +115,8 @@ def main() -> None:
            "all_final_sr_at_target": all(r["final_sr"] >= args.target for r in runs),
            "cpu": cpu_model(), "threads": torch.get_num_threads(), "native": native_status(),
            "torch": torch.__version__, "torchrl": torchrl.__version__,
-           "python": platform.python_version()}
+           "python": platform.python_version(), "commit": code_commit(),
+           "config": asdict(preset(args.preset, **overrides))}
     text = json.dumps(doc, indent=2, allow_nan=False)
     print(text)
     if args.json is not None:
