@@ -190,8 +190,9 @@ def test_packed_attention_is_the_padded_attention_of_the_valid_rows() -> None:
     (gref,) = torch.autograd.grad((ref.reshape(R, h * d) * w).sum(), dense)
     torch.testing.assert_close(z, ref.reshape(R, h * d))
     torch.testing.assert_close(gz, gref[rows, cols])
-    assert torch.autograd.gradcheck(
-        lambda x: PackedAttention.apply(x, rows, cols, valid, 0.3), (qkv.detach().requires_grad_(),))
+    x0 = qkv.detach().requires_grad_()
+    assert torch.autograd.gradcheck(lambda x: PackedAttention.apply(x, rows, cols, valid, 0.3),
+                                    (x0,))
 
 
 def test_reset_gru_matches_nn_gru() -> None:
