@@ -63,6 +63,8 @@ def _comparable(record: dict[str, Any]) -> dict[str, Any]:
     rec.pop("logger", None)
     for k in BUDGET_FIELDS:
         rec.get("train", {}).pop(k, None)
+    # a preset's name is a label: a renamed preset (cpu -> cpu_v1) still owns its runs
+    rec.get("train", {}).pop("name", None)
     return rec
 
 

@@ -1,8 +1,9 @@
 """PPO training: one readable loop (TorchRL ``ClipPPOLoss`` + functional GAE).
 
 Every hyperparameter is a field of :class:`TrainConfig`; the presets ``paper`` (the reference,
-§6 of docs/reference), ``cpu`` (tuned for this library's batched simulator on a small CPU) and
-``smoke`` (seconds, for tests) are in :data:`TRAIN_PRESETS`.
+§6 of docs/reference), ``cpu`` (tuned for this library's batched simulator on a small CPU;
+``cpu_v1`` its earlier version), ``demo`` (the README's main job) and ``smoke`` (seconds, for
+tests) are in :data:`TRAIN_PRESETS`.
 
 A run directory receives ``progress.csv`` (every ``log_every`` updates), ``curve.csv`` (learning
 curve on fixed test cases every ``eval_every`` updates), ``checkpoints/last.pt`` (every
@@ -149,11 +150,16 @@ TRAIN_PRESETS: dict[str, TrainConfig] = {
     "paper": TrainConfig(checkpoint_series_every=2000),
     # The CPU profile: small net, many envs (the simulator is batched; 128 x 30 steps, 4
     # minibatches of 32 sequences: the larger matmuls make an env-step ~1.4x cheaper than with
-    # 64 envs), a larger learning rate for the larger batch. See docs/training.md for the run
-    # that reached SR >= 0.8 with it.
-    "cpu": TrainConfig(total_env_steps=4_000_000, num_envs=128, rollout_len=30, lr=3e-4,
-                       net_size="small", epochs=5, minibatches=4, checkpoint_every=50,
-                       log_every=5, eval_every=0, checkpoint_series=11),
+    # 64 envs). lr 1e-3 decayed linearly to 0 over 2 M env-steps, 3 epochs: chosen over 3 seeds
+    # per candidate on validation cases (docs/training.md, "The cpu preset").
+    "cpu": TrainConfig(total_env_steps=2_000_000, num_envs=128, rollout_len=30, lr=1e-3,
+                       lr_schedule="linear", net_size="small", epochs=3, minibatches=4,
+                       checkpoint_every=50, log_every=5, eval_every=0, checkpoint_series=11),
+    # The cpu preset before issue #12 (named `cpu` until then): 4 M env-steps, lr 3e-4 constant,
+    # 5 epochs. results/paper_cpu_v1/ and the CPU runs of docs/training.md were made with it.
+    "cpu_v1": TrainConfig(total_env_steps=4_000_000, num_envs=128, rollout_len=30, lr=3e-4,
+                          net_size="small", epochs=5, minibatches=4, checkpoint_every=50,
+                          log_every=5, eval_every=0, checkpoint_series=11),
     # The README's main job: a policy that navigates within minutes on a 2-core CPU. train=demo
     # also selects a 6-human crowd (conf/train_env/demo.yaml); lr 1e-3 learns it ~2x faster per
     # env-step than 3e-4 (validation cases, docs/training.md).
@@ -565,7 +571,7 @@ def ppo_update(batch: TensorDictBase, ac, loss_module: ClipPPOLoss, optim, param
 
 
 def preset(name: str, **overrides: Any) -> TrainConfig:
-    """A training preset (``paper``, ``cpu``, ``smoke``) with overrides."""
+    """A training preset (``paper``, ``cpu``, ``cpu_v1``, ``demo``, ``smoke``) with overrides."""
     if name not in TRAIN_PRESETS:
         raise ValueError(f"unknown training preset {name!r}; valid: {sorted(TRAIN_PRESETS)}")
     known = {f.name for f in fields(TrainConfig)}

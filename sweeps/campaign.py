@@ -3,6 +3,10 @@
     python sweeps/campaign.py status                 # every run: done / partial / to do
     python sweeps/campaign.py next --hours 2.5       # the runs that fit, as two lanes
     python sweeps/campaign.py next --hours 2.5 --launch   # ... started in the background
+    python sweeps/campaign.py --train cpu_v1 status  # another training preset's campaign
+
+The campaign of training preset P lives in ``results/paper_<P>/`` (the grids' ``results_dir``);
+the default is the ``cpu`` preset.
 
 A part is the runs whose estimated wall time fits in the hours given. A run still computing
 when a sitting ends keeps its last checkpoint (every 50 updates, a few minutes of training);
@@ -32,13 +36,14 @@ import yaml
 from crowdrl.config import run_name
 
 ROOT = Path(__file__).resolve().parents[1]
-RESULTS = ROOT / "results" / "paper_cpu"
+RESULTS = ROOT / "results"
+TRAIN = "cpu"  # the default training preset
 GRIDS = ("table1", "table2", "fig8", "table1_fork", "table2_sfgst")
 EXTRA = ("table2_sfgst",)  # the labelled extra row: run last, not counted in the 66
 # minutes per run, 1 thread with two runs at once on a 2-core AMD EPYC, until COMPLETE files
-# give measured ones (the cpu preset: 4 M env-steps, DS-RNN 8 M; checkpoint series included)
-DEFAULT_MINUTES = {"dsrnn": 130.0, "gst": 90.0}
-OTHER_MINUTES = 60.0
+# give measured ones (the cpu preset: 2 M env-steps, 3 epochs, DS-RNN 4 M; the series included)
+DEFAULT_MINUTES = {"dsrnn": 60.0, "gst": 40.0}
+OTHER_MINUTES = 30.0
 PRETRAINED = ("constvel-tgrf-orca-s0", "gst-tgrf-orca-s0", "constvel-tgrf-sf-s0",
               "gst-tgrf-sf-s0")
 
@@ -46,13 +51,14 @@ PRETRAINED = ("constvel-tgrf-orca-s0", "gst-tgrf-orca-s0", "constvel-tgrf-sf-s0"
 @dataclass(frozen=True)
 class Run:
     grid: str
-    folder: str  # results/paper_cpu/<folder>/<name>
+    folder: str  # results/paper_<train>/<folder>/<name>
     name: str
     overrides: tuple[str, ...]
+    train: str = TRAIN
 
     @property
     def dir(self) -> Path:
-        return RESULTS / self.folder / self.name
+        return RESULTS / f"paper_{self.train}" / self.folder / self.name
 
     @property
     def status(self) -> str:
@@ -70,10 +76,11 @@ class Run:
 
     def command(self) -> str:
         return " ".join(["python -m crowdrl.run -m --config-dir sweeps --config-name",
-                         self.grid, *map(shlex.quote, self.overrides), "train.threads=1"])
+                         self.grid, *map(shlex.quote, self.overrides), f"train={self.train}",
+                         "train.threads=1"])
 
 
-def grid_runs(grid: str) -> list[Run]:
+def grid_runs(grid: str, train: str = TRAIN) -> list[Run]:
     """The runs of ``sweeps/<grid>.yaml`` (its sweeper params' product), named by
     `crowdrl.config.run_name` as crowdrl.run names them."""
     cfg = yaml.safe_load((ROOT / "sweeps" / f"{grid}.yaml").read_text())
@@ -85,13 +92,14 @@ def grid_runs(grid: str) -> list[Run]:
                                           if k.startswith("method.")}}
         name = run_name({"method": method, "reward": {"name": p["reward"]},
                          "humans": {"model": p["humans"]}, "seed": p["seed"]})
-        runs.append(Run(grid, cfg["sweep"], name, tuple(f"{k}={v}" for k, v in p.items())))
+        runs.append(Run(grid, cfg["sweep"], name, tuple(f"{k}={v}" for k, v in p.items()),
+                        train))
     return runs
 
 
-def campaign() -> list[Run]:
-    """All 66 runs and the 6 extra ones, in the order they are run."""
-    runs = [r for g in GRIDS for r in grid_runs(g)]
+def campaign(train: str = TRAIN) -> list[Run]:
+    """All 66 runs and the 6 extra ones of preset ``train``, in the order they are run."""
+    runs = [r for g in GRIDS for r in grid_runs(g, train)]
 
     def rank(r: Run) -> tuple:
         seed = int(r.name.rsplit("-s", 1)[1])
@@ -147,6 +155,7 @@ def next_part(runs: list[Run], hours: float, jobs: int) -> list[list[Run]]:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--train", default=TRAIN, help="training preset (crowdrl.train.TRAIN_PRESETS)")
     sub = ap.add_subparsers(dest="cmd", required=True)
     sub.add_parser("status")
     nxt = sub.add_parser("next")
@@ -154,7 +163,12 @@ def main() -> None:
     nxt.add_argument("--jobs", type=int, default=2, help="runs at once (one thread each)")
     nxt.add_argument("--launch", action="store_true", help="start the lanes in the background")
     args = ap.parse_args()
-    runs = campaign()
+    from crowdrl.train import TRAIN_PRESETS
+
+    if args.train not in TRAIN_PRESETS:
+        ap.error(f"--train: unknown training preset {args.train!r}; valid: "
+                 f"{sorted(TRAIN_PRESETS)}")
+    runs = campaign(args.train)
     if args.cmd == "status":
         est = minutes(runs)
         for r in runs:
@@ -176,7 +190,7 @@ def main() -> None:
     if not lanes:
         print("nothing fits (or nothing left)")
         return
-    logs = RESULTS / "logs"
+    logs = RESULTS / f"paper_{args.train}" / "logs"
     for i, lane in enumerate(lanes):
         script = " ; ".join(r.command() for r in lane)  # a failed run does not stop the lane
         print(f"lane {i}: {', '.join(r.name for r in lane)}\n  {script}")

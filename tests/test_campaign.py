@@ -33,13 +33,16 @@ def test_next_part_fits_the_hours(monkeypatch, tmp_path):
     for lane in lanes:
         assert sum(est[(r.method, r.humans)] for r in lane) <= 150
     assert lanes[0][0].name == "constvel-tgrf-orca-s0"
-    assert "--config-name table1 method=constvel reward=tgrf humans=orca seed=0" in (
+    assert "--config-name table1 method=constvel reward=tgrf humans=orca seed=0 train=cpu" in (
         lanes[0][0].command())
-    assert campaign.next_part(runs, hours=0.5, jobs=2) == []
+    old = campaign.campaign("cpu_v1")[0]
+    assert old.dir == tmp_path / "paper_cpu_v1" / "table1" / old.name
+    assert "train=cpu_v1" in old.command()
+    assert campaign.next_part(runs, hours=0.4, jobs=2) == []
 
 
 def _fake_run(tmp_path, run, frames: int | None, complete: dict | None = None):
-    d = tmp_path / run.folder / run.name
+    d = run.dir
     d.mkdir(parents=True)
     (d / "config.yaml").write_text("train:\n  total_env_steps: 4000\n")
     if frames is not None:
@@ -59,5 +62,5 @@ def test_partial_runs_resume_first_with_their_remaining_time(monkeypatch, tmp_pa
     _fake_run(tmp_path, late, frames=3000)  # 3/4 trained
     assert campaign.minutes(runs)["constvel", "orca"] == 100.0
     assert campaign.left(late) == 0.25
-    lanes = campaign.next_part(runs, hours=0.5, jobs=2)
-    assert lanes == [[late]]  # 25 min left fits half an hour; nothing else does
+    lanes = campaign.next_part(runs, hours=0.45, jobs=2)
+    assert lanes == [[late]]  # 25 min left fits 27 minutes; nothing else does (>= 30 min)

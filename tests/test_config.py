@@ -201,10 +201,10 @@ def test_method_options_variants_and_budget(tmp_path):
     # DS-RNN trains twice the preset's budget (paper: 2e7 vs 1e7)
     steps = resolve(_compose("method=nopred", "train=cpu", *base)).train.total_env_steps
     ds = resolve(_compose("method=dsrnn", "train=cpu", *base))
-    assert steps == 4_000_000 and ds.train.total_env_steps == 8_000_000
+    assert steps == 2_000_000 and ds.train.total_env_steps == 4_000_000
     assert ds.record["method"]["budget_factor"] == 2.0
     one = resolve(_compose("method=dsrnn", "train=cpu", "method.budget_factor=1", *base))
-    assert one.train.total_env_steps == 4_000_000
+    assert one.train.total_env_steps == 2_000_000
     with pytest.raises(ValueError, match="budget_factor"):
         resolve(_compose("method=dsrnn", "method.budget_factor=0", *base))
 

@@ -140,6 +140,17 @@ def test_different_config_is_refused_and_nothing_written(grid):
     assert before == after
 
 
+def test_a_renamed_preset_keeps_its_runs_but_other_values_do_not():
+    from crowdrl.run import _comparable, _diff
+
+    old = {"seed": 0, "train": {"name": "cpu", "lr": 3e-4, "total_env_steps": 4}}
+    renamed = {"seed": 0, "train": {"name": "cpu_v1", "lr": 3e-4, "total_env_steps": 4}}
+    assert _diff(_comparable(old), _comparable(renamed)) == []
+    other = {"seed": 0, "train": {"name": "cpu", "lr": 1e-3, "total_env_steps": 4}}
+    assert _diff(_comparable(old), _comparable(other)) == [
+        "train.lr: existing 0.0003 != requested 0.001"]
+
+
 def test_unknown_option_and_unwritable_dir(tmp_path):
     out = _run("method=foo", check=False)
     assert out.returncode != 0 and "method/foo" in out.stderr

@@ -200,10 +200,11 @@ def test_series_updates_closed_forms():
     paper = preset("paper")
     assert paper.num_updates == 20834
     assert paper.series_updates == (*range(2000, 20001, 2000), 20834)
-    # the cpu preset: 11 evenly spaced over ceil(4e6 / 3840) = 1042 updates
+    # the cpu preset: 11 evenly spaced over ceil(2e6 / 3840) = 521 updates (cpu_v1: 4e6, 1042)
     cpu = preset("cpu")
-    assert cpu.series_updates == tuple(round(i * 1042 / 11) for i in range(1, 12))
-    assert cpu.series_updates[-1] == 1042 and len(cpu.series_updates) == 11
+    assert cpu.series_updates == tuple(round(i * 521 / 11) for i in range(1, 12))
+    assert cpu.series_updates[-1] == 521 and len(cpu.series_updates) == 11
+    assert preset("cpu_v1").series_updates[-1] == 1042
     assert series_updates(3, n=3) == (1, 2, 3)
     assert series_updates(2, n=3) == (1, 2)  # never more copies than updates
     assert series_updates(5, every=2) == (2, 4, 5)
