@@ -126,12 +126,16 @@ GST_INLINE void gemmRows(const T* X, int64_t ldx, const T* WT, int64_t O, const 
   }
 }
 
-// Y [R, O] (row stride ldy) from X [R, K] (row stride ldx) and WT [K, O].
+// Y [R, O] (row stride ldy) from X [R, K] (row stride ldx) and WT [K, O]: tiles of 6 rows
+// (12 accumulators + 2 weight vectors + 1 broadcast fit AVX2's 16 registers), then 4, 2, 1.
+// Every output sums over k in the same order whatever its tile, so the tiling is bit-neutral.
 template <typename T>
 GST_INLINE void gemm(const T* X, int64_t ldx, int64_t R, const T* WT, int64_t O, const T* bias,
                      int64_t K, T* Y, int64_t ldy, bool acc = false, bool relu = false) {
   int64_t r = 0;
+  for (; r + 6 <= R; r += 6) gemmRows<T, 6>(X + r * ldx, ldx, WT, O, bias, K, Y + r * ldy, ldy, acc, relu);
   for (; r + 4 <= R; r += 4) gemmRows<T, 4>(X + r * ldx, ldx, WT, O, bias, K, Y + r * ldy, ldy, acc, relu);
+  for (; r + 2 <= R; r += 2) gemmRows<T, 2>(X + r * ldx, ldx, WT, O, bias, K, Y + r * ldy, ldy, acc, relu);
   for (; r < R; ++r) gemmRows<T, 1>(X + r * ldx, ldx, WT, O, bias, K, Y + r * ldy, ldy, acc, relu);
 }
 
