@@ -150,10 +150,10 @@ TRAIN_PRESETS: dict[str, TrainConfig] = {
     "paper": TrainConfig(checkpoint_series_every=2000),
     # The CPU profile: small net, many envs (the simulator is batched; 128 x 30 steps, 4
     # minibatches of 32 sequences: the larger matmuls make an env-step ~1.4x cheaper than with
-    # 64 envs). lr 1e-3 decayed linearly to 0 over 2 M env-steps, 3 epochs: chosen over 3 seeds
+    # 64 envs). lr 1e-3 decayed linearly to 0 over 2 M env-steps, 5 epochs: chosen over 3 seeds
     # per candidate on validation cases (docs/training.md, "The cpu preset").
     "cpu": TrainConfig(total_env_steps=2_000_000, num_envs=128, rollout_len=30, lr=1e-3,
-                       lr_schedule="linear", net_size="small", epochs=3, minibatches=4,
+                       lr_schedule="linear", net_size="small", epochs=5, minibatches=4,
                        checkpoint_every=50, log_every=5, eval_every=0, checkpoint_series=11),
     # The cpu preset before issue #12 (named `cpu` until then): 4 M env-steps, lr 3e-4 constant,
     # 5 epochs. results/paper_cpu_v1/ and the CPU runs of docs/training.md were made with it.

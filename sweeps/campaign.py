@@ -41,9 +41,9 @@ TRAIN = "cpu"  # the default training preset
 GRIDS = ("table1", "table2", "fig8", "table1_fork", "table2_sfgst")
 EXTRA = ("table2_sfgst",)  # the labelled extra row: run last, not counted in the 66
 # minutes per run, 1 thread with two runs at once on a 2-core AMD EPYC, until COMPLETE files
-# give measured ones (the cpu preset: 2 M env-steps, 3 epochs, DS-RNN 4 M; the series included)
-DEFAULT_MINUTES = {"dsrnn": 60.0, "gst": 40.0}
-OTHER_MINUTES = 30.0
+# give measured ones (the cpu preset: 2 M env-steps, DS-RNN 4 M; the series included)
+DEFAULT_MINUTES = {"dsrnn": 90.0, "gst": 55.0}
+OTHER_MINUTES = 42.0
 PRETRAINED = ("constvel-tgrf-orca-s0", "gst-tgrf-orca-s0", "constvel-tgrf-sf-s0",
               "gst-tgrf-sf-s0")
 

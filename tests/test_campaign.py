@@ -38,7 +38,7 @@ def test_next_part_fits_the_hours(monkeypatch, tmp_path):
     old = campaign.campaign("cpu_v1")[0]
     assert old.dir == tmp_path / "paper_cpu_v1" / "table1" / old.name
     assert "train=cpu_v1" in old.command()
-    assert campaign.next_part(runs, hours=0.4, jobs=2) == []
+    assert campaign.next_part(runs, hours=0.6, jobs=2) == []
 
 
 def _fake_run(tmp_path, run, frames: int | None, complete: dict | None = None):
@@ -62,5 +62,5 @@ def test_partial_runs_resume_first_with_their_remaining_time(monkeypatch, tmp_pa
     _fake_run(tmp_path, late, frames=3000)  # 3/4 trained
     assert campaign.minutes(runs)["constvel", "orca"] == 100.0
     assert campaign.left(late) == 0.25
-    lanes = campaign.next_part(runs, hours=0.45, jobs=2)
-    assert lanes == [[late]]  # 25 min left fits 27 minutes; nothing else does (>= 30 min)
+    lanes = campaign.next_part(runs, hours=0.6, jobs=2)
+    assert lanes == [[late]]  # 25 min left fits 36 minutes; nothing else does (>= 42 min)
