@@ -16,6 +16,7 @@ import matplotlib
 import numpy as np
 import torch
 
+from crowdrl.docfigures import save
 from crowdrl.rewards import PRESETS, Outcome, RewardFunction, normal_pdf, pred_penalties, tgrf
 
 matplotlib.use("Agg")
@@ -160,10 +161,7 @@ def reward_balance(out: Path) -> Path:
 
 
 def _save(fig, path: Path) -> Path:
-    fig.tight_layout()
-    fig.savefig(path, dpi=DPI)
-    plt.close(fig)
-    return path
+    return save(fig, path, DPI)
 
 
 FIGURES = (fig3_normal, fig4_tgrf_surface, fig5_transformability, fig6_reward_plane, reward_balance)

@@ -18,6 +18,8 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import pandas as pd  # noqa: E402
 
+from crowdrl.docfigures import save  # noqa: E402
+
 
 def plot(run_dir: Path, evals: Path | None, out: Path) -> Path:
     prog = pd.read_csv(run_dir / "progress.csv")
@@ -39,11 +41,7 @@ def plot(run_dir: Path, evals: Path | None, out: Path) -> Path:
     ax.plot(prog["frames"] / 1e6, prog["episode_return"].rolling(5, min_periods=1).mean())
     ax.set_xlabel("env-steps (millions)")
     ax.set_ylabel("episode return (training)")
-    fig.tight_layout()
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=90)
-    plt.close(fig)
-    return out
+    return save(fig, out)
 
 
 def main() -> None:

@@ -22,6 +22,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import pandas as pd  # noqa: E402
 
+from crowdrl.docfigures import save  # noqa: E402
 from crowdrl.report.tables import markdown_table  # noqa: E402
 
 COLUMNS = ["candidate", "seed", "val_steps_to_target", "val_minutes_to_target", "val_final_SR",
@@ -96,11 +97,7 @@ def plot(sweeps: list[Path], target: float, out: Path) -> Path:
             ax.legend(fontsize=7, loc="lower right")
     axes[0].set_ylabel("SR (mean action)")
     axes[0].set_ylim(0, 1)
-    fig.tight_layout()
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=100)
-    plt.close(fig)
-    return out
+    return save(fig, out, dpi=100)
 
 
 def main() -> None:
