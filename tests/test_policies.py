@@ -125,6 +125,32 @@ def test_hh_attn_pack_and_fuse_are_exact() -> None:
     torch.testing.assert_close(with_grad.detach(), run(dense, small)["loc"], atol=1e-5, rtol=1e-4)
 
 
+@pytest.mark.parametrize("backend", ["native", "torch"])
+def test_hh_attn_packed_gradients_match_dense(backend: str, monkeypatch: pytest.MonkeyPatch
+                                              ) -> None:
+    """The packed CPU path (ragged HH attention, packed RH attention) has the dense path's
+    parameter gradients, in float64 to rounding."""
+    from crowdrl.policies import attention
+
+    if backend == "native" and not attention.EXT.available():
+        pytest.skip(f"native attention unavailable: {attention.EXT.error}")
+    monkeypatch.setenv("CROWDRL_ATTN_NATIVE", "1" if backend == "native" else "0")
+    torch.manual_seed(0)
+    nets = [build_actor_critic("hh_attn", size="small", num_humans=N, pack_detected=p).double()
+            for p in (False, True)]
+    nets[1].load_state_dict(nets[0].state_dict())
+    td = make_obs((6, 7), p_init=0.1).apply(
+        lambda x: x.double() if x.is_floating_point() else x)
+    grads = []
+    for ac in nets:
+        out = ac.critic(ac.actor(td.clone()))
+        (out["loc"].sum() + out["state_value"].square().sum()).backward()
+        grads.append({k: p.grad for k, p in ac.named_parameters()})
+    assert grads[0].keys() == grads[1].keys()
+    for k in grads[0]:
+        torch.testing.assert_close(grads[1][k], grads[0][k], atol=1e-10, rtol=1e-8, msg=k)
+
+
 def test_hh_self_attention_matches_multihead_attention() -> None:
     torch.manual_seed(0)
     ac = build_actor_critic("hh_attn", size="small", num_humans=N, pack_detected=False)
@@ -132,7 +158,7 @@ def test_hh_self_attention_matches_multihead_attention() -> None:
     sa = base.spatial_attn
     edges = torch.randn(5, N, 12)
     valid = torch.arange(N) < torch.tensor([1, 2, 3, 6, 4]).unsqueeze(-1)
-    feat, _ = base._human_features(edges, valid)
+    feat, _, _ = base._human_features(edges, valid)
     emb = sa.embedding_layer(edges).transpose(0, 1)  # the reference is sequence-first
     z, _ = sa.multihead_attn(
         sa.q_linear(emb), sa.k_linear(emb), sa.v_linear(emb), key_padding_mask=~valid

@@ -11,15 +11,38 @@ used. Both compute the same function; they differ by float rounding (~1e-6), not
 and scatters / gathers them straight into the layout the products read: bit-identical to
 padding the rows and calling `SmallAttention`, with ~2/3 less data movement (the padded
 tensors' permute copies and their backward); the PPO update ~15% faster at the `cpu` preset.
+
+`RaggedAttention` (the default of `packed_attention` on the CPU): the native kernel
+``csrc/attention.cpp`` attends among each position's valid rows only, n^2 instead of N^2 score
+entries per head, with no padded tensor at all. Same function as `PackedAttention`, not bit for
+bit (float rounding ~1e-7 relative). ``CROWDRL_ATTN_NATIVE=0`` (or ``backend="torch"``) selects
+`PackedAttention`.
 """
 
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import torch
 import torch.nn.functional as F
 from torch import Tensor
+
+from crowdrl._native import NativeExtension, simd_cflags
+
+
+def _ops():
+    """The loaded ops' namespace (``forward``, ``backward``); raises if they are missing."""
+    ops = torch.ops.crowdrl_attn
+    ops.forward, ops.backward  # noqa: B018 - resolve both now
+    return ops
+
+
+# -fopenmp: at::parallel_for is inline and uses OpenMP; no -ffast-math (see gst_native.py)
+EXT = NativeExtension(
+    "attn", [Path(__file__).resolve().parent / "csrc" / "attention.cpp"],
+    _ops, extra_cflags=["-O3", "-fopenmp", "-Wno-psabi", *simd_cflags()],
+    extra_ldflags=["-fopenmp"], what="native HH-attention kernel")
 
 
 def _attend(q: Tensor, k: Tensor, v: Tensor, valid: Tensor, scale: float) -> tuple[Tensor, Tensor]:
@@ -117,6 +140,43 @@ class PackedAttention(torch.autograd.Function):
         return g.permute(1, 3, 0, 2, 4)[rows, cols], None, None, None, None
 
 
-def packed_attention(qkv: Tensor, rows: Tensor, cols: Tensor, valid: Tensor) -> Tensor:
-    """`PackedAttention`: ``[R, 3, h, d]`` packed (q, k, v) -> ``[R, h * d]`` (CPU path)."""
-    return PackedAttention.apply(qkv, rows, cols, valid, 1.0 / math.sqrt(qkv.shape[-1]))
+class RaggedAttention(torch.autograd.Function):
+    """`PackedAttention` by the native kernel: ``qkv`` ``[R, 3, h, d]`` holds the rows of P
+    positions one after the other (position p: rows ``offsets[p] .. offsets[p + 1]``), which
+    attend among themselves; returns ``[R, h * d]``."""
+
+    @staticmethod
+    def forward(ctx, qkv: Tensor, offsets: Tensor, scale: float) -> Tensor:
+        R, _, h, d = qkv.shape
+        save = ctx.needs_input_grad[0]  # keep the softmax weights for backward
+        z, weights = EXT.require().forward(qkv.contiguous(), offsets, scale, save)
+        ctx.save_for_backward(qkv, offsets, weights)
+        ctx.scale = scale
+        return z.view(R, h * d)
+
+    @staticmethod
+    def backward(ctx, grad_out: Tensor):
+        qkv, offsets, weights = ctx.saved_tensors
+        R, _, h, d = qkv.shape
+        g = EXT.require().backward(qkv.contiguous(), offsets, weights,
+                                   grad_out.contiguous().view(R, h, d), ctx.scale)
+        return g, None, None
+
+
+def packed_attention(qkv: Tensor, rows: Tensor, cols: Tensor, valid: Tensor,
+                     backend: str | None = None) -> Tensor:
+    """Attention among the valid rows of each position: ``[R, 3, h, d]`` packed (q, k, v) ->
+    ``[R, h * d]`` (HH Attn's CPU path). The rows are ``valid``'s True entries in row-major
+    order (as ``valid.nonzero()`` lists them), at ``(rows, cols)``.
+
+    ``backend`` (`crowdrl._native.BACKENDS`; None = the process default, see
+    ``CROWDRL_ATTN_NATIVE``): `RaggedAttention` where the native kernel applies (CPU, float32 /
+    float64), else `PackedAttention`.
+    """
+    scale = 1.0 / math.sqrt(qkv.shape[-1])
+    if EXT.applies(backend, qkv, grad_ok=True):
+        counts = valid.sum(1)
+        offsets = torch.zeros(counts.numel() + 1, dtype=torch.long, device=counts.device)
+        torch.cumsum(counts, 0, out=offsets[1:])
+        return RaggedAttention.apply(qkv, offsets, scale)
+    return PackedAttention.apply(qkv, rows, cols, valid, scale)

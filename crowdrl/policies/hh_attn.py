@@ -215,8 +215,11 @@ class HHAttnNet(TrunkBase):
             return F.relu(F.linear(z, *fused))
         return F.relu(self.spatial_linear[0](self.spatial_attn.multihead_attn.out_proj(z)))
 
-    def _human_features(self, edges: Tensor, valid: Tensor) -> tuple[Tensor, Tensor]:
-        """Human features ``[P, N, D]`` and RH keys ``[P, N, a]`` (masked rows: 0 if packed)."""
+    def _human_features(self, edges: Tensor, valid: Tensor
+                        ) -> tuple[Tensor, Tensor, Tensor | None]:
+        """Human features and RH keys: packed ``[R, D]``, ``[R, a]`` with the rows' flat
+        indices into the ``[P, N]`` grid (``valid``'s True entries in row-major order) if
+        packing, else padded ``[P, N, D]``, ``[P, N, a]`` and None."""
         P, N, E = edges.shape
         pack = self.pack_detected
         if pack is None:
@@ -238,9 +241,8 @@ class HHAttnNet(TrunkBase):
         feat = self._spatial_out(z, (w[2], w[3]) if fuse else None)
         key = self.attn.spatial_edge_layer(feat)
         if pack:
-            feat = feat.new_zeros(P * N, feat.shape[-1]).index_copy_(0, idx, feat)
-            key = key.new_zeros(P * N, key.shape[-1]).index_copy_(0, idx, key)
-        return feat.view(P, N, -1), key.view(P, N, -1)
+            return feat, key, idx
+        return feat.view(P, N, -1), key.view(P, N, -1), None
 
     def forward(
         self, obs: Mapping[str, Tensor], state: Mapping[str, Tensor], is_init: Tensor
@@ -252,17 +254,38 @@ class HHAttnNet(TrunkBase):
         robot = self.robot_linear(robot_in)  # [P, Dr]
         dhn = obs["detected_human_num"].reshape(P, 1).clamp(1, N)
         valid = torch.arange(N, device=edges.device) < dhn  # [P, N]
-        feat, key = self._human_features(edges.reshape(P, N, E), valid)
+        feat, key, idx = self._human_features(edges.reshape(P, N, E), valid)
         query = self.attn.temporal_edge_layer(robot)  # [P, a]
-        score = torch.bmm(key, query.unsqueeze(-1)).squeeze(-1) * (N / math.sqrt(key.shape[-1]))
-        weight = torch.softmax(score.masked_fill(~valid, -1e9), -1)
-        attn_out = torch.bmm(weight.unsqueeze(1), feat).squeeze(1)  # [P, D]
+        scale = N / math.sqrt(key.shape[-1])
+        if idx is None:
+            score = torch.bmm(key, query.unsqueeze(-1)).squeeze(-1) * scale
+            weight = torch.softmax(score.masked_fill(~valid, -1e9), -1)
+            attn_out = torch.bmm(weight.unsqueeze(1), feat).squeeze(1)  # [P, D]
+        else:
+            attn_out = packed_rh_attention(query, key, feat, idx // N, scale)
         nr = self.node_rnn
         x = torch.cat(
             [F.relu(nr.encoder_linear(robot)), F.relu(nr.edge_attention_embed(attn_out))], -1
         )
         hs = nr.gru(x.view(M, T, -1), state["h_node"], is_init)  # [M, T, H]
         return nr.output_linear(hs), {"h_node": hs}
+
+
+def packed_rh_attention(query: Tensor, key: Tensor, feat: Tensor, rows: Tensor,
+                        scale: float) -> Tensor:
+    """Robot-human attention over packed rows: position p's output is
+    ``sum_r softmax_r(scale * key_r . query_p) feat_r`` over its rows r (``rows[r] == p``).
+
+    The padded form's masked rows get softmax weight exactly 0, so this is the same function
+    without the zero-padded ``[P, N, D]`` tensors and their batched matrix-vector products.
+    """
+    P = query.shape[0]
+    score = (key * query.index_select(0, rows)).sum(-1) * scale
+    # the softmax's shift: any constant per position gives the same value and gradient
+    top = score.new_full((P,), float("-inf")).scatter_reduce_(0, rows, score.detach(), "amax")
+    e = torch.exp(score - top.index_select(0, rows))
+    weight = e / e.new_zeros(P).index_add(0, rows, e).index_select(0, rows)
+    return feat.new_zeros(P, feat.shape[-1]).index_add(0, rows, weight.unsqueeze(-1) * feat)
 
 
 def hh_attn_macs(
