@@ -9,7 +9,7 @@ from crowdrl._native import NativeExtension, native_status
 
 def test_native_status_lists_every_backend():
     status = native_status(build=False)
-    assert set(status) >= {"orca", "sf", "scenario", "gst", "attn"}
+    assert set(status) >= {"orca", "sf", "scenario", "gst", "attn", "gru"}
     for value in status.values():
         assert value is True or isinstance(value, str)
 

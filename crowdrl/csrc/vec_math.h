@@ -101,4 +101,14 @@ CROWDRL_VEC_INLINE VT<double>::V vexp(VT<double>::V x) {
   return p * s;
 }
 
+// sigmoid and tanh from vexp (the GRU / LSTM gates)
+template <typename V>
+CROWDRL_VEC_INLINE V vsigmoid(V x) {
+  return 1 / (1 + vexp(-x));
+}
+template <typename V>
+CROWDRL_VEC_INLINE V vtanh(V x) {
+  return 2 / (1 + vexp(-2 * x)) - 1;
+}
+
 }  // namespace crowdrl::vec

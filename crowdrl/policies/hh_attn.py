@@ -48,6 +48,7 @@ from .common import (
     gru_macs,
     head_macs,
     init_,
+    is_batched,
     linear_macs,
     register_policy,
 )
@@ -84,14 +85,6 @@ SIZES: dict[str, HHAttnSizes] = {
         head_hidden=64,
     ),
 }
-
-
-def _is_batched(x: Tensor) -> bool:
-    """True under functorch vmap, where data-dependent shapes (nonzero) are not allowed."""
-    try:
-        return bool(torch._C._functorch.is_batchedtensor(x))
-    except AttributeError:  # pragma: no cover
-        return False
 
 
 class SpatialEdgeSelfAttn(nn.Module):
@@ -224,7 +217,7 @@ class HHAttnNet(TrunkBase):
         pack = self.pack_detected
         if pack is None:
             pack = edges.device.type == "cpu"
-        pack = pack and not _is_batched(edges)
+        pack = pack and not is_batched(edges)
         flat = edges.reshape(P * N, E)
         idx = valid.reshape(-1).nonzero().squeeze(-1) if pack else None
         x = flat.index_select(0, idx) if pack else flat

@@ -46,16 +46,7 @@
 
 namespace {
 
-using namespace crowdrl::vec;  // VT, vload, vstore, vsplat, vexp
-
-template <typename V>
-GST_INLINE V vsigmoid(V x) {
-  return 1 / (1 + vexp(-x));
-}
-template <typename V>
-GST_INLINE V vtanh(V x) {
-  return 2 / (1 + vexp(-2 * x)) - 1;
-}
+using namespace crowdrl::vec;  // VT, vload, vstore, vsplat, vexp, vsigmoid, vtanh
 
 // ---- weights -----------------------------------------------------------------------------
 

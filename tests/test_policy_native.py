@@ -1,4 +1,6 @@
-"""The native ragged HH attention (crowdrl/policies/csrc/attention.cpp) against PackedAttention."""
+"""The policies' native kernels against their torch twins: the ragged HH attention
+(crowdrl/policies/csrc/attention.cpp) against PackedAttention, the GRU recurrence
+(csrc/gru.cpp) against torch.gru_cell."""
 
 from __future__ import annotations
 
@@ -7,9 +9,12 @@ import torch
 
 from crowdrl.policies import attention
 from crowdrl.policies.attention import RaggedAttention, packed_attention
+from crowdrl.policies.common import GRU_EXT, GRURecurrence, ResetGRU
 
-pytestmark = pytest.mark.skipif(not attention.EXT.available(),
+needs_attn = pytest.mark.skipif(not attention.EXT.available(),
                                 reason=f"native attention unavailable: {attention.EXT.error}")
+needs_gru = pytest.mark.skipif(not GRU_EXT.available(),
+                               reason=f"native GRU unavailable: {GRU_EXT.error}")
 
 
 def _case(dtype: torch.dtype, P: int = 40, h: int = 3, N: int = 9, d: int = 10, seed: int = 0,
@@ -27,6 +32,7 @@ def _case(dtype: torch.dtype, P: int = 40, h: int = 3, N: int = 9, d: int = 10, 
     return qkv, rows, cols, valid
 
 
+@needs_attn
 @pytest.mark.parametrize("prefix", [True, False])
 @pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
 def test_ragged_attention_is_packed_attention(dtype: torch.dtype, prefix: bool) -> None:
@@ -50,6 +56,7 @@ def test_ragged_attention_is_packed_attention(dtype: torch.dtype, prefix: bool) 
     assert torch.equal(z, out["native"][0])
 
 
+@needs_attn
 def test_ragged_attention_gradcheck() -> None:
     qkv, rows, cols, valid = _case(torch.float64, P=12, h=2, N=5, d=3)
     counts = valid.sum(1)
@@ -58,6 +65,7 @@ def test_ragged_attention_gradcheck() -> None:
     assert torch.autograd.gradcheck(lambda t: RaggedAttention.apply(t, offsets, 0.7), (x,))
 
 
+@needs_attn
 def test_ragged_attention_does_not_depend_on_the_thread_count() -> None:
     qkv, rows, cols, valid = _case(torch.float32, P=700, h=4, N=20, d=16, seed=3)
     w = torch.randn(rows.numel(), 64)
@@ -75,6 +83,7 @@ def test_ragged_attention_does_not_depend_on_the_thread_count() -> None:
     assert torch.equal(res[0][0], res[1][0]) and torch.equal(res[0][1], res[1][1])
 
 
+@needs_attn
 def test_ragged_attention_rejects_bad_offsets() -> None:
     ops = attention.EXT.require()
     qkv = torch.randn(5, 3, 2, 4)
@@ -86,7 +95,8 @@ def test_ragged_attention_rejects_bad_offsets() -> None:
         ops.forward(torch.randn(5, 2, 2, 4), torch.tensor([0, 5]), 0.5, False)
 
 
-def test_torch_backend_switch(monkeypatch: pytest.MonkeyPatch) -> None:
+@needs_attn
+def test_attention_torch_backend_switch(monkeypatch: pytest.MonkeyPatch) -> None:
     """CROWDRL_ATTN_NATIVE=0 selects PackedAttention (the torch path)."""
     qkv, rows, cols, valid = _case(torch.float32)
     x = qkv.clone().requires_grad_()
@@ -96,3 +106,74 @@ def test_torch_backend_switch(monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.delenv("CROWDRL_ATTN_NATIVE")
     z = packed_attention(x, rows, cols, valid)
     assert "RaggedAttention" in type(z.grad_fn).__name__
+
+
+def _gru_case(dtype: torch.dtype, S: tuple[int, ...] = (4,), H: int = 12, seed: int = 0):
+    """A GRU with non-trivial biases, inputs [M, T, *S, I], h0 and resets at random steps
+    (H = 12: one float64 AVX2 vector... and a tail; every width has a scalar tail)."""
+    torch.manual_seed(seed)
+    gru = ResetGRU(5, H).to(dtype)
+    with torch.no_grad():
+        for p in gru.parameters():
+            p.add_(0.3 * torch.randn_like(p))
+    M, T = 3, 7
+    x = torch.randn(M, T, *S, 5, dtype=dtype)
+    h0 = torch.randn(M, *S, H, dtype=dtype)
+    is_init = torch.rand(M, T) < 0.3
+    is_init[0, 0] = is_init[1, 3] = True
+    return gru, x, h0, is_init
+
+
+@needs_gru
+@pytest.mark.parametrize("S", [(), (4,), (2, 3)])
+@pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
+def test_native_gru_is_gru_cell(dtype: torch.dtype, S: tuple[int, ...]) -> None:
+    """Hidden states and the gradients of inputs, h0 and every parameter equal the
+    torch.gru_cell recurrence's at float rounding, resets included."""
+    gru, x, h0, is_init = _gru_case(dtype, S)
+    w = torch.randn(*x.shape[:-1], gru.hidden_size, dtype=dtype)
+    out = {}
+    for backend in ("torch", "native"):
+        gru.backend = backend
+        xs, hs = x.clone().requires_grad_(), h0.clone().requires_grad_()
+        y = gru(xs, hs, is_init)
+        grads = torch.autograd.grad((y * w).sum(), [xs, hs, *gru.parameters()])
+        out[backend] = (y.detach(), grads)
+    tol = {"atol": 1e-12, "rtol": 1e-10} if dtype == torch.float64 else {"atol": 1e-5,
+                                                                          "rtol": 1e-4}
+    torch.testing.assert_close(out["native"][0], out["torch"][0], **tol)
+    for a, b in zip(out["native"][1], out["torch"][1], strict=True):
+        torch.testing.assert_close(a, b, **tol)
+    # a reset step forgets h0: the gradient of h0 for a row reset at t = 0 is exactly 0
+    assert out["native"][1][1][0].abs().max() == 0
+    with torch.no_grad():
+        gru.backend = "native"
+        assert torch.equal(gru(x, h0, is_init), out["native"][0])
+
+
+@needs_gru
+def test_native_gru_gradcheck() -> None:
+    gru, x, h0, is_init = _gru_case(torch.float64, (2,), H=3)
+    gi = torch.nn.functional.linear(x, gru.gru.weight_ih_l0, gru.gru.bias_ih_l0)
+    gi = gi.reshape(3, 7, 2, 9).detach().requires_grad_()
+    keep = (~is_init).double()
+    args = (gi, h0.detach().requires_grad_(), keep,
+            gru.gru.weight_hh_l0.detach().requires_grad_(),
+            gru.gru.bias_hh_l0.detach().requires_grad_())
+    assert torch.autograd.gradcheck(GRURecurrence.apply, args)
+
+
+@needs_gru
+def test_native_gru_torch_switch_and_bad_input(monkeypatch: pytest.MonkeyPatch) -> None:
+    gru, x, h0, is_init = _gru_case(torch.float32)
+    monkeypatch.setenv("CROWDRL_GRU_NATIVE", "0")
+    y = gru(x.requires_grad_(), h0, is_init)
+    assert "Stack" in type(y.grad_fn).__name__  # the gru_cell loop
+    monkeypatch.delenv("CROWDRL_GRU_NATIVE")
+    y = gru(x, h0, is_init)
+    assert "GRURecurrence" in type(y.grad_fn.next_functions[0][0]).__name__
+    ops = GRU_EXT.require()
+    g = gru.gru
+    with pytest.raises(RuntimeError, match="h0 has shape"):
+        ops.forward(torch.zeros(3, 7, 4, 36), torch.zeros(3, 5, 12), torch.ones(3, 7),
+                    g.weight_hh_l0.detach(), g.bias_hh_l0.detach(), False)
