@@ -157,13 +157,15 @@ def truncate_csv(path: Path, max_update: int) -> None:
 
 
 def code_commit() -> str | None:
-    """HEAD of the checkout holding this package, ``+dirty`` if tracked files differ from it
-    (None outside a git checkout)."""
+    """HEAD of the checkout holding this package, ``+dirty`` if tracked files outside
+    ``results/`` differ from it (None outside a git checkout). Run outputs under ``results/``
+    (e.g. a campaign checkout whose results folder links elsewhere) are not code."""
     cwd = Path(__file__).parent
     try:
         head = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True,
                               check=True, cwd=cwd).stdout.strip()
-        dirty = subprocess.run(["git", "diff", "--quiet", "HEAD", "--"], cwd=cwd).returncode
+        dirty = subprocess.run(["git", "diff", "--quiet", "HEAD", "--", ":(top)",
+                                ":(top,exclude)results"], cwd=cwd).returncode
     except (OSError, subprocess.CalledProcessError):
         return None
     return head + ("+dirty" if dirty else "")

@@ -266,3 +266,34 @@ def test_tensorboard_logger_writes_event_files(tmp_path):
     assert sorted(steps["checkpoints/SR"]) == [160, 240]  # updates round(1.5) = 2 and 3
     out = _run("logger=neptune", f"results_dir={tmp_path}", check=False)
     assert out.returncode == 2 and "logger='neptune' is not one of" in out.stderr
+
+
+def test_code_commit_ignores_results_but_not_code(tmp_path: Path) -> None:
+    """+dirty names changed code; changed run outputs under results/ do not count."""
+    import shutil
+
+    from crowdrl import io as cio
+
+    repo = tmp_path / "repo"
+    pkg = repo / "crowdrl"
+    pkg.mkdir(parents=True)
+    shutil.copy(cio.__file__, pkg / "io.py")
+    (repo / "results").mkdir()
+    (repo / "results" / "r.csv").write_text("a\n")
+    git = ["git", "-c", "user.name=t", "-c", "user.email=t@t"]
+    subprocess.run(["git", "init", "-q"], cwd=repo, check=True)
+    subprocess.run([*git, "add", "."], cwd=repo, check=True)
+    subprocess.run([*git, "commit", "-qm", "x"], cwd=repo, check=True)
+    code = "import sys; sys.path.insert(0, '.'); from crowdrl.io import code_commit; " \
+           "print(code_commit())"
+
+    def commit() -> str:
+        return subprocess.run([sys.executable, "-c", code], cwd=repo, capture_output=True,
+                              text=True, check=True).stdout.strip()
+
+    clean = commit()
+    assert len(clean) == 40
+    (repo / "results" / "r.csv").write_text("b\n")
+    assert commit() == clean
+    (pkg / "io.py").write_text((pkg / "io.py").read_text() + "\n# changed\n")
+    assert commit() == clean + "+dirty"
