@@ -9,6 +9,11 @@ split into simulation (env.step without the predictor), the predictor, rollout f
 ``epochs`` x ``minibatches``). Prints one JSON document.
 
     python benchmarks/train_throughput.py [--sizes paper small] [--updates 3] [--method constvel]
+    python benchmarks/train_throughput.py --sizes small --kernels native torch --rounds 2
+
+``--kernels``: the policies' CPU kernels (HH attention, GRU recurrence; `crowdrl.policies`) as
+native or torch, interleaved in one process over ``--rounds`` (same function, float rounding
+apart; the simulator and GST kernels stay as they are).
 """
 
 from __future__ import annotations
@@ -16,6 +21,7 @@ from __future__ import annotations
 import argparse
 import csv
 import json
+import os
 import platform
 import tempfile
 from pathlib import Path
@@ -58,6 +64,24 @@ def measure(size: str, method: str, humans: str, updates: int, device: str) -> d
                                    "ppo_update_total": f("update_s")}}
 
 
+KERNEL_SWITCHES = ("CROWDRL_ATTN_NATIVE", "CROWDRL_GRU_NATIVE")  # read at every call
+
+
+def measure_kernels(kernels: str, *args) -> dict:
+    """`measure` with the policy kernels ``native`` or ``torch``."""
+    old = {k: os.environ.get(k) for k in KERNEL_SWITCHES}
+    try:
+        for k in KERNEL_SWITCHES:
+            os.environ[k] = "1" if kernels == "native" else "0"
+        return {"kernels": kernels, **measure(*args)}
+    finally:
+        for k, v in old.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--sizes", nargs="+", default=["paper", "small"])
@@ -66,10 +90,18 @@ def main() -> None:
     ap.add_argument("--updates", type=int, default=3)
     ap.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
     ap.add_argument("--threads", type=int, default=None)
+    ap.add_argument("--kernels", nargs="+", choices=["native", "torch"], default=None,
+                    help="A/B the policy kernels (default: the process default only)")
+    ap.add_argument("--rounds", type=int, default=1, help="repeats of the --kernels sequence")
     args = ap.parse_args()
     if args.threads:
         torch.set_num_threads(args.threads)
-    res = [measure(s, args.method, args.humans, args.updates, args.device) for s in args.sizes]
+    run = (args.method, args.humans, args.updates, args.device)
+    if args.kernels:
+        res = [measure_kernels(k, s, *run) for _ in range(args.rounds) for s in args.sizes
+               for k in args.kernels]
+    else:
+        res = [measure(s, *run) for s in args.sizes]
     print(json.dumps({"benchmark": "train_throughput", "results": res,
                       "torch": torch.__version__, "torchrl": torchrl.__version__,
                       "native": native_status(), "cpu": cpu_model(),

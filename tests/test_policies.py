@@ -151,6 +151,31 @@ def test_hh_attn_packed_gradients_match_dense(backend: str, monkeypatch: pytest.
         torch.testing.assert_close(grads[1][k], grads[0][k], atol=1e-10, rtol=1e-8, msg=k)
 
 
+@pytest.mark.parametrize("policy", ["hh_attn", "dsrnn"])
+def test_policy_kernels_native_and_torch_agree(policy: str, monkeypatch: pytest.MonkeyPatch
+                                               ) -> None:
+    """The whole actor-critic (sequence mode, resets inside) with the native policy kernels and
+    with their torch twins (what CUDA runs): the same outputs and parameter gradients in
+    float64, to rounding."""
+    torch.manual_seed(0)
+    ac = build_actor_critic(policy, size="small", num_humans=N).double()
+    td = make_obs((5, 6), p_init=0.2).apply(
+        lambda x: x.double() if x.is_floating_point() else x)
+    res = {}
+    for flag in ("1", "0"):
+        monkeypatch.setenv("CROWDRL_ATTN_NATIVE", flag)
+        monkeypatch.setenv("CROWDRL_GRU_NATIVE", flag)
+        ac.zero_grad()
+        out = ac.critic(ac.actor(td.clone()))
+        (out["loc"].sum() + out["state_value"].square().sum()).backward()
+        res[flag] = (out["loc"].detach(), {k: p.grad.clone() for k, p in ac.named_parameters()
+                                            if p.grad is not None})
+    torch.testing.assert_close(res["1"][0], res["0"][0], atol=1e-10, rtol=1e-8)
+    assert res["1"][1].keys() == res["0"][1].keys() and len(res["0"][1]) > 10
+    for k, g in res["0"][1].items():
+        torch.testing.assert_close(res["1"][1][k], g, atol=1e-10, rtol=1e-8, msg=k)
+
+
 def test_hh_self_attention_matches_multihead_attention() -> None:
     torch.manual_seed(0)
     ac = build_actor_critic("hh_attn", size="small", num_humans=N, pack_detected=False)

@@ -34,3 +34,26 @@ def test_summary_first_hit_and_finals(tmp_path: Path):
     assert t.loc[0, "env_steps_per_s"] == 20.0 and t.loc[0, "wall_minutes"] == 4.0
     assert math.isnan(t.loc[1, "val_steps_to_target"]) and math.isnan(t.loc[1, "test_final_SR"])
     assert plot([a], 0.85, tmp_path / "f.png").stat().st_size > 0
+
+
+def test_time_to_sr_table_and_figure(tmp_path: Path) -> None:
+    """docfigures.time_to_sr: one row per seed (a seed that never reached the target reads
+    'never'), the benchmark's median, and a figure file."""
+    from crowdrl.docfigures.time_to_sr import plot as plot_tts
+    from crowdrl.docfigures.time_to_sr import table
+
+    curve = [{"update": 50, "frames": 192000, "wall_s": 60.0, "SR": 0.5, "CR": 0.3, "TR": 0.2},
+             {"update": 100, "frames": 384000, "wall_s": 150.0, "SR": 0.9, "CR": 0.1, "TR": 0.0}]
+    doc = {"target_sr": 0.85, "median_minutes_to_sr": 2.5, "all_final_sr_at_target": False,
+           "method": "constvel", "humans": "orca", "cpu": "X", "threads": 2, "num_cases": 500,
+           "cases": "test",
+           "runs": [{"seed": 0, "minutes_to_sr": 2.5, "env_steps_to_sr": 384000,
+                     "final_sr": 0.9, "env_steps_per_s": 4000.0, "curve": curve},
+                    {"seed": 1, "minutes_to_sr": None, "env_steps_to_sr": None,
+                     "final_sr": 0.5, "env_steps_per_s": 3900.0, "curve": curve[:1]}]}
+    lines = table(doc).splitlines()
+    assert lines[2] == "| 0 | 2.5 | 0.38 M | 0.900 | 4,000 |"
+    assert lines[3].startswith("| 1 | never | never | 0.500 |")
+    assert "**2.5**" in lines[4] and "False" in lines[4]
+    out = plot_tts(doc, tmp_path / "f.png")
+    assert out.stat().st_size > 1000

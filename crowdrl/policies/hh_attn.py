@@ -21,7 +21,9 @@ positions and only ``h @ W_hh`` is stepped. Two exact speed-ups (same function o
 parameters, so the same gradients up to float rounding):
 
 * packing (CPU default): the per-human layers run on detected rows only. Undetected rows only
-  ever enter as masked keys (HH attention) or with softmax weight exactly 0 (RH attention).
+  ever enter as masked keys (HH attention) or with softmax weight exactly 0 (RH attention), so
+  both attentions run on the packed rows too (`packed_attention`: the native ragged kernel;
+  `packed_rh_attention`: a segment softmax).
 * fusing: q_linear∘in_proj_q (and k, v) and out_proj∘spatial_linear are composed into single
   matmuls, halving the per-human cost. With grad, only when a call has enough rows to pay for the
   composition (PPO minibatches); without grad always, with the composed weights cached until a
