@@ -89,6 +89,7 @@ def main() -> None:
     ap.add_argument("--out-dir", type=Path, default=None, help="keep the run folders here")
     ap.add_argument("--json", type=Path, default=None, help="also write the JSON here")
     args = ap.parse_args()
+    commit = code_commit()  # the code that runs (the checkout may change during the runs)
     if args.threads:
         torch.set_num_threads(args.threads)
     overrides = {}
@@ -115,7 +116,7 @@ def main() -> None:
            "all_final_sr_at_target": all(r["final_sr"] >= args.target for r in runs),
            "cpu": cpu_model(), "threads": torch.get_num_threads(), "native": native_status(),
            "torch": torch.__version__, "torchrl": torchrl.__version__,
-           "python": platform.python_version(), "commit": code_commit(),
+           "python": platform.python_version(), "commit": commit,
            "config": asdict(preset(args.preset, **overrides))}
     text = json.dumps(doc, indent=2, allow_nan=False)
     print(text)
