@@ -5,15 +5,16 @@
     python sweeps/campaign.py next --hours 2.5 --launch   # ... started in the background
     python sweeps/campaign.py --train cpu_v1 status  # another training preset's campaign
 
-The campaign of training preset P lives in ``results/paper_<P>/`` (the grids' ``results_dir``);
-the default is the ``cpu`` preset.
+The campaign of training preset P lives in the grids' ``results_dir`` (``results/paper_<P>/``,
+read from ``sweeps/<grid>.yaml``); the default is the ``cpu`` preset.
 
 A part is the runs whose estimated wall time fits in the hours given. A run still computing
 when a sitting ends keeps its last checkpoint (every 50 updates, a few minutes of training);
 the next part resumes such interrupted runs first. A run folder's ``.lock`` left by a sitting on
 another host cannot be checked for liveness: `next` names it, to be removed once that sitting
-is over. The estimate per method and human model is the mean ``wall_s`` of the finished runs'
-``COMPLETE`` files (training and every evaluation), else a default. Runs go ``--jobs`` at a time
+is over. The estimate per method and human model is the wall time (training and every
+evaluation) of its most recently finished run (``COMPLETE``; the latest code and machine),
+else a default. Runs go ``--jobs`` at a time
 (default 2), each with one torch thread: on the 2-core machines two single-thread runs give
 ~1.4x the env-steps/s of one two-thread run (docs/benchmarks.md). Each lane runs its runs one
 after the other through the grid's own command, so folders, names and the skip/resume logic are
@@ -41,9 +42,10 @@ TRAIN = "cpu"  # the default training preset
 GRIDS = ("table1", "table2", "fig8", "table1_fork", "table2_sfgst")
 EXTRA = ("table2_sfgst",)  # the labelled extra row: run last, not counted in the 66
 # minutes per run, 1 thread with two runs at once on a 2-core AMD EPYC, until COMPLETE files
-# give measured ones (the cpu preset: 2 M env-steps, DS-RNN 4 M; the series included)
-DEFAULT_MINUTES = {"dsrnn": 90.0, "gst": 55.0}
-OTHER_MINUTES = 42.0
+# give measured ones (the cpu preset: 2 M env-steps, DS-RNN 4 M; the series included; the
+# native policy kernels, docs/benchmarks.md session 9)
+DEFAULT_MINUTES = {"dsrnn": 65.0, "gst": 28.0}
+OTHER_MINUTES = 20.0
 PRETRAINED = ("constvel-tgrf-orca-s0", "gst-tgrf-orca-s0", "constvel-tgrf-sf-s0",
               "gst-tgrf-sf-s0")
 
@@ -51,14 +53,14 @@ PRETRAINED = ("constvel-tgrf-orca-s0", "gst-tgrf-orca-s0", "constvel-tgrf-sf-s0"
 @dataclass(frozen=True)
 class Run:
     grid: str
-    folder: str  # results/paper_<train>/<folder>/<name>
+    folder: str  # <results_root>/<folder>/<name>
     name: str
     overrides: tuple[str, ...]
     train: str = TRAIN
 
     @property
     def dir(self) -> Path:
-        return RESULTS / f"paper_{self.train}" / self.folder / self.name
+        return results_root(self.grid, self.train) / self.folder / self.name
 
     @property
     def status(self) -> str:
@@ -80,10 +82,25 @@ class Run:
                          "train.threads=1"])
 
 
+def _grid_config(grid: str) -> dict:
+    return yaml.safe_load((ROOT / "sweeps" / f"{grid}.yaml").read_text())
+
+
+def results_root(grid: str, train: str = TRAIN) -> Path:
+    """The grid's ``results_dir`` for preset ``train`` (``results/...`` resolved under
+    `RESULTS`)."""
+    text = _grid_config(grid)["results_dir"].replace("${train.name}", train)
+    parts = Path(text).parts
+    if not parts or parts[0] != "results" or "$" in text:
+        raise ValueError(f"sweeps/{grid}.yaml: results_dir {text!r} is not results/<folder> "
+                         "with ${train.name} the only interpolation")
+    return RESULTS.joinpath(*parts[1:])
+
+
 def grid_runs(grid: str, train: str = TRAIN) -> list[Run]:
     """The runs of ``sweeps/<grid>.yaml`` (its sweeper params' product), named by
     `crowdrl.config.run_name` as crowdrl.run names them."""
-    cfg = yaml.safe_load((ROOT / "sweeps" / f"{grid}.yaml").read_text())
+    cfg = _grid_config(grid)
     params = {k: str(v).split(",") for k, v in cfg["hydra"]["sweeper"]["params"].items()}
     runs = []
     for values in itertools.product(*params.values()):
@@ -110,17 +127,19 @@ def campaign(train: str = TRAIN) -> list[Run]:
 
 
 def minutes(runs: list[Run]) -> dict[tuple[str, str], float]:
-    """Measured wall minutes per (method, humans) from the finished runs, else the defaults."""
-    seen: dict[tuple[str, str], list[float]] = {}
+    """Measured wall minutes per (method, humans): its most recently finished run's, else the
+    defaults."""
+    latest: dict[tuple[str, str], tuple[str, float]] = {}
     for r in runs:
         if r.status == "done":
             done = json.loads((r.dir / "COMPLETE").read_text())
             # wall_s is the last sitting's; training + series evaluation is the whole run
             wall = (done.get("train_wall_s", 0) + done.get("series_eval_wall_s", 0)
                     or done.get("wall_s"))
-            if wall:
-                seen.setdefault((r.method, r.humans), []).append(wall / 60)
-    out = {k: sum(v) / len(v) for k, v in seen.items()}
+            key, when = (r.method, r.humans), str(done.get("finished", ""))
+            if wall and (key not in latest or when >= latest[key][0]):
+                latest[key] = (when, wall / 60)
+    out = {k: v[1] for k, v in latest.items()}
     for r in runs:
         out.setdefault((r.method, r.humans), DEFAULT_MINUTES.get(r.method, OTHER_MINUTES))
     return out
@@ -190,7 +209,7 @@ def main() -> None:
     if not lanes:
         print("nothing fits (or nothing left)")
         return
-    logs = RESULTS / f"paper_{args.train}" / "logs"
+    logs = results_root(GRIDS[0], args.train) / "logs"
     for i, lane in enumerate(lanes):
         script = " ; ".join(r.command() for r in lane)  # a failed run does not stop the lane
         print(f"lane {i}: {', '.join(r.name for r in lane)}\n  {script}")

@@ -24,8 +24,15 @@ def test_run_list_matches_the_grids():
     assert runs[-1].grid in campaign.EXTRA
 
 
+def _defaults(monkeypatch):
+    """Fixed default estimates (the tests are about the logic, not today's rates)."""
+    monkeypatch.setattr(campaign, "DEFAULT_MINUTES", {"dsrnn": 90.0, "gst": 55.0})
+    monkeypatch.setattr(campaign, "OTHER_MINUTES", 42.0)
+
+
 def test_next_part_fits_the_hours(monkeypatch, tmp_path):
     monkeypatch.setattr(campaign, "RESULTS", tmp_path)  # nothing done yet
+    _defaults(monkeypatch)
     runs = campaign.campaign()
     lanes = campaign.next_part(runs, hours=2.5, jobs=2)
     est = campaign.minutes(runs)
@@ -53,6 +60,7 @@ def _fake_run(tmp_path, run, frames: int | None, complete: dict | None = None):
 
 def test_partial_runs_resume_first_with_their_remaining_time(monkeypatch, tmp_path):
     monkeypatch.setattr(campaign, "RESULTS", tmp_path)
+    _defaults(monkeypatch)
     runs = campaign.campaign()
     by_name = {(r.grid, r.name): r for r in runs}
     # a finished const-vel ORCA run: 100 min of training + series (its wall_s is one sitting's)
@@ -64,3 +72,21 @@ def test_partial_runs_resume_first_with_their_remaining_time(monkeypatch, tmp_pa
     assert campaign.left(late) == 0.25
     lanes = campaign.next_part(runs, hours=0.6, jobs=2)
     assert lanes == [[late]]  # 25 min left fits 36 minutes; nothing else does (>= 42 min)
+
+
+def test_estimate_is_the_latest_finished_run_and_roots_follow_the_grids(monkeypatch, tmp_path):
+    """A method's estimate is its most recently finished run (faster code later counts, an old
+    slow run does not pull it up); run folders live in the grid's results_dir."""
+    monkeypatch.setattr(campaign, "RESULTS", tmp_path)
+    runs = campaign.campaign()
+    by_name = {(r.grid, r.name): r for r in runs}
+    _fake_run(tmp_path, by_name["table1", "constvel-tgrf-orca-s0"], 4000,
+              {"train_wall_s": 3000.0, "series_eval_wall_s": 0.0,
+               "finished": "2026-12-16T10:00:00"})
+    _fake_run(tmp_path, by_name["table1", "constvel-liu-orca-s0"], 4000,
+              {"train_wall_s": 1200.0, "series_eval_wall_s": 0.0,
+               "finished": "2026-12-17T10:00:00"})
+    assert campaign.minutes(runs)["constvel", "orca"] == 20.0
+    assert campaign.results_root("table2", "cpu") == tmp_path / "paper_cpu"
+    fig8 = next(r for r in runs if r.grid == "fig8")
+    assert fig8.dir == tmp_path / "paper_cpu" / fig8.folder / fig8.name
