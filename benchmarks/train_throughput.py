@@ -25,6 +25,7 @@ import os
 import platform
 import tempfile
 from pathlib import Path
+from unittest import mock
 
 import torch
 import torchrl
@@ -69,17 +70,9 @@ KERNEL_SWITCHES = ("CROWDRL_ATTN_NATIVE", "CROWDRL_GRU_NATIVE")  # read at every
 
 def measure_kernels(kernels: str, *args) -> dict:
     """`measure` with the policy kernels ``native`` or ``torch``."""
-    old = {k: os.environ.get(k) for k in KERNEL_SWITCHES}
-    try:
-        for k in KERNEL_SWITCHES:
-            os.environ[k] = "1" if kernels == "native" else "0"
+    flag = "1" if kernels == "native" else "0"
+    with mock.patch.dict(os.environ, dict.fromkeys(KERNEL_SWITCHES, flag)):
         return {"kernels": kernels, **measure(*args)}
-    finally:
-        for k, v in old.items():
-            if v is None:
-                os.environ.pop(k, None)
-            else:
-                os.environ[k] = v
 
 
 def main() -> None:

@@ -35,7 +35,7 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
-__all__ = ["BACKENDS", "NativeExtension", "check_backend", "native_status"]
+__all__ = ["BACKENDS", "NativeExtension", "check_backend", "native_status", "ops_namespace"]
 
 BACKENDS = ("auto", "torch", "native")
 """``"torch"``: the torch twin (any device, the reference); ``"native"``: the C++ kernel (CPU,
@@ -67,6 +67,21 @@ def cache_root() -> Path:
     if os.environ.get("TORCH_EXTENSIONS_DIR"):
         return Path(os.environ["TORCH_EXTENSIONS_DIR"]) / "crowdrl"
     return Path.home() / ".cache" / "crowdrl" / "native"
+
+
+def ops_namespace(namespace: str, *ops: str) -> Callable[[], Any]:
+    """A `NativeExtension` ``resolve`` returning ``torch.ops.<namespace>`` once every op in
+    ``ops`` is registered (an attribute error otherwise, so a broken build is noticed at load)."""
+
+    def resolve() -> Any:
+        import torch
+
+        ns = getattr(torch.ops, namespace)
+        for op in ops:
+            getattr(ns, op)
+        return ns
+
+    return resolve
 
 
 def simd_cflags() -> list[str]:

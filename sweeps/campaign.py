@@ -25,6 +25,7 @@ seeds 1 and 2, then Fig. 8, the [13]-constants sensitivity and the SF-trained GS
 from __future__ import annotations
 
 import argparse
+import functools
 import itertools
 import json
 import shlex
@@ -82,7 +83,9 @@ class Run:
                          "train.threads=1"])
 
 
+@functools.cache
 def _grid_config(grid: str) -> dict:
+    """``sweeps/<grid>.yaml``, read once (every run's folder is derived from it)."""
     return yaml.safe_load((ROOT / "sweeps" / f"{grid}.yaml").read_text())
 
 

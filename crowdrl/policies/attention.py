@@ -28,21 +28,14 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
-from crowdrl._native import NativeExtension, simd_cflags
-
-
-def _ops():
-    """The loaded ops' namespace (``forward``, ``backward``); raises if they are missing."""
-    ops = torch.ops.crowdrl_attn
-    ops.forward, ops.backward  # noqa: B018 - resolve both now
-    return ops
-
+from crowdrl._native import NativeExtension, ops_namespace, simd_cflags
 
 # -fopenmp: at::parallel_for is inline and uses OpenMP; no -ffast-math (see gst_native.py)
 EXT = NativeExtension(
     "attn", [Path(__file__).resolve().parent / "csrc" / "attention.cpp"],
-    _ops, extra_cflags=["-O3", "-fopenmp", "-Wno-psabi", *simd_cflags()],
-    extra_ldflags=["-fopenmp"], what="native HH-attention kernel")
+    ops_namespace("crowdrl_attn", "forward", "backward"),
+    extra_cflags=["-O3", "-fopenmp", "-Wno-psabi", *simd_cflags()], extra_ldflags=["-fopenmp"],
+    what="native HH-attention kernel")
 
 
 def _attend(q: Tensor, k: Tensor, v: Tensor, valid: Tensor, scale: float) -> tuple[Tensor, Tensor]:

@@ -39,7 +39,7 @@ from tensordict.nn import (
 from torch import Tensor, nn
 from torch import distributions as D
 
-from crowdrl._native import NativeExtension, simd_cflags
+from crowdrl._native import NativeExtension, ops_namespace, simd_cflags
 from crowdrl.registry import add, lookup
 
 RECURRENT_KEY = "recurrent_state"
@@ -98,16 +98,10 @@ def is_batched(x: Tensor) -> bool:
         return False
 
 
-def _gru_ops():
-    """The loaded ops' namespace (``forward``, ``backward``); raises if they are missing."""
-    ops = torch.ops.crowdrl_gru
-    ops.forward, ops.backward  # noqa: B018 - resolve both now
-    return ops
-
-
 # the GRU recurrence kernel (csrc/gru.cpp); -fopenmp for at::parallel_for, no -ffast-math
 GRU_EXT = NativeExtension(
-    "gru", [Path(__file__).resolve().parent / "csrc" / "gru.cpp"], _gru_ops,
+    "gru", [Path(__file__).resolve().parent / "csrc" / "gru.cpp"],
+    ops_namespace("crowdrl_gru", "forward", "backward"),
     extra_cflags=["-O3", "-fopenmp", "-Wno-psabi", *simd_cflags()], extra_ldflags=["-fopenmp"],
     what="native GRU recurrence")
 

@@ -212,9 +212,9 @@ class HHAttnNet(TrunkBase):
 
     def _human_features(self, edges: Tensor, valid: Tensor
                         ) -> tuple[Tensor, Tensor, Tensor | None]:
-        """Human features and RH keys: packed ``[R, D]``, ``[R, a]`` with the rows' flat
-        indices into the ``[P, N]`` grid (``valid``'s True entries in row-major order) if
-        packing, else padded ``[P, N, D]``, ``[P, N, a]`` and None."""
+        """Human features and RH keys: packed ``[R, D]``, ``[R, a]`` with each row's position
+        in ``[0, P)`` (``valid``'s True entries in row-major order) if packing, else padded
+        ``[P, N, D]``, ``[P, N, a]`` and None."""
         P, N, E = edges.shape
         pack = self.pack_detected
         if pack is None:
@@ -222,6 +222,7 @@ class HHAttnNet(TrunkBase):
         pack = pack and not is_batched(edges)
         flat = edges.reshape(P * N, E)
         idx = valid.reshape(-1).nonzero().squeeze(-1) if pack else None
+        rows = idx // N if pack else None
         x = flat.index_select(0, idx) if pack else flat
         fuse = x.shape[0] > self._fuse_rows or not torch.is_grad_enabled()
         w = self.fused_weights() if fuse else (None, None, None, None)
@@ -229,14 +230,14 @@ class HHAttnNet(TrunkBase):
         A, h = sa.attn_size, sa.heads
         qkv = sa.qkv(sa.embedding_layer(x), (w[0], w[1]) if fuse else None)
         if pack:  # the detected rows' (q, k, v) in, their attention output out
-            z = packed_attention(qkv.view(-1, 3, h, A // h), idx // N, idx % N, valid)
+            z = packed_attention(qkv.view(-1, 3, h, A // h), rows, idx % N, valid)
         else:
             q, k, v = qkv.view(P, N, 3, h, A // h).permute(2, 0, 3, 1, 4)  # [P, h, N, dh]
             z = masked_attention(q, k, v, valid).transpose(1, 2).reshape(P * N, A)
         feat = self._spatial_out(z, (w[2], w[3]) if fuse else None)
         key = self.attn.spatial_edge_layer(feat)
         if pack:
-            return feat, key, idx
+            return feat, key, rows
         return feat.view(P, N, -1), key.view(P, N, -1), None
 
     def forward(
@@ -249,15 +250,15 @@ class HHAttnNet(TrunkBase):
         robot = self.robot_linear(robot_in)  # [P, Dr]
         dhn = obs["detected_human_num"].reshape(P, 1).clamp(1, N)
         valid = torch.arange(N, device=edges.device) < dhn  # [P, N]
-        feat, key, idx = self._human_features(edges.reshape(P, N, E), valid)
+        feat, key, rows = self._human_features(edges.reshape(P, N, E), valid)
         query = self.attn.temporal_edge_layer(robot)  # [P, a]
         scale = N / math.sqrt(key.shape[-1])
-        if idx is None:
+        if rows is None:
             score = torch.bmm(key, query.unsqueeze(-1)).squeeze(-1) * scale
             weight = torch.softmax(score.masked_fill(~valid, -1e9), -1)
             attn_out = torch.bmm(weight.unsqueeze(1), feat).squeeze(1)  # [P, D]
         else:
-            attn_out = packed_rh_attention(query, key, feat, idx // N, scale)
+            attn_out = packed_rh_attention(query, key, feat, rows, scale)
         nr = self.node_rnn
         x = torch.cat(
             [F.relu(nr.encoder_linear(robot)), F.relu(nr.edge_attention_embed(attn_out))], -1

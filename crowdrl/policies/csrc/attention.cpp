@@ -141,19 +141,22 @@ ATTN_CLONES void positionBackward(const T* qkv, const T* w, const T* gz, T* g, T
 
 constexpr int64_t kGrain = 64;  // positions per parallel chunk
 
-// the weights' offsets, checking the row offsets; returns their total
+// the weights' offsets and the most rows of a position (maxn), checking the row offsets, in
+// one pass; returns the weights' total
 int64_t weightOffsets(const at::Tensor& offsets, int64_t R, int64_t h,
-                      std::vector<int64_t>& woff) {
+                      std::vector<int64_t>& woff, int64_t& maxn) {
   const int64_t P = offsets.numel() - 1;
   const int64_t* o = offsets.const_data_ptr<int64_t>();
   TORCH_CHECK(o[0] == 0 && o[P] == R, "offsets must start at 0 and end at the row count ", R,
               " (got ", o[0], " and ", o[P], ")");
   woff.resize(P + 1);
   woff[0] = 0;
+  maxn = 0;
   for (int64_t p = 0; p < P; ++p) {
     const int64_t n = o[p + 1] - o[p];
     TORCH_CHECK(n >= 0, "offsets must be nondecreasing (position ", p, ")");
     woff[p + 1] = woff[p] + h * n * n;
+    maxn = std::max(maxn, n);
   }
   return woff[P];
 }
@@ -206,20 +209,14 @@ void runBackward(const at::Tensor& qkv, const int64_t* o, const std::vector<int6
   });
 }
 
-int64_t maxRows(const int64_t* o, int64_t P) {
-  int64_t m = 0;
-  for (int64_t p = 0; p < P; ++p) m = std::max(m, o[p + 1] - o[p]);
-  return m;
-}
-
 std::tuple<at::Tensor, at::Tensor> attnForward(const at::Tensor& qkv, const at::Tensor& offsets,
                                                double scale, bool save) {
   checkQkv(qkv, offsets);
   const int64_t R = qkv.size(0), h = qkv.size(2), d = qkv.size(3);
   std::vector<int64_t> woff;
-  const int64_t total = weightOffsets(offsets, R, h, woff);
+  int64_t maxn;
+  const int64_t total = weightOffsets(offsets, R, h, woff, maxn);
   const int64_t* o = offsets.const_data_ptr<int64_t>();
-  const int64_t maxn = maxRows(o, offsets.numel() - 1);
   at::Tensor z = at::empty({R, h, d}, qkv.options());
   at::Tensor w = at::empty({save ? total : 0}, qkv.options());
   if (qkv.scalar_type() == at::kFloat) {
@@ -235,11 +232,11 @@ at::Tensor attnBackward(const at::Tensor& qkv, const at::Tensor& offsets,
   checkQkv(qkv, offsets);
   const int64_t R = qkv.size(0), h = qkv.size(2), d = qkv.size(3);
   std::vector<int64_t> woff;
-  const int64_t total = weightOffsets(offsets, R, h, woff);
+  int64_t maxn;
+  const int64_t total = weightOffsets(offsets, R, h, woff, maxn);
   crowdrl::checkTensor(weights, "weights", {total}, qkv.scalar_type());
   crowdrl::checkTensor(gradZ, "grad_z", {R, h, d}, qkv.scalar_type());
   const int64_t* o = offsets.const_data_ptr<int64_t>();
-  const int64_t maxn = maxRows(o, offsets.numel() - 1);
   at::Tensor g = at::empty({R, 3, h, d}, qkv.options());
   if (qkv.scalar_type() == at::kFloat) {
     runBackward<float>(qkv, o, woff, maxn, weights, gradZ, static_cast<float>(scale), g);
