@@ -18,11 +18,13 @@ The evaluations skip the intrusion metrics (ITR needs each human's true future e
 from __future__ import annotations
 
 import argparse
+import contextlib
 import csv
 import json
 import math
 import platform
 import statistics
+import sys
 import tempfile
 import time
 from dataclasses import asdict
@@ -51,17 +53,22 @@ def _value(text: str):
 def run_seed(seed: int, args: argparse.Namespace, overrides: dict, out: Path) -> dict:
     cfg = preset(args.preset, eval_every=args.eval_every, eval_cases=args.cases,
                  eval_batch=min(args.cases, 500), checkpoint_series=0, checkpoint_series_every=0,
-                 eval_case_offset=VAL_OFFSET if args.val else 0, progress=False,
+                 eval_case_offset=VAL_OFFSET if args.val else 0, progress=True,
                  eval_intrusion=False,
                  **overrides)
     spec = RunSpec(method=args.method, humans=args.humans, reward=args.reward, seed=seed,
                    device=args.device)
     d = out / f"s{seed}"
     t0 = time.perf_counter()
-    res = train(spec, cfg, d, resume=False)
+    # stdout carries only the JSON: the progress bar and the library's notices go to stderr
+    with contextlib.redirect_stdout(sys.stderr):
+        res = train(spec, cfg, d, resume=False)
     wall = time.perf_counter() - t0
     rows = list(csv.DictReader((d / "curve.csv").open()))
     hit = next((r for r in rows if float(r["SR"]) >= args.target), None)
+    reached = "never" if hit is None else f"{float(hit['wall_s']) / 60:.1f} min"
+    print(f"[time_to_sr] seed {seed}: SR >= {args.target} after {reached}, final SR "
+          f"{float(rows[-1]['SR']):.3f}, {wall / 60:.1f} min", file=sys.stderr, flush=True)
     return {"seed": seed,
             "minutes_to_sr": None if hit is None else float(hit["wall_s"]) / 60,
             "env_steps_to_sr": None if hit is None else int(hit["frames"]),

@@ -19,10 +19,12 @@ apart; the simulator and GST kernels stay as they are).
 from __future__ import annotations
 
 import argparse
+import contextlib
 import csv
 import json
 import os
 import platform
+import sys
 import tempfile
 from pathlib import Path
 from unittest import mock
@@ -48,7 +50,8 @@ def measure(size: str, method: str, humans: str, updates: int, device: str) -> d
                  eval_every=0, progress=False)
     cfg.total_env_steps = cfg.frames_per_update * (updates + 1)
     with tempfile.TemporaryDirectory() as d:
-        train(RunSpec(method=method, humans=humans, reward="tgrf", device=device), cfg, d)
+        with contextlib.redirect_stdout(sys.stderr):  # stdout carries only the JSON
+            train(RunSpec(method=method, humans=humans, reward="tgrf", device=device), cfg, d)
         rows = list(csv.DictReader((Path(d) / "progress.csv").open()))[1:]  # skip warm-up
     f = lambda k: sum(float(r[k]) for r in rows) / len(rows)  # noqa: E731
     frames = cfg.frames_per_update

@@ -36,3 +36,16 @@ def test_time_to_sr_rejects_a_bad_override_before_training(tmp_path: Path):
          "--set", "epochs=0"], cwd=ROOT, capture_output=True, text=True, timeout=120)
     assert res.returncode == 2 and "--set: epochs must be >= 1" in res.stderr
     assert "Traceback" not in res.stderr
+
+
+def test_time_to_sr_stdout_is_only_the_json(tmp_path: Path):
+    """The library's notices (DS-RNN: r_pred zeroed) and the progress go to stderr, with one
+    line per seed; stdout parses as the JSON document."""
+    res = subprocess.run(
+        [sys.executable, str(ROOT / "benchmarks" / "time_to_sr.py"), "--preset", "smoke",
+         "--method", "dsrnn", "--seeds", "0", "--cases", "4", "--eval-every", "1",
+         "--threads", "1"], cwd=ROOT, capture_output=True, text=True, timeout=600)
+    assert res.returncode == 0, res.stderr[-2000:]
+    assert json.loads(res.stdout)["method"] == "dsrnn"
+    assert "r_pred of reward 'tgrf' is zeroed" in res.stderr
+    assert "[time_to_sr] seed 0: SR >= 0.85 after" in res.stderr
