@@ -18,6 +18,7 @@ from typing import Any
 from hydra.core.config_store import ConfigStore
 from omegaconf import MISSING, DictConfig, OmegaConf
 
+from crowdrl.io import notice
 from crowdrl.rewards import RewardConfig
 from crowdrl.train import TrainConfig
 
@@ -159,8 +160,8 @@ def check_method_options(method: dict[str, Any]) -> None:
         if value not in allowed:
             raise ValueError(f"method.{key}={value!r} is not one of {allowed}")
         if value != allowed[0] and m.predictor != predictor:  # e.g. one override for a grid
-            print(f"[crowdrl] method.{key}={value!r} applies to {predictor} methods only: "
-                  f"ignored for method {m.name}")
+            notice(f"method.{key}={value!r} applies to {predictor} methods only: "
+                   f"ignored for method {m.name}")
     bf = method.get("budget_factor")
     if bf is not None and not bf > 0:
         raise ValueError(f"method.budget_factor must be > 0, got {bf}")
@@ -263,7 +264,7 @@ def resolve(cfg: DictConfig) -> ResolvedRun:
     # spacing follows the scaled budget
     train.total_env_steps = round(train.total_env_steps * data["method"]["budget_factor"])
     if method.policy == "dsrnn" and data["reward"].get("use_pred"):
-        print(f"[crowdrl] method {method.name} has no predictions: r_pred is zeroed")
+        notice(f"method {method.name} has no predictions: r_pred is zeroed")
     if method.predictor == "gst":
         from crowdrl.predict.gst_predictor import gst_weights_path
 

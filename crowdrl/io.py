@@ -14,6 +14,7 @@ import os
 import shutil
 import socket
 import subprocess
+import sys
 import uuid
 from collections.abc import Callable, Iterator
 from pathlib import Path
@@ -22,6 +23,12 @@ from typing import Any
 
 class LockHeld(RuntimeError):
     """Another live process holds the lock (the message names it)."""
+
+
+def notice(message: str) -> None:
+    """Tell the user about a setting the code adjusted or ignored, on stderr: stdout carries a
+    run's results and status lines (and a benchmark's JSON)."""
+    print(f"[crowdrl] {message}", file=sys.stderr, flush=True)
 
 
 def _pid_alive(pid: int) -> bool:

@@ -36,7 +36,14 @@ from crowdrl.experiment import (  # noqa: F401 - RunSpec and the factories, re-e
     predictor_options,
     with_recurrent_state,
 )
-from crowdrl.io import append_csv, copy_atomic, load_torch, save_torch_atomic, truncate_csv
+from crowdrl.io import (
+    append_csv,
+    copy_atomic,
+    load_torch,
+    notice,
+    save_torch_atomic,
+    truncate_csv,
+)
 from crowdrl.methods import get_method
 from crowdrl.sim.outcome import Outcome
 
@@ -394,8 +401,8 @@ def train(spec: RunSpec, cfg: TrainConfig, run_dir: str | Path, *,
     optim = torch.optim.Adam(params, lr=cfg.lr, eps=cfg.adam_eps, foreach=True)
     stats = EpisodeStats(cfg.num_envs, env.reward_fn.term_names, device)
     if env.reward_fn.pred_zeroed:
-        print(f"[crowdrl] method {spec.method!r} has no predictions: r_pred of reward "
-              f"{spec.reward!r} is zeroed")
+        notice(f"method {spec.method!r} has no predictions: r_pred of reward "
+               f"{spec.reward!r} is zeroed")
 
     update, frames, wall0 = 0, 0, 0.0
     if saved is not None:

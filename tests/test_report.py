@@ -246,7 +246,7 @@ def test_report_md_lists_bad_runs(report: Path):
     assert f"`{SWEEP}/gst-tgrf-orca-s2`: eval.json: unparseable JSON" in report
     assert f"`{SWEEP}/gst-liu-orca-s2`: no COMPLETE marker" in report
     assert "tables/table1_orca.md" in report and "figures/fig8_orca_gst_paper_updates.png" in report
-    assert "Table II" in report and "not produced" in report
+    assert "**Table II** (SF)" not in report  # an ORCA-only tree has no empty SF table
     assert not list(out.rglob("*.tmp"))
     runs = pd.read_csv(out / "runs.csv")
     assert len(runs) == 10 and (runs["status"] == "complete").sum() == 8
@@ -483,3 +483,54 @@ def test_paper_style_and_latex_alignment(results: Path, report: Path, tmp_path: 
     assert "csv" not in caption and "eval.json" not in caption
     with pytest.raises(ValueError, match="unknown figure style"):
         build_report(results, tmp_path / "x", style="poster")
+
+
+def _marker(name: str, train_s: float, series_s: float, wall_s: float, *, threads: int = 1,
+            native: dict | None = None, cuda: str | None = None) -> str:
+    return json.dumps({"run": name, "train_wall_s": train_s, "series_eval_wall_s": series_s,
+                       "wall_s": wall_s, "commit": "0123456789abcdef+dirty",
+                       "native": native or {"orca": True, "gst": "not used (not loaded)"},
+                       "machine": {"cpu": "Test CPU", "threads": threads, "cuda": cuda}})
+
+
+def test_compute_table_sums_cpu_hours(tmp_path: Path):
+    """The Compute section: a run's total is its whole call, or training + series evaluations
+    when it was resumed (its wall_s covers only the last part); CPU-hours = total x threads;
+    runs on other native backends get their own row; the last row sums the tree."""
+    root = tmp_path / "r"
+    a = make_run(root, "constvel", "tgrf", 0, 0.9)
+    (a / "COMPLETE").write_text(_marker(a.name, 600.0, 60.0, 700.0))  # 700 s, 1 thread
+    b = make_run(root, "constvel", "liu", 0, 0.8)
+    (b / "COMPLETE").write_text(_marker(b.name, 1200.0, 60.0, 100.0, threads=2))  # resumed
+    c = make_run(root, "constvel", "tgrf", 1, 0.9)
+    (c / "COMPLETE").write_text(_marker(c.name, 900.0, 90.0, 1000.0,
+                                        native={"orca": True, "attn": True}))
+    make_run(root, "constvel", "tgrf", 0, 0.9, humans="sf", complete=False)
+    out = build_report(root, tmp_path / "out", figures=False)
+    t = pd.read_csv(out / "tables" / "compute.csv")
+    assert t["native"].tolist() == ["attn,orca", "orca", "all"]
+    assert t["runs"].tolist() == [1, 2, 3]
+    assert t["cpu_hours"].tolist() == pytest.approx([1000 / 3600, (700 + 1260 * 2) / 3600,
+                                                     (700 + 2520 + 1000) / 3600])
+    assert t["train_min_min"].iloc[1] == pytest.approx(10.0)
+    assert t["train_min_max"].iloc[1] == pytest.approx(20.0)
+    per_run = pd.read_csv(out / "tables" / "compute_runs.csv")
+    assert set(per_run["commit"]) == {"0123456+dirty"}
+    assert per_run.set_index("run")["total_min"].to_dict() == pytest.approx(
+        {f"{SWEEP}/{a.name}": 700 / 60, f"{SWEEP}/{b.name}": 21.0, f"{SWEEP}/{c.name}": 1000 / 60})
+    md = (out / "report.md").read_text()
+    assert "## Compute" in md and "| all | all runs |  | 3 | 15.0 [10.0–20.0] |" in md
+    assert "Test CPU x 1 thr; Test CPU x 2 thr" in md
+    # SF runs exist but none is complete: the empty table is named
+    assert "**Table II** (SF): no complete runs with humans = sf" in md
+
+
+def test_compute_of_a_cuda_run_and_of_an_old_marker():
+    from crowdrl.report.compute import native_label, run_compute
+
+    rec = run_compute(json.loads(_marker("x", 3000.0, 600.0, 3700.0, cuda="H100")), "cuda:0")
+    assert rec["device"] == "H100" and math.isnan(rec["cpu_hours"])
+    assert rec["gpu_hours"] == pytest.approx(3700 / 3600)
+    old = run_compute({"run": "x"})  # a COMPLETE from before the timing fields
+    assert math.isnan(old["total_min"]) and old["native"] == "?" and old["commit"] == "?"
+    assert native_label({"gst": "not used", "orca": False}) == "none"

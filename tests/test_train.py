@@ -109,7 +109,7 @@ def test_bootstrap_timeout_option_runs(tmp_path):
 
 def test_no_pred_method_zeroes_r_pred(tmp_path, capsys):
     train(_spec("nopred"), _cfg(total_env_steps=24), tmp_path / "n")
-    assert "r_pred of reward 'tgrf' is zeroed" in capsys.readouterr().out
+    assert "r_pred of reward 'tgrf' is zeroed" in capsys.readouterr().err
     rows = _rows(tmp_path / "n" / "progress.csv")
     vals = [float(r["r_pred_per_step"]) for r in rows]
     assert all(v == 0.0 or math.isnan(v) for v in vals)  # NaN: no episode finished yet

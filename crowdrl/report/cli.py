@@ -18,6 +18,7 @@ from pathlib import Path
 import pandas as pd
 
 from crowdrl.report import claims as C
+from crowdrl.report import compute as W
 from crowdrl.report import figures as F
 from crowdrl.report import tables as T
 from crowdrl.report.collect import (
@@ -70,11 +71,13 @@ def _hm(df: pd.DataFrame, humans: str, method: str) -> pd.DataFrame:
     return df[(df["humans"] == humans) & (df["method"] == method)]
 
 
-def _tables_section(summary: pd.DataFrame, ckpts: pd.DataFrame, d: Path, out: Path,
-                    built: _Built) -> list[str]:
+def _tables_section(summary: pd.DataFrame, ckpts: pd.DataFrame, seen: set[str], d: Path,
+                    out: Path, built: _Built) -> list[str]:
+    """Table I / II of each human model the sweep has runs of (``seen``; complete or not)."""
     lines = ["### Tables I and II\n"]
     present = T.humans_of(summary) if not summary.empty else []
-    for h in [*TABLE_NUMBERS, *[h for h in present if h not in TABLE_NUMBERS]]:
+    for h in [*[h for h in TABLE_NUMBERS if h in seen],
+              *[h for h in present if h not in TABLE_NUMBERS]]:
         stem, title = T.table_name(h)
         if h not in present:
             lines.append(f"**{title}** ({humans_label(h)}): no complete runs with humans = {h}; "
@@ -163,6 +166,24 @@ def _claims_section(runs: list[Run], out: Path, built: _Built) -> list[str]:
             "seed sets with a bootstrap CI; the paper's numbers are its Mean(σ) cells (Fig. 8: "
             "the maximum SRs its text gives). See `crowdrl.report.claims`.\n",
             f"Files: {_links(paths, out)} · {_link(verdicts, out)}\n", *figures, md]
+
+
+def _compute_section(runs: list[Run], out: Path) -> list[str]:
+    """Wall time and CPU-hours of the complete runs, per method and in all."""
+    frame = W.compute_frame(runs)
+    table = W.compute_table(frame)
+    md = W.compute_markdown(table)
+    paths = T.write_table(table, out / "tables" / "compute", markdown=md)
+    per_run = T.write_text_atomic(out / "tables" / "compute_runs.csv",
+                                  frame.to_csv(index=False))
+    return ["## Compute\n",
+            "Wall time of every complete run, from its `COMPLETE`: training (all its parts, "
+            "if resumed), the checkpoint series' test evaluations, and the run's total; "
+            "CPU-hours are the total times the torch threads (a CUDA run counts GPU-hours). "
+            "Rows split by the native backends a run used, since native and torch kernels "
+            "cost differently. Times are as measured: runs that shared a machine took longer "
+            "than they would alone. See `crowdrl.report.compute`.\n",
+            f"Files: {_links(paths, out)} · per run: {_link(per_run, out)}\n", md]
 
 
 def _fig8_section(curves: pd.DataFrame, d: Path, out: Path, built: _Built) -> list[str]:
@@ -273,7 +294,8 @@ def _episode_section(runs: list[Run], d: Path, out: Path) -> list[str]:
 
 def _sweep_section(runs: list[Run], d: Path, out: Path, built: _Built) -> list[str]:
     summary = summary_frame(runs)
-    lines = _tables_section(summary, checkpoint_frame(runs), d, out, built)
+    lines = _tables_section(summary, checkpoint_frame(runs), {r.humans for r in runs}, d, out,
+                            built)
     lines += _episode_section([r for r in runs if r.status == "complete"], d, out)
     lines += _fig8_section(learning_frame(runs), d, out, built)
     lines += _aggregates_section(summary, d, out)
@@ -326,6 +348,7 @@ def _build(results_dir: str | Path, out: str | Path | None, figures: bool) -> _B
              "retrieved (config `reward.is_reconstruction: true`).\n"]
     lines += _inventory(runs, dest)
     lines += _claims_section(runs, dest, built)
+    lines += _compute_section(runs, dest)
     ok = [r for r in runs if r.identified]
     sweeps = sorted({r.sweep for r in ok})
     if not ok:

@@ -414,7 +414,8 @@ def collect_runs(root: Path, exclude: tuple[Path, ...] = ()) -> list[Run]:
 ID_COLUMNS = ("run", "sweep", "humans", "reward", "reconstruction", "method", "seed", "status")
 
 
-def _ids(r: Run) -> dict[str, Any]:
+def run_ids(r: Run) -> dict[str, Any]:
+    """A run's identity columns (`ID_COLUMNS`)."""
     return {"run": r.rel, "sweep": r.sweep, "humans": r.humans, "reward": r.reward,
             "reconstruction": r.reconstruction, "method": r.method, "seed": r.seed,
             "status": r.status}
@@ -427,7 +428,7 @@ def summary_frame(runs: list[Run]) -> pd.DataFrame:
         if r.status != "complete" or r.summary is None:
             continue
         s = r.summary
-        row = _ids(r)
+        row = run_ids(r)
         row["num_cases"] = s.get("num_cases")
         row["num_humans"] = r.num_humans
         for k in EVAL_NUMERIC:
@@ -445,7 +446,7 @@ def _stacked(runs: list[Run], attr: str) -> pd.DataFrame:
         if not r.identified or df is None:
             continue
         df = df.copy()
-        for k, v in _ids(r).items():
+        for k, v in run_ids(r).items():
             df[k] = v
         parts.append(df)
     if not parts:
@@ -491,7 +492,7 @@ def learning_frame(runs: list[Run]) -> pd.DataFrame:
         else:
             continue
         df["source"] = src
-        for k, v in _ids(r).items():
+        for k, v in run_ids(r).items():
             df[k] = v
         parts.append(df)
     if not parts:
