@@ -78,9 +78,11 @@ class Run:
         return self.name.split("-")[-2]
 
     def command(self) -> str:
+        """The grid's own command for this one run: one thread, and no sweep report after it
+        (the campaign's report is built once, over every grid, when the runs are done)."""
         return " ".join(["python -m crowdrl.run -m --config-dir sweeps --config-name",
                          self.grid, *map(shlex.quote, self.overrides), f"train={self.train}",
-                         "train.threads=1"])
+                         "train.threads=1", "report=false"])
 
 
 @functools.cache

@@ -42,6 +42,7 @@ def test_next_part_fits_the_hours(monkeypatch, tmp_path):
     assert lanes[0][0].name == "constvel-tgrf-orca-s0"
     assert "--config-name table1 method=constvel reward=tgrf humans=orca seed=0 train=cpu" in (
         lanes[0][0].command())
+    assert lanes[0][0].command().endswith("train.threads=1 report=false")
     old = campaign.campaign("cpu_v1")[0]
     assert old.dir == tmp_path / "paper_cpu_v1" / "table1" / old.name
     assert "train=cpu_v1" in old.command()
