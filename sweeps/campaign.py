@@ -3,6 +3,7 @@
     python sweeps/campaign.py status                 # every run: done / partial / to do
     python sweeps/campaign.py next --hours 2.5       # the runs that fit, as two lanes
     python sweeps/campaign.py next --hours 2.5 --launch   # ... started in the background
+    python sweeps/campaign.py finished               # finished runs git does not hold yet
     python sweeps/campaign.py --train cpu_v1 status  # another training preset's campaign
 
 The campaign of training preset P lives in the grids' ``results_dir`` (``results/paper_<P>/``,
@@ -177,11 +178,39 @@ def next_part(runs: list[Run], hours: float, jobs: int) -> list[list[Run]]:
     return [lane for lane in lanes if lane]
 
 
+def uncommitted(runs: list[Run]) -> list[Run]:
+    """The finished runs whose ``COMPLETE`` git does not track (nor stage) yet; run from the
+    checkout that commits them."""
+    done = [r for r in runs if r.status == "done"]
+    if not done:
+        return []
+    out = subprocess.run(["git", "ls-files", "--", *(str(r.dir / "COMPLETE") for r in done)],
+                         cwd=ROOT, capture_output=True, text=True)
+    if out.returncode != 0:
+        raise SystemExit(f"campaign.py: git ls-files failed in {ROOT}: {out.stderr.strip()}")
+    tracked = {(ROOT / p).resolve() for p in out.stdout.splitlines()}
+    return [r for r in done if (r.dir / "COMPLETE").resolve() not in tracked]
+
+
+def table_row(run: Run) -> str:
+    """The run's row of docs/results.md's campaign table: final SR, the checkpoint series' SR
+    in whole percent, training and series minutes, commit (add how it ran by hand)."""
+    done = json.loads((run.dir / "COMPLETE").read_text())
+    lines = (run.dir / "checkpoint_evals.csv").read_text().strip().splitlines()
+    col = lines[0].split(",").index("SR")
+    series = " ".join(str(round(100 * float(ln.split(",")[col]))) for ln in lines[1:])
+    return (f"| `{run.folder}/{run.name}` | {done['summary']['SR']:.3f} | {series} | "
+            f"{done.get('train_wall_s', 0) / 60:.1f} min, "
+            f"{done.get('series_eval_wall_s', 0) / 60:.1f} min | "
+            f"`{str(done.get('commit', '?'))[:7]}` |")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--train", default=TRAIN, help="training preset (crowdrl.train.TRAIN_PRESETS)")
     sub = ap.add_subparsers(dest="cmd", required=True)
     sub.add_parser("status")
+    sub.add_parser("finished", help="finished runs not in git yet: their folders and table rows")
     nxt = sub.add_parser("next")
     nxt.add_argument("--hours", type=float, required=True, help="wall time available")
     nxt.add_argument("--jobs", type=int, default=2, help="runs at once (one thread each)")
@@ -193,6 +222,15 @@ def main() -> None:
         ap.error(f"--train: unknown training preset {args.train!r}; valid: "
                  f"{sorted(TRAIN_PRESETS)}")
     runs = campaign(args.train)
+    if args.cmd == "finished":
+        todo = uncommitted(runs)
+        for r in todo:
+            print(table_row(r))
+        if todo:
+            print("git add " + " ".join(str(r.dir.relative_to(ROOT)) for r in todo))
+        else:
+            print("every finished run is in git")
+        return
     if args.cmd == "status":
         est = minutes(runs)
         for r in runs:

@@ -91,3 +91,23 @@ def test_estimate_is_the_latest_finished_run_and_roots_follow_the_grids(monkeypa
     assert campaign.results_root("table2", "cpu") == tmp_path / "paper_cpu"
     fig8 = next(r for r in runs if r.grid == "fig8")
     assert fig8.dir == tmp_path / "paper_cpu" / fig8.folder / fig8.name
+
+
+def test_finished_lists_runs_git_lacks_with_their_table_rows(monkeypatch, tmp_path):
+    import subprocess
+
+    monkeypatch.setattr(campaign, "ROOT", tmp_path)
+    monkeypatch.setattr(campaign, "RESULTS", tmp_path / "results")
+    subprocess.run(["git", "init", "-q", str(tmp_path)], check=True)
+    runs = campaign.campaign()
+    by_name = {(r.grid, r.name): r for r in runs}
+    a, b = by_name["table1", "constvel-tgrf-orca-s0"], by_name["table2", "gst-liu-sf-s1"]
+    for r in (a, b):
+        _fake_run(tmp_path, r, 4000, {"train_wall_s": 720.0, "series_eval_wall_s": 90.0,
+                                      "commit": "0123456789abcdef", "summary": {"SR": 0.9125}})
+        (r.dir / "checkpoint_evals.csv").write_text(
+            "update,frames,cases,SR,CR\n47,1,500,0.056,0.4\n95,2,500,0.5,0.2\n")
+    subprocess.run(["git", "add", str(a.dir / "COMPLETE")], cwd=tmp_path, check=True)
+    assert campaign.uncommitted(runs) == [b]
+    assert campaign.table_row(b) == (
+        "| `table2/gst-liu-sf-s1` | 0.912 | 6 50 | 12.0 min, 1.5 min | `0123456` |")
