@@ -6,6 +6,7 @@ import math
 import re
 from pathlib import Path
 
+import numpy as np
 import pandas as pd
 import pytest
 
@@ -99,8 +100,15 @@ def synthetic() -> pd.DataFrame:
     return pd.DataFrame(rows)
 
 
-def _cell(cells: pd.DataFrame, claim: str, scope: str) -> pd.Series:
+def _cell(cells: pd.DataFrame, claim: str, scope: str, statistic: str | None = None
+          ) -> pd.Series:
+    """The one cell of ``claim`` whose scope contains ``scope``, by the final-SR statistic for
+    claims 1 and 2 unless ``statistic`` is given (they also have a checkpoint-series cell)."""
+    if statistic is None and claim in ("1", "2"):
+        statistic = C.FINAL_SR.name
     hit = cells[(cells["claim"] == claim) & cells["scope"].str.contains(scope, regex=False)]
+    if statistic is not None:
+        hit = hit[hit["statistic"] == statistic]
     assert len(hit) == 1, (claim, scope, list(cells["scope"]))
     return hit.iloc[0]
 
@@ -132,10 +140,18 @@ def test_claim_cells_verdicts(synthetic: pd.DataFrame):
     assert _cell(cells, "5", "faster: TGRF vs SCAN")["verdict"] == C.REPRODUCED
     assert _cell(cells, "5", "higher: TGRF vs SCAN")["verdict"] == C.REPRODUCED
     assert _cell(cells, "5", "higher: TGRF vs Without")["verdict"] == C.NOT_REPRODUCED
+    # (1), (2) by the paper's statistic: the checkpoint series' mean, beside the paper's Mean
+    # (σ) cells; each series here is SR x (1/3, 2/3, 1) in whole percent
+    s1 = _cell(cells, "1", "Const vel", C.CKPT_SR.name)
+    assert s1["verdict"] == C.REPRODUCED and s1["paper_diff"] == c1["paper_diff"]
+    pct = lambda sr: np.mean(np.round(100 * sr * np.array([1, 2, 3]) / 3))  # noqa: E731
+    assert s1["a_mean"] == pytest.approx(np.mean([pct(x) for x in (0.90, 0.92, 0.91)]))
+    assert _cell(cells, "1", "GST", C.CKPT_SR.name)["verdict"] == C.NOT_REPRODUCED
+    assert _cell(cells, "2", "vs Const vel", C.CKPT_SR.name)["verdict"] == C.REPRODUCED
     v = C.claim_verdicts(cells).set_index("claim")
     assert v.loc["1", "verdict"] == C.NOT_REPRODUCED  # one method significantly the other way
     assert (v.loc["1", C.REPRODUCED], v.loc["1", C.NOT_REPRODUCED], v.loc["1", C.UNCLEAR]) \
-        == (1, 1, 1)
+        == (2, 2, 2)
     assert v.loc["2", "verdict"] == C.REPRODUCED and v.loc["3", "verdict"] == C.REPRODUCED
     md = C.claims_markdown(cells, notes)
     assert "**(1) TGRF gives a higher SR" in md and "**not reproduced**" in md

@@ -14,9 +14,11 @@ Beside it: the probability of improvement P(X > Y) of the two seed sets with its
 (`crowdrl.report.stats`, rliable's estimator), the group means, and the paper's numbers
 (`crowdrl.report.paper`). A claim over several cells is *reproduced* when every cell is, *not
 reproduced* when any cell is, else *unclear*. Scores: the final models' test metrics
-(``eval.json``), except "learns faster" (the mean SR over the checkpoint series, i.e. the area
-under the test-SR curve, as the paper's Mean(σ) cells) and claim 3, which is one group's seed
-mean against a threshold.
+(``eval.json``); "learns faster" uses the mean SR over the checkpoint series (the area under the
+test-SR curve, the statistic of the paper's Mean(σ) cells), and claims 1 and 2 are judged on
+that too, in a second cell beside each final-SR one, when both groups have checkpoint series:
+the paper's own numbers for them are Mean(σ) cells, so that cell compares like with like.
+Claim 3 is one group's seed mean against a threshold.
 """
 
 from __future__ import annotations
@@ -179,6 +181,13 @@ def _methods(s: pd.DataFrame, humans: str, reward: str) -> list[str]:
     return [m for m in methods_of(g) if "+" not in m] if not g.empty else []
 
 
+def _sr_scores(a: pd.DataFrame, b: pd.DataFrame) -> list[Score]:
+    """The SR statistics of a claim 1 / 2 cell: the final SR, and the paper's (the checkpoint
+    series' mean) when both groups have series."""
+    both = all("ckpt_SR_mean" in g and g["ckpt_SR_mean"].notna().any() for g in (a, b))
+    return [FINAL_SR, CKPT_SR] if both else [FINAL_SR]
+
+
 def _humans(s: pd.DataFrame) -> list[str]:
     return humans_of(s) if not s.empty else []
 
@@ -198,8 +207,10 @@ def claim_cells(summary: pd.DataFrame, campaign: str = ".") -> pd.DataFrame:
                 if b.empty:
                     continue
                 scope = f"{method_label(m)}: TGRF vs {reward_label(other)}"
-                rows.append(_row(campaign, "1", h, scope, compare(a, b, FINAL_SR),
-                                 _paper(h, "tgrf", m, "SR_mean"), _paper(h, other, m, "SR_mean")))
+                for score in _sr_scores(a, b):
+                    rows.append(_row(campaign, "1", h, scope, compare(a, b, score),
+                                     _paper(h, "tgrf", m, "SR_mean"),
+                                     _paper(h, other, m, "SR_mean")))
                 rows.append(_row(campaign, "4", h, scope, compare(a, b, FINAL_ITR),
                                  _paper(h, "tgrf", m, "ITR"), _paper(h, other, m, "ITR"),
                                  higher=False))
@@ -207,9 +218,11 @@ def claim_cells(summary: pd.DataFrame, campaign: str = ".") -> pd.DataFrame:
         for m in _methods(s, h, "tgrf"):
             if m == "gst" or gst.empty:
                 continue
-            rows.append(_row(campaign, "2", h, f"GST + HH Attn vs {method_label(m)} (TGRF)",
-                             compare(gst, _group(s, h, "tgrf", m), FINAL_SR),
-                             _paper(h, "tgrf", "gst", "SR_mean"), _paper(h, "tgrf", m, "SR_mean")))
+            b = _group(s, h, "tgrf", m)
+            for score in _sr_scores(gst, b):
+                rows.append(_row(campaign, "2", h, f"GST + HH Attn vs {method_label(m)} (TGRF)",
+                                 compare(gst, b, score), _paper(h, "tgrf", "gst", "SR_mean"),
+                                 _paper(h, "tgrf", m, "SR_mean")))
         for other in WITHOUT:  # (3): Truth without TGRF, against the threshold
             g = _group(s, h, other, "truth")
             if g.empty:

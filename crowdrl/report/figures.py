@@ -336,8 +336,8 @@ def claims_figure(cells: pd.DataFrame, campaign: str) -> Figure:
             ax.plot(r.paper_diff, yi, "D", markerfacecolor="none", markeredgecolor="k",
                     markersize=5)
     ax.axvline(0.0, color="k", linewidth=0.8)
-    ax.set_yticks(y, [f"({r.claim}) {humans_label(r.humans)} · {r.scope}" for r in c.itertuples()],
-                  fontsize=7)
+    ax.set_yticks(y, [f"({r.claim}) {humans_label(r.humans)} · {r.scope} · "
+                      f"{r.statistic.removesuffix(' (%)')}" for r in c.itertuples()], fontsize=7)
     ax.set_xlabel("signed difference (percentage points; > 0 = the paper's direction)")
     ax.grid(axis="x", alpha=0.3)
     handles = [ax.plot([], [], "o-", color=col, label=v)[0] for v, col in VERDICT_COLORS.items()]
