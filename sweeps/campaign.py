@@ -2,7 +2,8 @@
 
     python sweeps/campaign.py status                 # every run: done / partial / to do
     python sweeps/campaign.py next --hours 2.5       # the runs that fit, as two lanes
-    python sweeps/campaign.py next --hours 2.5 --launch   # ... started in the background
+    python sweeps/campaign.py next --hours 2.5 --launch   # ... started in the background,
+                                                          # from a snapshot of HEAD
     python sweeps/campaign.py finished               # finished runs git does not hold yet
     python sweeps/campaign.py --train cpu_v1 status  # another training preset's campaign
 
@@ -15,12 +16,18 @@ the next part resumes such interrupted runs first. A run folder's ``.lock`` left
 another host cannot be checked for liveness: `next` names it, to be removed once that sitting
 is over. The estimate per method and human model is the wall time (training and every
 evaluation) of its most recently finished run (``COMPLETE``; the latest code and machine),
-else a default. Runs go ``--jobs`` at a time
-(default 2), each with one torch thread: on the 2-core machines two single-thread runs give
-~1.4x the env-steps/s of one two-thread run (docs/benchmarks.md). Each lane runs its runs one
-after the other through the grid's own command, so folders, names and the skip/resume logic are
-the grids'. Order: the runs behind the shipped policies, then seed 0 of Tables I and II, then
-seeds 1 and 2, then Fig. 8, the [13]-constants sensitivity and the SF-trained GST extra.
+else a default. Runs go ``--jobs`` at a time (default 2), each with one torch thread: on the
+2-core machines two single-thread runs give ~1.4x the env-steps/s of one two-thread run
+(docs/benchmarks.md). Each lane runs its runs one after the other through the grid's own
+command, so folders, names and the skip/resume logic are the grids'.
+
+Launched lanes run a snapshot of the code: a git worktree of HEAD in ``.campaign/<commit>/``
+whose results folders link to this checkout's, so code edited or checked out here meanwhile
+never reaches a running run (``--here`` runs this checkout as it is; uncommitted changes are not
+in a snapshot, and `next` says so).
+
+Order: the runs behind the shipped policies, then seed 0 of Tables I and II, then seeds 1 and 2,
+then Fig. 8, the [13]-constants sensitivity and the SF-trained GST extra.
 """
 
 from __future__ import annotations
@@ -29,7 +36,9 @@ import argparse
 import functools
 import itertools
 import json
+import os
 import shlex
+import shutil
 import subprocess
 from dataclasses import dataclass
 from pathlib import Path
@@ -39,6 +48,7 @@ import yaml
 from crowdrl.config import run_name
 
 ROOT = Path(__file__).resolve().parents[1]
+SNAPSHOTS = ".campaign"  # under ROOT: the launched lanes' code snapshots (git worktrees)
 RESULTS = ROOT / "results"
 TRAIN = "cpu"  # the default training preset
 GRIDS = ("table1", "table2", "fig8", "table1_fork", "table2_sfgst")
@@ -178,6 +188,40 @@ def next_part(runs: list[Run], hours: float, jobs: int) -> list[list[Run]]:
     return [lane for lane in lanes if lane]
 
 
+def _git(*args: str) -> str:
+    out = subprocess.run(["git", *args], cwd=ROOT, capture_output=True, text=True)
+    if out.returncode != 0:
+        raise SystemExit(f"campaign.py: git {' '.join(args)} failed in {ROOT}: "
+                         f"{out.stderr.strip()}")
+    return out.stdout
+
+
+def snapshot(train: str = TRAIN) -> Path:
+    """A git worktree of HEAD at ``.campaign/<commit>`` (made once per commit) whose campaign
+    results folders are links to this checkout's, so its runs write here."""
+    head = _git("rev-parse", "HEAD").strip()
+    dest = ROOT / SNAPSHOTS / head[:12]
+    if not (dest / ".git").exists():
+        _git("worktree", "prune")
+        _git("worktree", "add", "--detach", str(dest), head)
+    for root in sorted({results_root(g, train) for g in GRIDS}):
+        link = dest / root.relative_to(ROOT)
+        if link.is_symlink():
+            continue
+        if link.exists():  # the committed run files checked out with the worktree
+            shutil.rmtree(link)
+        link.parent.mkdir(parents=True, exist_ok=True)
+        root.mkdir(parents=True, exist_ok=True)
+        link.symlink_to(root, target_is_directory=True)
+    return dest
+
+
+def unsnapshotted_changes() -> list[str]:
+    """Tracked files changed in this checkout (outside results/), which a snapshot lacks."""
+    out = _git("status", "--porcelain", "--untracked-files=no", "--", ".", ":!results")
+    return [ln[3:] for ln in out.splitlines() if ln.strip()]
+
+
 def uncommitted(runs: list[Run]) -> list[Run]:
     """The finished runs whose ``COMPLETE`` git does not track (nor stage) yet; run from the
     checkout that commits them."""
@@ -215,6 +259,8 @@ def main() -> None:
     nxt.add_argument("--hours", type=float, required=True, help="wall time available")
     nxt.add_argument("--jobs", type=int, default=2, help="runs at once (one thread each)")
     nxt.add_argument("--launch", action="store_true", help="start the lanes in the background")
+    nxt.add_argument("--here", action="store_true",
+                     help="launch from this checkout as it is (default: a snapshot of HEAD)")
     args = ap.parse_args()
     from crowdrl.train import TRAIN_PRESETS
 
@@ -253,14 +299,23 @@ def main() -> None:
         print("nothing fits (or nothing left)")
         return
     logs = results_root(GRIDS[0], args.train) / "logs"
+    cwd, env = ROOT, None
+    if args.launch and not args.here:
+        changed = unsnapshotted_changes()
+        if changed:
+            print(f"note: the snapshot is HEAD; {len(changed)} changed file(s) here are not in "
+                  f"it ({', '.join(changed[:5])}{', ...' if len(changed) > 5 else ''})")
+        cwd = snapshot(args.train)
+        env = {**os.environ, "PYTHONPATH": str(cwd)}  # its crowdrl, not this checkout's
+        print(f"lanes run the code of {cwd}")
     for i, lane in enumerate(lanes):
         script = " ; ".join(r.command() for r in lane)  # a failed run does not stop the lane
         print(f"lane {i}: {', '.join(r.name for r in lane)}\n  {script}")
         if args.launch:
             logs.mkdir(parents=True, exist_ok=True)
             with open(logs / f"lane{i}.log", "ab") as log:
-                subprocess.Popen(["bash", "-c", script], cwd=ROOT, stdout=log, stderr=log,
-                                 start_new_session=True)
+                subprocess.Popen(["bash", "-c", script], cwd=cwd, stdout=log, stderr=log,
+                                 env=env, start_new_session=True)
 
 
 if __name__ == "__main__":

@@ -111,3 +111,32 @@ def test_finished_lists_runs_git_lacks_with_their_table_rows(monkeypatch, tmp_pa
     assert campaign.uncommitted(runs) == [b]
     assert campaign.table_row(b) == (
         "| `table2/gst-liu-sf-s1` | 0.912 | 6 50 | 12.0 min, 1.5 min | `0123456` |")
+
+
+def test_lanes_run_a_snapshot_of_head_writing_to_this_checkouts_results(monkeypatch, tmp_path):
+    import subprocess
+
+    def git(*args):
+        subprocess.run(["git", "-c", "user.name=t", "-c", "user.email=t@t", *args],
+                       cwd=tmp_path, check=True, capture_output=True)
+
+    monkeypatch.setattr(campaign, "ROOT", tmp_path)
+    monkeypatch.setattr(campaign, "RESULTS", tmp_path / "results")
+    (tmp_path / "code.py").write_text("A = 1\n")
+    done = tmp_path / "results" / "paper_cpu" / "table1" / "x"
+    done.mkdir(parents=True)
+    (done / "COMPLETE").write_text("{}")
+    git("init", "-q")
+    git("add", ".")
+    git("commit", "-qm", "c")
+    dest = campaign.snapshot()
+    assert dest.parent == tmp_path / ".campaign" and (dest / "code.py").read_text() == "A = 1\n"
+    link = dest / "results" / "paper_cpu"
+    assert link.is_symlink() and link.resolve() == (tmp_path / "results" / "paper_cpu").resolve()
+    (link / "table1" / "y").mkdir()  # a run started by a lane lands in this checkout
+    assert (tmp_path / "results" / "paper_cpu" / "table1" / "y").is_dir()
+    assert campaign.snapshot() == dest  # one per commit
+    (tmp_path / "code.py").write_text("A = 2\n")  # edited here: not in the snapshot
+    (done / "COMPLETE").write_text('{"x": 1}')  # results do not count
+    assert campaign.unsnapshotted_changes() == ["code.py"]
+    assert (dest / "code.py").read_text() == "A = 1\n"
