@@ -19,6 +19,7 @@ import pandas as pd
 
 from crowdrl.report import claims as C
 from crowdrl.report import compute as W
+from crowdrl.report import convergence as V
 from crowdrl.report import figures as F
 from crowdrl.report import tables as T
 from crowdrl.report.collect import (
@@ -217,6 +218,21 @@ def _fig8_section(curves: pd.DataFrame, d: Path, out: Path, built: _Built) -> li
     return lines if built.figures else [*lines, NO_FIGURES]
 
 
+def _convergence_section(ckpts: pd.DataFrame, d: Path, out: Path) -> list[str]:
+    lines = ["### Convergence: the test-SR trend at the end of the budget\n",
+             "Per row, each run's least-squares slope of its whole-percent checkpoint SR over "
+             f"the last {V.LATE_FRACTION:.0%} of its budget, in points per tenth of the budget; "
+             "the seed mean with its Student-t 95% CI decides: still rising (CI above 0), "
+             f"falling (below 0), flat (within ±{V.FLAT_PP:g}), no clear trend otherwise or "
+             "with one seed. See `crowdrl.report.convergence`.\n"]
+    conv = V.convergence_frame(ckpts)
+    md = V.convergence_markdown(conv)
+    if conv.empty:
+        return [*lines, md]
+    paths = T.write_table(conv, d / "tables" / "convergence", markdown=md)
+    return [*lines, f"Files: {_links(paths, out)}\n", md]
+
+
 def _aggregates_section(summary: pd.DataFrame, d: Path, out: Path) -> list[str]:
     lines = ["### Aggregates (rliable-style)\n"]
     agg = T.aggregates_frame(summary) if not summary.empty else pd.DataFrame()
@@ -298,6 +314,7 @@ def _sweep_section(runs: list[Run], d: Path, out: Path, built: _Built) -> list[s
                             built)
     lines += _episode_section([r for r in runs if r.status == "complete"], d, out)
     lines += _fig8_section(learning_frame(runs), d, out, built)
+    lines += _convergence_section(checkpoint_frame(runs), d, out)
     lines += _aggregates_section(summary, d, out)
     lines += _episodes_section(episodes_frame(runs), d, out, built)
     lines += _balance_section(progress_frame(runs), d, out, built)
