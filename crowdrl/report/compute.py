@@ -59,15 +59,15 @@ def run_compute(marker: dict[str, Any], device: str = "cpu") -> dict[str, Any]:
     series = _seconds(marker, "series_eval_wall_s")
     wall = _seconds(marker, "wall_s")
     parts = train + (0.0 if math.isnan(series) else series)
-    total = max(wall, parts) if not (math.isnan(wall) or math.isnan(parts)) else (
-        parts if math.isnan(wall) else wall)
+    known = [v for v in (wall, parts) if not math.isnan(v)]
+    total = max(known) if known else math.nan
     threads = machine.get("threads")
     threads = threads if isinstance(threads, int) and not isinstance(threads, bool) else None
     cuda = str(device).startswith("cuda")
     commit = str(marker.get("commit") or "?")
     return {"commit": commit[:7] + ("+dirty" if commit.endswith("+dirty") else ""),
             "native": native_label(marker.get("native", machine.get("native"))),
-            "device": machine.get("cuda") or device if cuda else "cpu",
+            "device": (machine.get("cuda") or device) if cuda else "cpu",
             "cpu": str(machine.get("cpu") or "?"), "threads": threads,
             "train_min": train / 60, "series_min": series / 60, "total_min": total / 60,
             "cpu_hours": math.nan if cuda or threads is None else total * threads / 3600,
