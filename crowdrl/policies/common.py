@@ -122,12 +122,11 @@ class GRURecurrence(torch.autograd.Function):
     @staticmethod
     def backward(ctx, grad_hs: Tensor):
         h0, keep, hs, gates, w_hh = ctx.saved_tensors
-        dgi, dgh, dh0 = GRU_EXT.require().backward(grad_hs.contiguous(), h0, keep, hs, gates,
-                                                   w_hh)
+        dgi, dgh, dh0, hp = GRU_EXT.require().backward(grad_hs.contiguous(), h0, keep, hs,
+                                                       gates, w_hh)
         H = hs.shape[-1]
-        hp = keep[:, :, None, None] * torch.cat([h0.unsqueeze(1), hs[:, :-1]], 1)
         dgh = dgh.view(-1, 3 * H)
-        return dgi, dh0, None, dgh.t() @ hp.reshape(-1, H), dgh.sum(0)
+        return dgi, dh0, None, dgh.t() @ hp.view(-1, H), dgh.sum(0)
 
 
 class ResetGRU(nn.Module):

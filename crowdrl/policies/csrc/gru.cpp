@@ -17,9 +17,10 @@
 // op crowdrl_gru::forward(gi [M,T,S,3H], h0 [M,S,H], keep [M,T], w_hh [3H,H], b_hh [3H], save)
 //     -> (hs [M,T,S,H], gates [M,T,S,4H] = (r, z, n, gh_n) if save else empty)
 // op crowdrl_gru::backward(grad_hs [M,T,S,H], h0, keep, hs, gates, w_hh)
-//     -> (grad_gi [M,T,S,3H], grad_gh [M,T,S,3H], grad_h0 [M,S,H])
-// grad_gh is the gradient of gh = hp W_hh^T + b_hh at every step, from which the caller gets
-// W_hh's and b_hh's gradients in one product. T = float32 or float64.
+//     -> (grad_gi [M,T,S,3H], grad_gh [M,T,S,3H], grad_h0 [M,S,H], hp [M,T,S,H])
+// grad_gh is the gradient of gh = hp W_hh^T + b_hh at every step and hp the masked previous
+// states the backward builds anyway, from which the caller gets W_hh's and b_hh's gradients in
+// one product each. T = float32 or float64.
 
 #include <ATen/Parallel.h>
 #include <ATen/core/Tensor.h>
@@ -143,13 +144,15 @@ Dims checkArgs(const at::Tensor& gi, const at::Tensor& h0, const at::Tensor& kee
   return d;
 }
 
-// hp = keep[m, t] * (t > 0 ? hs[m, t-1] : h0[m]) for every row, into hp [B, H]
+// hp = keep[m, t] * (t > 0 ? hs[m, t-1] : h0[m]) for every row: into hp [B, H] (``full``
+// false) or into step t's rows of hp [M, T, S, H] (``full`` true)
 template <typename T>
-void resetRows(const Dims& d, int64_t t, const T* h0, const T* hs, const T* keep, T* hp) {
+void resetRows(const Dims& d, int64_t t, const T* h0, const T* hs, const T* keep, T* hp,
+               bool full) {
   for (int64_t m = 0; m < d.M; ++m) {
     const T k = keep[m * d.T + t];
     const T* src = t > 0 ? hs + d.row(m, t - 1, 0) * d.H : h0 + m * d.S * d.H;
-    T* dst = hp + m * d.S * d.H;
+    T* dst = hp + (full ? d.row(m, t, 0) : m * d.S) * d.H;
     for (int64_t i = 0; i < d.S * d.H; ++i) dst[i] = k * src[i];
   }
 }
@@ -167,7 +170,7 @@ void runForward(const Dims& d, const at::Tensor& gi, const at::Tensor& h0,
   T* gp = save ? gates.mutable_data_ptr<T>() : nullptr;
   for (int64_t t = 0; t < d.T; ++t) {
     resetRows<T>(d, t, h0.const_data_ptr<T>(), hsp, keep.const_data_ptr<T>(),
-                 hp.mutable_data_ptr<T>());
+                 hp.mutable_data_ptr<T>(), false);
     at::addmm_out(gh, b, hp, wt);
     const T* hpp = hp.const_data_ptr<T>();
     const T* ghp = gh.const_data_ptr<T>();
@@ -184,10 +187,10 @@ void runForward(const Dims& d, const at::Tensor& gi, const at::Tensor& h0,
 template <typename T>
 void runBackward(const Dims& d, const at::Tensor& ghs, const at::Tensor& h0,
                  const at::Tensor& keep, const at::Tensor& hs, const at::Tensor& gates,
-                 const at::Tensor& w, at::Tensor& dgi, at::Tensor& dgh, at::Tensor& dh0) {
+                 const at::Tensor& w, at::Tensor& dgi, at::Tensor& dgh, at::Tensor& dh0,
+                 at::Tensor& hp) {
   const int64_t B = d.M * d.S, H = d.H;
   auto opts = ghs.options();
-  at::Tensor hp = at::empty({B, H}, opts);
   at::Tensor dh = at::empty({B, H}, opts);  // total gradient of this step's h
   at::Tensor dhp = at::empty({B, H}, opts);  // gradient of hp through the gates' direct path
   at::Tensor dghStep = at::empty({B, 3 * H}, opts);
@@ -201,7 +204,7 @@ void runBackward(const Dims& d, const at::Tensor& ghs, const at::Tensor& h0,
   T* dghp = dgh.mutable_data_ptr<T>();
   for (int64_t t = d.T - 1; t >= 0; --t) {
     resetRows<T>(d, t, h0.const_data_ptr<T>(), hs.const_data_ptr<T>(), kp,
-                 hp.mutable_data_ptr<T>());
+                 hp.mutable_data_ptr<T>(), true);
     const T* hpp = hp.const_data_ptr<T>();
     T* dhp_ = dh.mutable_data_ptr<T>();
     T* dps = dhp.mutable_data_ptr<T>();
@@ -211,7 +214,7 @@ void runBackward(const Dims& d, const at::Tensor& ghs, const at::Tensor& h0,
         const int64_t r = d.row(i / d.S, t, i % d.S);
         T* dhi = dhp_ + i * H;
         for (int64_t j = 0; j < H; ++j) dhi[j] = ghsp[r * H + j] + carry[i * H + j];
-        gateBackward<T>(dhi, hpp + i * H, gp + r * 4 * H, dgip + r * 3 * H, dgs + i * 3 * H,
+        gateBackward<T>(dhi, hpp + r * H, gp + r * 4 * H, dgip + r * 3 * H, dgs + i * 3 * H,
                         dps + i * H, H);
         std::copy(dgs + i * 3 * H, dgs + (i + 1) * 3 * H, dghp + r * 3 * H);
       }
@@ -241,7 +244,7 @@ std::tuple<at::Tensor, at::Tensor> gruForward(const at::Tensor& gi, const at::Te
   return {hs, gates};
 }
 
-std::tuple<at::Tensor, at::Tensor, at::Tensor> gruBackward(
+std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor> gruBackward(
     const at::Tensor& ghs, const at::Tensor& h0, const at::Tensor& keep, const at::Tensor& hs,
     const at::Tensor& gates, const at::Tensor& w) {
   TORCH_CHECK(gates.dim() == 4, "gates must be [M, T, S, 4H]");
@@ -257,16 +260,17 @@ std::tuple<at::Tensor, at::Tensor, at::Tensor> gruBackward(
   at::Tensor dgi = at::empty({d.M, d.T, d.S, 3 * d.H}, gates.options());
   at::Tensor dgh = at::empty({d.M, d.T, d.S, 3 * d.H}, gates.options());
   at::Tensor dh0 = at::empty({d.M, d.S, d.H}, gates.options());
+  at::Tensor hp = at::empty({d.M, d.T, d.S, d.H}, gates.options());
   if (d.M * d.S == 0 || d.T == 0) {
     dh0.zero_();
-    return {dgi, dgh, dh0};
+    return {dgi, dgh, dh0, hp};
   }
   if (dtype == at::kFloat) {
-    runBackward<float>(d, ghs, h0, keep, hs, gates, w, dgi, dgh, dh0);
+    runBackward<float>(d, ghs, h0, keep, hs, gates, w, dgi, dgh, dh0, hp);
   } else {
-    runBackward<double>(d, ghs, h0, keep, hs, gates, w, dgi, dgh, dh0);
+    runBackward<double>(d, ghs, h0, keep, hs, gates, w, dgi, dgh, dh0, hp);
   }
-  return {dgi, dgh, dh0};
+  return {dgi, dgh, dh0, hp};
 }
 
 }  // namespace
@@ -275,7 +279,7 @@ TORCH_LIBRARY(crowdrl_gru, m) {
   m.def("forward(Tensor gi, Tensor h0, Tensor keep, Tensor w_hh, Tensor b_hh, bool save) -> "
         "(Tensor, Tensor)");
   m.def("backward(Tensor grad_hs, Tensor h0, Tensor keep, Tensor hs, Tensor gates, "
-        "Tensor w_hh) -> (Tensor, Tensor, Tensor)");
+        "Tensor w_hh) -> (Tensor, Tensor, Tensor, Tensor)");
 }
 
 TORCH_LIBRARY_IMPL(crowdrl_gru, CPU, m) {
