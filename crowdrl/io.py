@@ -41,6 +41,18 @@ def _pid_alive(pid: int) -> bool:
     return True
 
 
+def lock_holder(path: str | os.PathLike) -> tuple[str, int] | None:
+    """``(host, pid)`` of the process holding an `exclusive_lock` file, if it is alive (any
+    process on another host counts as alive: its liveness cannot be checked); None when there
+    is no lock, or its process is gone, or the file is unreadable (a writer killed mid-write)."""
+    try:
+        host, pid = Path(path).read_text().split()
+        pid_n = int(pid)
+    except (OSError, ValueError):
+        return None
+    return (host, pid_n) if host != socket.gethostname() or _pid_alive(pid_n) else None
+
+
 @contextlib.contextmanager
 def exclusive_lock(path: str | os.PathLike, what: str) -> Iterator[Path]:
     """Hold ``path`` (created exclusively, holding ``host pid``) for the ``with`` block.
@@ -56,16 +68,12 @@ def exclusive_lock(path: str | os.PathLike, what: str) -> Iterator[Path]:
         try:
             fd = os.open(path, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644)
         except FileExistsError:
-            try:
-                host, pid = path.read_text().split()
-                pid_n = int(pid)
-            except (OSError, ValueError):
-                host, pid_n = "", -1  # unreadable: written by a process killed mid-write
-            if host == socket.gethostname() and pid_n == os.getpid():
+            holder = lock_holder(path)
+            if holder == (socket.gethostname(), os.getpid()):
                 raise LockHeld(f"{what} is already running in this process") from None
-            if host and (host != socket.gethostname() or _pid_alive(pid_n)):
-                raise LockHeld(f"{what} is being run by process {pid_n} on {host}; if that "
-                               f"process is gone, remove {path}") from None
+            if holder is not None:
+                raise LockHeld(f"{what} is being run by process {holder[1]} on {holder[0]}; "
+                               f"if that process is gone, remove {path}") from None
             with contextlib.suppress(FileNotFoundError):
                 path.unlink()
             continue

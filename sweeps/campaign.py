@@ -12,14 +12,17 @@ read from ``sweeps/<grid>.yaml``); the default is the ``cpu`` preset.
 
 A part is the runs whose estimated wall time fits in the hours given. A run still computing
 when a sitting ends keeps its last checkpoint (every 50 updates, a few minutes of training);
-the next part resumes such interrupted runs first. A run folder's ``.lock`` left by a sitting on
-another host cannot be checked for liveness: `next` names it, to be removed once that sitting
-is over. The estimate per method and human model is the wall time (training and every
-evaluation) of its most recently finished run (``COMPLETE``; the latest code and machine),
-else a default. Runs go ``--jobs`` at a time (default 2), each with one torch thread: on the
-2-core machines two single-thread runs give ~1.4x the env-steps/s of one two-thread run
-(docs/benchmarks.md). Each lane runs its runs one after the other through the grid's own
-command, so folders, names and the skip/resume logic are the grids'.
+the next part resumes such interrupted runs first. A run whose folder's ``.lock`` is held by a
+live process is *running* and is not handed out again, so `next` can top up a sitting while
+other lanes still compute; a lock from another host cannot be checked for liveness, so it
+counts as running and `next` names it, to be removed once that sitting is over.
+
+The estimate per method and human model is the wall time (training and every evaluation) of
+its most recently finished run (``COMPLETE``; the latest code and machine), else a default.
+Runs go ``--jobs`` at a time (default 2), each with one torch thread: on the 2-core machines
+two single-thread runs give ~1.4x the env-steps/s of one two-thread run (docs/benchmarks.md).
+Each lane runs its runs one after the other through the grid's own command, so folders, names
+and the skip/resume logic are the grids'.
 
 Launched lanes run a snapshot of the code: a git worktree of HEAD in ``.campaign/<commit>/``
 whose results folders link to this checkout's, so code edited or checked out here meanwhile
@@ -39,6 +42,7 @@ import json
 import os
 import shlex
 import shutil
+import socket
 import subprocess
 from dataclasses import dataclass
 from pathlib import Path
@@ -46,6 +50,7 @@ from pathlib import Path
 import yaml
 
 from crowdrl.config import run_name
+from crowdrl.io import lock_holder
 
 ROOT = Path(__file__).resolve().parents[1]
 SNAPSHOTS = ".campaign"  # under ROOT: the launched lanes' code snapshots (git worktrees)
@@ -78,6 +83,8 @@ class Run:
     def status(self) -> str:
         if (self.dir / "COMPLETE").exists():
             return "done"
+        if lock_holder(self.dir / ".lock") is not None:
+            return "running"
         return "partial" if (self.dir / "config.yaml").exists() else "todo"
 
     @property
@@ -290,10 +297,10 @@ def main() -> None:
               f"(~{left / 120:.1f} h of wall time two at a time)")
         return
     for r in runs:
-        lock = r.dir / ".lock"
-        if r.status == "partial" and lock.exists():
-            print(f"{lock} is held by {lock.read_text().strip()!r}: remove it if that "
-                  "process is gone")
+        holder = lock_holder(r.dir / ".lock")
+        if holder is not None and holder[0] != socket.gethostname():
+            print(f"{r.dir / '.lock'} is held by process {holder[1]} on {holder[0]}: remove it "
+                  "if that process is gone")
     lanes = next_part(runs, args.hours, args.jobs)
     if not lanes:
         print("nothing fits (or nothing left)")

@@ -140,3 +140,22 @@ def test_lanes_run_a_snapshot_of_head_writing_to_this_checkouts_results(monkeypa
     (done / "COMPLETE").write_text('{"x": 1}')  # results do not count
     assert campaign.unsnapshotted_changes() == ["code.py"]
     assert (dest / "code.py").read_text() == "A = 1\n"
+
+
+def test_a_run_held_by_a_live_process_is_running_and_not_handed_out(monkeypatch, tmp_path):
+    import os
+    import socket
+
+    monkeypatch.setattr(campaign, "RESULTS", tmp_path)
+    _defaults(monkeypatch)
+    runs = campaign.campaign()
+    by_name = {(r.grid, r.name): r for r in runs}
+    live, stale = by_name["table1", "constvel-liu-orca-s2"], by_name["table1", "gst-liu-orca-s2"]
+    for r in (live, stale):
+        _fake_run(tmp_path, r, frames=3000)
+    (live.dir / ".lock").write_text(f"{socket.gethostname()} {os.getpid()}")
+    (stale.dir / ".lock").write_text(f"{socket.gethostname()} 999999999")  # no such process
+    assert (live.status, stale.status) == ("running", "partial")
+    handed = [r for lane in campaign.next_part(runs, hours=3.0, jobs=2) for r in lane]
+    assert stale in handed and live not in handed
+    assert handed[0] == stale  # the interrupted run resumes first
