@@ -31,7 +31,7 @@ from crowdrl.report.collect import (
     reward_order,
 )
 from crowdrl.report.stats import t_ci
-from crowdrl.report.tables import DASH, fmt_ci, markdown_table
+from crowdrl.report.tables import DASH, fmt_ci, markdown_table, whole_percent
 
 LATE_FRACTION = 0.35  # the late part of the budget whose checkpoints the slope is fitted on
 FLAT_PP = 2.0  # |CI| within this many points per tenth of the budget: flat
@@ -47,7 +47,7 @@ def late_slope(ckpt: pd.DataFrame) -> tuple[float, int]:
     c = ckpt.sort_values("frames")
     frac = c["frames"].to_numpy(np.float64) / float(c["frames"].max())
     late = frac >= 1.0 - LATE_FRACTION - 1e-9
-    x, y = frac[late] * 10.0, np.floor(100.0 * c["SR"].to_numpy(np.float64)[late] + 0.5 + 1e-9)
+    x, y = frac[late] * 10.0, whole_percent(c["SR"].to_numpy(np.float64)[late])
     if x.size < MIN_POINTS:
         return math.nan, int(x.size)
     return float(np.polyfit(x, y, 1)[0]), int(x.size)
