@@ -235,11 +235,8 @@ def uncommitted(runs: list[Run]) -> list[Run]:
     done = [r for r in runs if r.status == "done"]
     if not done:
         return []
-    out = subprocess.run(["git", "ls-files", "--", *(str(r.dir / "COMPLETE") for r in done)],
-                         cwd=ROOT, capture_output=True, text=True)
-    if out.returncode != 0:
-        raise SystemExit(f"campaign.py: git ls-files failed in {ROOT}: {out.stderr.strip()}")
-    tracked = {(ROOT / p).resolve() for p in out.stdout.splitlines()}
+    listed = _git("ls-files", "--", *(str(r.dir / "COMPLETE") for r in done))
+    tracked = {(ROOT / p).resolve() for p in listed.splitlines()}
     return [r for r in done if (r.dir / "COMPLETE").resolve() not in tracked]
 
 
@@ -269,6 +266,8 @@ def main() -> None:
     nxt.add_argument("--here", action="store_true",
                      help="launch from this checkout as it is (default: a snapshot of HEAD)")
     args = ap.parse_args()
+    if args.cmd == "next" and not (args.hours > 0 and args.jobs >= 1):
+        ap.error(f"next: --hours must be > 0 and --jobs >= 1, got {args.hours} and {args.jobs}")
     from crowdrl.train import TRAIN_PRESETS
 
     if args.train not in TRAIN_PRESETS:

@@ -309,12 +309,11 @@ def _episode_section(runs: list[Run], d: Path, out: Path) -> list[str]:
 
 
 def _sweep_section(runs: list[Run], d: Path, out: Path, built: _Built) -> list[str]:
-    summary = summary_frame(runs)
-    lines = _tables_section(summary, checkpoint_frame(runs), {r.humans for r in runs}, d, out,
-                            built)
+    summary, ckpts = summary_frame(runs), checkpoint_frame(runs)
+    lines = _tables_section(summary, ckpts, {r.humans for r in runs}, d, out, built)
     lines += _episode_section([r for r in runs if r.status == "complete"], d, out)
     lines += _fig8_section(learning_frame(runs), d, out, built)
-    lines += _convergence_section(checkpoint_frame(runs), d, out)
+    lines += _convergence_section(ckpts, d, out)
     lines += _aggregates_section(summary, d, out)
     lines += _episodes_section(episodes_frame(runs), d, out, built)
     lines += _balance_section(progress_frame(runs), d, out, built)

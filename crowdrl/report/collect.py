@@ -89,6 +89,11 @@ def method_order(key: str) -> tuple[int, int, str]:
     return (_order(METHOD_LABELS, key.split("+")[0])[0], key.count("+"), key)
 
 
+def humans_order(name: str) -> tuple[int, str]:
+    """Sort key: orca, sf, then unknown human models."""
+    return _order(HUMAN_LABELS, name)
+
+
 def reward_order(name: str) -> tuple[int, str]:
     """Sort key: liu, liu_fork (Without TGRF), tgrf, dsrnn, scan, camrl, then unknown."""
     return _order(REWARD_LABELS, name)

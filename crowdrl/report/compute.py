@@ -24,10 +24,10 @@ from typing import Any
 import pandas as pd
 
 from crowdrl.report.collect import (
-    HUMAN_LABELS,
     ID_COLUMNS,
     Run,
     humans_label,
+    humans_order,
     method_label,
     method_order,
     run_ids,
@@ -102,12 +102,10 @@ def compute_table(frame: pd.DataFrame) -> pd.DataFrame:
     last row (humans ``all``) sums the whole tree."""
     if frame.empty:
         return pd.DataFrame()
-    order = list(HUMAN_LABELS)
     rows = []
     for (h, m, n), g in sorted(frame.groupby(["humans", "method", "native"]),
-                               key=lambda kv: (order.index(kv[0][0]) if kv[0][0] in order
-                                               else len(order), kv[0][0],
-                                               method_order(kv[0][1]), kv[0][2])):
+                               key=lambda kv: (humans_order(kv[0][0]), method_order(kv[0][1]),
+                                               kv[0][2])):
         rows.append(_row(g, h, m, n))
     rows.append(_row(frame, "all", "all", "all"))
     return pd.DataFrame(rows)

@@ -23,8 +23,8 @@ import numpy as np
 import pandas as pd
 
 from crowdrl.report.collect import (
-    HUMAN_LABELS,
     humans_label,
+    humans_order,
     method_label,
     method_order,
     reward_label,
@@ -85,10 +85,8 @@ def convergence_frame(checkpoints: pd.DataFrame) -> pd.DataFrame:
     out = pd.DataFrame(rows)
     if out.empty:
         return out
-    humans = list(HUMAN_LABELS)
-    key = [(humans.index(h) if h in humans else len(humans), h, reward_order(r),
-            method_order(m)) for h, r, m in zip(out["humans"], out["reward"], out["method"],
-                                                 strict=True)]
+    key = [(humans_order(h), reward_order(r), method_order(m))
+           for h, r, m in zip(out["humans"], out["reward"], out["method"], strict=True)]
     return out.iloc[sorted(range(len(out)), key=key.__getitem__)].reset_index(drop=True)
 
 
