@@ -248,6 +248,7 @@ def test_report_md_lists_bad_runs(report: Path):
     assert "tables/table1_orca.md" in report and "figures/fig8_orca_gst_paper_updates.png" in report
     assert "**Table II** (SF)" not in report  # an ORCA-only tree has no empty SF table
     assert "### Convergence" in report and "enough late checkpoints" in report  # 3-point series
+    assert "restarting poor runs, emulated" in report and "in the check window" in report
     assert not list(out.rglob("*.tmp"))
     runs = pd.read_csv(out / "runs.csv")
     assert len(runs) == 10 and (runs["status"] == "complete").sum() == 8

@@ -21,6 +21,7 @@ from crowdrl.report import claims as C
 from crowdrl.report import compute as W
 from crowdrl.report import convergence as V
 from crowdrl.report import figures as F
+from crowdrl.report import restarts as R
 from crowdrl.report import tables as T
 from crowdrl.report.collect import (
     PAPER_NUM_HUMANS,
@@ -233,6 +234,23 @@ def _convergence_section(ckpts: pd.DataFrame, d: Path, out: Path) -> list[str]:
     return [*lines, f"Files: {_links(paths, out)}\n", md]
 
 
+def _restarts_section(summary: pd.DataFrame, progress: pd.DataFrame, ckpts: pd.DataFrame,
+                      d: Path, out: Path) -> list[str]:
+    lines = ["### Extra analysis: restarting poor runs, emulated\n",
+             "**Selected runs, not the table's statistic.** The paper's author restarted runs "
+             "whose training reward was low after about 6000 updates (TGRF issue #3). Per row "
+             "with >= 2 complete seeds, the run kept here is the one with the highest mean "
+             "training return over the log window "
+             f"({R.CHECK_FRACTION - R.WINDOW:.0%}, {R.CHECK_FRACTION:.0%}] of its budget; "
+             "every seed stays in the tables above. See `crowdrl.report.restarts`.\n"]
+    rs = R.restart_frame(summary, progress, ckpts)
+    md = R.restart_markdown(rs)
+    if rs.empty:
+        return [*lines, md]
+    paths = T.write_table(rs, d / "tables" / "restarts", markdown=md)
+    return [*lines, f"Files: {_links(paths, out)}\n", md]
+
+
 def _aggregates_section(summary: pd.DataFrame, d: Path, out: Path) -> list[str]:
     lines = ["### Aggregates (rliable-style)\n"]
     agg = T.aggregates_frame(summary) if not summary.empty else pd.DataFrame()
@@ -313,10 +331,12 @@ def _sweep_section(runs: list[Run], d: Path, out: Path, built: _Built) -> list[s
     lines = _tables_section(summary, ckpts, {r.humans for r in runs}, d, out, built)
     lines += _episode_section([r for r in runs if r.status == "complete"], d, out)
     lines += _fig8_section(learning_frame(runs), d, out, built)
+    progress = progress_frame(runs)
     lines += _convergence_section(ckpts, d, out)
+    lines += _restarts_section(summary, progress, ckpts, d, out)
     lines += _aggregates_section(summary, d, out)
     lines += _episodes_section(episodes_frame(runs), d, out, built)
-    lines += _balance_section(progress_frame(runs), d, out, built)
+    lines += _balance_section(progress, d, out, built)
     return lines
 
 
