@@ -99,6 +99,14 @@ def reward_order(name: str) -> tuple[int, str]:
     return _order(REWARD_LABELS, name)
 
 
+def in_paper_order(df: pd.DataFrame) -> pd.DataFrame:
+    """``df`` (with ``humans``, ``reward`` and ``method`` columns) sorted as the paper's tables:
+    by human model, then reward, then method; a fresh index."""
+    key = [(humans_order(h), reward_order(r), method_order(m))
+           for h, r, m in zip(df["humans"], df["reward"], df["method"], strict=True)]
+    return df.iloc[sorted(range(len(df)), key=key.__getitem__)].reset_index(drop=True)
+
+
 def method_label(key: str) -> str:
     """The paper's label of a method, with a variant's options in brackets (the key itself if
     unknown)."""

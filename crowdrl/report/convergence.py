@@ -24,11 +24,9 @@ import pandas as pd
 
 from crowdrl.report.collect import (
     humans_label,
-    humans_order,
+    in_paper_order,
     method_label,
-    method_order,
     reward_label,
-    reward_order,
 )
 from crowdrl.report.stats import t_ci
 from crowdrl.report.tables import DASH, fmt_ci, markdown_table, whole_percent
@@ -85,9 +83,7 @@ def convergence_frame(checkpoints: pd.DataFrame) -> pd.DataFrame:
     out = pd.DataFrame(rows)
     if out.empty:
         return out
-    key = [(humans_order(h), reward_order(r), method_order(m))
-           for h, r, m in zip(out["humans"], out["reward"], out["method"], strict=True)]
-    return out.iloc[sorted(range(len(out)), key=key.__getitem__)].reset_index(drop=True)
+    return in_paper_order(out)
 
 
 def convergence_markdown(conv: pd.DataFrame) -> str:

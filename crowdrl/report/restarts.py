@@ -23,11 +23,9 @@ import pandas as pd
 
 from crowdrl.report.collect import (
     humans_label,
-    humans_order,
+    in_paper_order,
     method_label,
-    method_order,
     reward_label,
-    reward_order,
 )
 from crowdrl.report.paper import paper_cell
 from crowdrl.report.tables import DASH, markdown_table, run_paper_statistic
@@ -100,9 +98,7 @@ def restart_frame(summary: pd.DataFrame, progress: pd.DataFrame,
     out = pd.DataFrame(rows)
     if out.empty:
         return out
-    key = [(humans_order(h), reward_order(r), method_order(m))
-           for h, r, m in zip(out["humans"], out["reward"], out["method"], strict=True)]
-    return out.iloc[sorted(range(len(out)), key=key.__getitem__)].reset_index(drop=True)
+    return in_paper_order(out)
 
 
 def _num(v: float, digits: int = 1) -> str:
