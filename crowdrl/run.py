@@ -133,7 +133,8 @@ def _train_and_evaluate(run: ResolvedRun) -> dict[str, Any]:
     from crowdrl.train import train
 
     t0 = time.time()
-    result = train(run.spec, run.train, run.run_dir, resume=True, logger=run.logger)
+    result = train(run.spec, run.train, run.run_dir, resume=True, logger=run.logger,
+                   commit=CODE_COMMIT)
     if result.interrupted:
         raise KeyboardInterrupt
     # the in-memory policy (model.pt holds the same weights); a run whose training had already
@@ -154,6 +155,7 @@ def _train_and_evaluate(run: ResolvedRun) -> dict[str, Any]:
               "frames": result.frames, "updates": result.updates,
               "episodes": result.episodes, "torch": torch.__version__,
               "python": platform.python_version(), "commit": CODE_COMMIT,
+              "training_parts": result.parts,
               "native": native_status(build=False), "machine": machine_info(),
               "summary": {k: ev.summary[k] for k in ("SR", "CR", "TR", "NT", "PL", "ITR")
                           if k in ev.summary}}

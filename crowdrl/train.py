@@ -18,7 +18,7 @@ import math
 import time
 from collections import deque
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, fields, replace
+from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
 
@@ -38,6 +38,7 @@ from crowdrl.experiment import (  # noqa: F401 - RunSpec and the factories, re-e
 )
 from crowdrl.io import (
     append_csv,
+    code_commit,
     copy_atomic,
     load_torch,
     notice,
@@ -312,6 +313,20 @@ class TrainResult:
     interrupted: bool
     last: dict[str, float]
     model: Any = None  # the trained ActorCritic (the weights of model.pt); None if interrupted
+    parts: list[dict[str, Any]] = field(default_factory=list)  # see `training_parts`
+
+
+def training_parts(saved: dict[str, Any] | None, update: int, commit: str | None
+                   ) -> list[dict[str, Any]]:
+    """The processes that trained a run, as ``{"from_update", "commit"}`` records: the saved
+    checkpoint's (one part of unknown commit, None, if it predates these records), then this
+    process's, which starts at ``update`` and runs ``commit``. A resumed run may span code
+    versions; its parts say which updates which code trained."""
+    if saved is None:
+        earlier: list[dict[str, Any]] = []
+    else:
+        earlier = [dict(p) for p in saved.get("parts", [{"from_update": 0, "commit": None}])]
+    return [*earlier, {"from_update": int(update), "commit": commit}]
 
 
 def _td_to_cpu_dict(td: TensorDictBase) -> dict[str, Any]:
@@ -366,14 +381,15 @@ EvalHook = Callable[[RunSpec, "TrainConfig", Any, int, int, int], dict[str, Any]
 
 def train(spec: RunSpec, cfg: TrainConfig, run_dir: str | Path, *,
           resume: bool = True, logger: str = "csv",
-          eval_hook: EvalHook | None = None) -> TrainResult:
+          eval_hook: EvalHook | None = None, commit: str | None = None) -> TrainResult:
     """Train ``spec.method`` with PPO into ``run_dir`` (resuming from its last checkpoint).
 
     ``logger`` also sends the ``progress.csv`` and ``curve.csv`` rows to TensorBoard / W&B /
     MLflow (torchrl's loggers, in ``run_dir/<logger>/``). ``eval_hook(spec, cfg, ac, update,
     frames, episodes) -> row`` makes the learning-curve point every ``eval_every`` updates
     (default: `crowdrl.experiment.learning_curve_point`, the test protocol on ``eval_cases``);
-    this module is PPO only."""
+    this module is PPO only. ``commit`` names the running code in the run's `training_parts`
+    (default: `crowdrl.io.code_commit`)."""
     cfg.validate()
     get_method(spec.method)  # an unknown method fails here, before anything is written
     if eval_hook is None:
@@ -420,13 +436,15 @@ def train(spec: RunSpec, cfg: TrainConfig, run_dir: str | Path, *,
         env.set_seed(spec.seed)
         td = collect_env.reset()
 
+    parts = training_parts(saved, update, code_commit() if commit is None else commit)
+
     def checkpoint() -> None:
         save_torch_atomic({
             "version": CHECKPOINT_VERSION, "config": _config_record(spec, cfg),
             "model": ac.state_dict(), "optim": optim.state_dict(), "env": env.get_state(),
             "stats": stats.state_dict(), "torch_rng": torch.get_rng_state(),
             "td": _td_to_cpu_dict(td), "update": update, "frames": frames,
-            "wall_s": wall0 + time.perf_counter() - t_start,
+            "wall_s": wall0 + time.perf_counter() - t_start, "parts": parts,
         }, ckpt_path)
 
     series = set(cfg.series_updates)
@@ -493,7 +511,8 @@ def train(spec: RunSpec, cfg: TrainConfig, run_dir: str | Path, *,
                           run_dir / "model.pt")
     return TrainResult(run_dir, update, frames, stats.total_episodes,
                        wall0 + time.perf_counter() - t_start, interrupted, last,
-                       None if interrupted else ac)
+                       None if interrupted else ac,
+                       [p for p in parts if p["from_update"] < update])
 
 
 def rollout(env: TransformedEnv, ac, td: TensorDictBase, cfg: TrainConfig,

@@ -250,7 +250,17 @@ def table_row(run: Run) -> str:
     return (f"| `{run.folder}/{run.name}` | {done['summary']['SR']:.3f} | {series} | "
             f"{done.get('train_wall_s', 0) / 60:.1f} min, "
             f"{done.get('series_eval_wall_s', 0) / 60:.1f} min | "
-            f"`{str(done.get('commit', '?'))[:7]}` |")
+            f"{code_cell(done)} |")
+
+
+def code_cell(done: dict) -> str:
+    """The code column: the commit, or each training part's ``update:commit`` (`?` for a part
+    that predates the records) when the run was trained by more than one process."""
+    parts = done.get("training_parts") or []
+    if len(parts) > 1:
+        return " ".join(f"`{p.get('from_update')}:{str(p.get('commit') or '?')[:7]}`"
+                        for p in parts) + f", evaluated by `{str(done.get('commit', '?'))[:7]}`"
+    return f"`{str(done.get('commit', '?'))[:7]}`"
 
 
 def main() -> None:

@@ -111,6 +111,11 @@ def test_finished_lists_runs_git_lacks_with_their_table_rows(monkeypatch, tmp_pa
     assert campaign.uncommitted(runs) == [b]
     assert campaign.table_row(b) == (
         "| `table2/gst-liu-sf-s1` | 0.912 | 6 50 | 12.0 min, 1.5 min | `0123456` |")
+    parts = [{"from_update": 0, "commit": None}, {"from_update": 67, "commit": "6e0abce84283"}]
+    assert campaign.code_cell({"commit": "6e0abce84283", "training_parts": parts}) == (
+        "`0:?` `67:6e0abce`, evaluated by `6e0abce`")
+    assert campaign.code_cell({"commit": "6e0abce84283", "training_parts": parts[1:]}) == (
+        "`6e0abce`")
 
 
 def test_lanes_run_a_snapshot_of_head_writing_to_this_checkouts_results(monkeypatch, tmp_path):

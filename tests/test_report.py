@@ -535,4 +535,7 @@ def test_compute_of_a_cuda_run_and_of_an_old_marker():
     assert rec["gpu_hours"] == pytest.approx(3700 / 3600)
     old = run_compute({"run": "x"})  # a COMPLETE from before the timing fields
     assert math.isnan(old["total_min"]) and old["native"] == "?" and old["commit"] == "?"
+    assert old["training_parts"] == "?"
+    parts = [{"from_update": 0, "commit": None}, {"from_update": 67, "commit": "6e0abce8428+dirty"}]
+    assert run_compute({"training_parts": parts})["training_parts"] == "0:? 67:6e0abce+dirty"
     assert native_label({"gst": "not used", "orca": False}) == "none"

@@ -124,7 +124,9 @@ def test_interrupted_run_is_resumed(grid):
     out = _run("method=nopred", "reward=liu", "seed=0", *FAST, f"results_dir={sweep.parent}",
                "sweep=grid", "report=false")
     assert "resuming" in out.stdout
-    assert (d / "COMPLETE").exists()
+    marker = json.loads((d / "COMPLETE").read_text())
+    # its checkpoint was final: the resumed call trained nothing, so no new training part
+    assert [p["from_update"] for p in marker["training_parts"]] == [0]
 
 
 def test_different_config_is_refused_and_nothing_written(grid):

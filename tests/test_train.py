@@ -62,10 +62,14 @@ def test_resume_reproduces_uninterrupted_run(tmp_path):
     full = tmp_path / "full"
     train(_spec(), _cfg(), full)
     part = tmp_path / "part"
-    train(_spec(), _cfg(total_env_steps=4 * 6 * 2), part)  # stops after 2 updates
+    first = train(_spec(), _cfg(total_env_steps=4 * 6 * 2), part, commit="aaa")  # 2 updates
+    assert first.parts == [{"from_update": 0, "commit": "aaa"}]
     # a crashed run: the final model is missing, the checkpoint is there
     (part / "model.pt").unlink()
-    train(_spec(), _cfg(), part)  # resumes from update 2
+    res = train(_spec(), _cfg(), part, commit="bbb")  # resumes from update 2, other code
+    assert res.parts == [{"from_update": 0, "commit": "aaa"}, {"from_update": 2, "commit": "bbb"}]
+    again = train(_spec(), _cfg(), part, commit="ccc")  # nothing left to train: no new part
+    assert again.parts == res.parts
     a = torch.load(full / "model.pt", weights_only=True)["model"]
     b = torch.load(part / "model.pt", weights_only=True)["model"]
     for k in a:
@@ -75,6 +79,14 @@ def test_resume_reproduces_uninterrupted_run(tmp_path):
     for x, y in zip(ra, rb, strict=True):
         for key in ("loss_critic", "episode_return", "SR", "frames"):
             assert x.get(key) == y.get(key)
+
+
+def test_training_parts_of_a_checkpoint_without_records():
+    from crowdrl.train import training_parts
+
+    assert training_parts(None, 0, "x") == [{"from_update": 0, "commit": "x"}]
+    assert training_parts({"update": 67}, 67, "y") == [{"from_update": 0, "commit": None},
+                                                        {"from_update": 67, "commit": "y"}]
 
 
 def test_resume_with_different_config_is_refused(tmp_path):

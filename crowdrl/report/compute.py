@@ -6,7 +6,8 @@ Read from each complete run's ``COMPLETE`` (written by ``crowdrl.run``):
   its last checkpoint, so work lost to an interruption is not counted);
 * ``series_eval_wall_s``: the checkpoint series' test evaluations;
 * ``wall_s``: the last call, i.e. its part of the training plus the final and series evaluations;
-* ``machine``: CPU model, torch threads and CUDA device; ``commit`` and ``native``: the code.
+* ``machine``: CPU model, torch threads and CUDA device; ``commit`` and ``native``: the code;
+* ``training_parts``: which code trained which updates of a resumed run (see `parts_label`).
 
 A run's total is ``max(wall_s, train_wall_s + series_eval_wall_s)``: the whole call when the
 run was trained in one go, training plus series evaluations when it was resumed (the final
@@ -34,8 +35,8 @@ from crowdrl.report.collect import (
 )
 from crowdrl.report.tables import markdown_table
 
-RUN_COLUMNS = ("commit", "native", "device", "cpu", "threads", "train_min", "series_min",
-               "total_min", "cpu_hours", "gpu_hours")
+RUN_COLUMNS = ("commit", "training_parts", "native", "device", "cpu", "threads", "train_min",
+               "series_min", "total_min", "cpu_hours", "gpu_hours")
 
 
 def _seconds(marker: dict[str, Any], key: str) -> float:
@@ -52,6 +53,20 @@ def native_label(native: Any) -> str:
     return ",".join(used) or "none"
 
 
+def _short(commit: Any) -> str:
+    c = str(commit or "?")
+    return c[:7] + ("+dirty" if c.endswith("+dirty") else "")
+
+
+def parts_label(parts: Any) -> str:
+    """``update:commit`` per training part, e.g. ``0:c4a59c7 67:6e0abce`` (``?``: a part whose
+    checkpoint predates the records); ``?`` when the run did not record its parts."""
+    if not isinstance(parts, list) or not parts:
+        return "?"
+    return " ".join(f"{p.get('from_update', '?')}:{_short(p.get('commit'))}"
+                    for p in parts if isinstance(p, dict))
+
+
 def run_compute(marker: dict[str, Any], device: str = "cpu") -> dict[str, Any]:
     """The compute record of one run from its ``COMPLETE`` object (NaN where it is silent)."""
     machine = marker.get("machine") if isinstance(marker.get("machine"), dict) else {}
@@ -64,8 +79,8 @@ def run_compute(marker: dict[str, Any], device: str = "cpu") -> dict[str, Any]:
     threads = machine.get("threads")
     threads = threads if isinstance(threads, int) and not isinstance(threads, bool) else None
     cuda = str(device).startswith("cuda")
-    commit = str(marker.get("commit") or "?")
-    return {"commit": commit[:7] + ("+dirty" if commit.endswith("+dirty") else ""),
+    return {"commit": _short(marker.get("commit")),
+            "training_parts": parts_label(marker.get("training_parts")),
             "native": native_label(marker.get("native", machine.get("native"))),
             "device": (machine.get("cuda") or device) if cuda else "cpu",
             "cpu": str(machine.get("cpu") or "?"), "threads": threads,
