@@ -1,4 +1,4 @@
-"""The reproduction campaign (66 runs + 6 extra, five grids): what is done, and what runs next.
+"""The reproduction campaign (66 runs + 9 extra, six grids): what is done, and what runs next.
 
     python sweeps/campaign.py status                 # every run: done / partial / to do
     python sweeps/campaign.py next --hours 2.5       # the runs that fit, as two lanes
@@ -30,7 +30,8 @@ never reaches a running run (``--here`` runs this checkout as it is; uncommitted
 in a snapshot, and `next` says so).
 
 Order: the runs behind the shipped policies, then seed 0 of Tables I and II, then seeds 1 and 2,
-then Fig. 8, the [13]-constants sensitivity and the SF-trained GST extra.
+then Fig. 8 and the [13]-constants sensitivity; last the labelled extras (`EXTRA`): the
+SF-trained GST row and Truth with the fork's [13] constants.
 """
 
 from __future__ import annotations
@@ -56,8 +57,8 @@ ROOT = Path(__file__).resolve().parents[1]
 SNAPSHOTS = ".campaign"  # under ROOT: the launched lanes' code snapshots (git worktrees)
 RESULTS = ROOT / "results"
 TRAIN = "cpu"  # the default training preset
-GRIDS = ("table1", "table2", "fig8", "table1_fork", "table2_sfgst")
-EXTRA = ("table2_sfgst",)  # the labelled extra row: run last, not counted in the 66
+GRIDS = ("table1", "table2", "fig8", "table1_fork", "table2_sfgst", "table1_fork_truth")
+EXTRA = ("table2_sfgst", "table1_fork_truth")  # labelled extra rows: run last, not in the 66
 # minutes per run, 1 thread with two runs at once on a 2-core AMD EPYC, until COMPLETE files
 # give measured ones (the cpu preset: 2 M env-steps, DS-RNN 4 M; the series included; the
 # native policy kernels, docs/benchmarks.md session 9)
@@ -138,13 +139,14 @@ def grid_runs(grid: str, train: str = TRAIN) -> list[Run]:
 
 
 def campaign(train: str = TRAIN) -> list[Run]:
-    """All 66 runs and the 6 extra ones of preset ``train``, in the order they are run."""
+    """All 66 runs and the 9 extra ones of preset ``train``, in the order they are run."""
     runs = [r for g in GRIDS for r in grid_runs(g, train)]
 
     def rank(r: Run) -> tuple:
         seed = int(r.name.rsplit("-s", 1)[1])
         first = r.name in PRETRAINED and r.grid in ("table1", "table2")
-        return (not first, GRIDS.index(r.grid) >= 2, seed, GRIDS.index(r.grid))
+        return (not first, r.grid in EXTRA, GRIDS.index(r.grid) >= 2, seed,
+                GRIDS.index(r.grid))
 
     return sorted(runs, key=rank)
 
@@ -302,7 +304,7 @@ def main() -> None:
         extra = sum(r.status == "done" for r in runs if r.grid in EXTRA)
         left = sum(est[(r.method, r.humans)] for r in core if r.status != "done")
         print(f"{done}/{len(core)} campaign runs done (+{extra}/{len(runs) - len(core)} of the "
-              f"extra SF-GST row); ~{left / 60:.1f} run-hours left for the 66 "
+              f"extra rows: {', '.join(EXTRA)}); ~{left / 60:.1f} run-hours left for the 66 "
               f"(~{left / 120:.1f} h of wall time two at a time)")
         return
     for r in runs:

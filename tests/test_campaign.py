@@ -16,12 +16,15 @@ spec.loader.exec_module(campaign)
 def test_run_list_matches_the_grids():
     counts = {g: len(campaign.grid_runs(g)) for g in campaign.GRIDS}
     assert counts == {"table1": 30, "table2": 24, "fig8": 6, "table1_fork": 6,
-                      "table2_sfgst": 6}
+                      "table2_sfgst": 6, "table1_fork_truth": 3}
     runs = campaign.campaign()
-    assert len({(r.folder, r.name) for r in runs}) == 72
+    assert len({(r.folder, r.name) for r in runs}) == 75
     assert [r.name for r in runs[:4]] == list(campaign.PRETRAINED)
     assert all("+sfgst" in r.name for r in runs if r.grid == "table2_sfgst")
-    assert runs[-1].grid in campaign.EXTRA
+    extra = [r.grid in campaign.EXTRA for r in runs]
+    assert extra == sorted(extra) and sum(extra) == 9  # the extras after all of the 66
+    assert {r.name for r in runs if r.grid == "table1_fork_truth"} == {
+        f"truth-liu_fork-orca-s{s}" for s in range(3)}
 
 
 def _defaults(monkeypatch):

@@ -156,7 +156,8 @@ def test_resolve_builds_run_spec_and_dir(tmp_path):
 
 @pytest.mark.parametrize("grid,runs,sweep", [
     ("table1", 30, "table1"), ("table1_fork", 6, "table1"), ("table2", 24, "table2"),
-    ("table2_sfgst", 6, "table2"), ("fig8", 6, "table1"), ("table1_cpu", 12, "table1_cpu"),
+    ("table2_sfgst", 6, "table2"), ("table1_fork_truth", 3, "table1"), ("fig8", 6, "table1"),
+    ("table1_cpu", 12, "table1_cpu"),
     ("smoke", 4, "smoke")])
 def test_sweep_grids_compose(grid, runs, sweep):
     """Every ready grid in sweeps/ composes with the package's config (schema-checked) and
