@@ -65,21 +65,22 @@ def restart_frame(summary: pd.DataFrame, progress: pd.DataFrame,
     whether it is the best-final seed, and the paper's cells."""
     if summary.empty:
         return pd.DataFrame()
+    early = {run: early_return(p) for run, p in progress.groupby("run")} \
+        if not progress.empty else {}
+    stats = {run: run_paper_statistic(c.sort_values("update", kind="stable"))
+             for run, c in checkpoints.groupby("run")} if not checkpoints.empty else {}
     rows = []
     for key, g in summary.groupby(GROUP, sort=False):
         if len(g) < 2:
             continue
         g = g.sort_values("seed")
-        scores = {int(s): early_return(progress[progress["run"] == run])
-                  for s, run in zip(g["seed"], g["run"], strict=True)}
+        seed_run = dict(zip(g["seed"].astype(int), g["run"], strict=True))
+        scores = {s: early.get(run, math.nan) for s, run in seed_run.items()}
         keep = kept_seed(scores)
         if keep is None:
             continue
         final = dict(zip(g["seed"].astype(int), 100.0 * g["SR"].astype(float), strict=True))
-        series = {int(s): run_paper_statistic(c.sort_values("update", kind="stable"))
-                  for s, run in zip(g["seed"], g["run"], strict=True)
-                  if not (c := checkpoints[checkpoints["run"] == run]).empty} \
-            if not checkpoints.empty else {}
+        series = {s: stats[run] for s, run in seed_run.items() if run in stats}
         ident = dict(zip(GROUP, key, strict=True))
         cell = paper_cell(ident["humans"], ident["reward"], ident["method"])
         kept_series = series.get(keep, {})
