@@ -5,6 +5,8 @@
     python sweeps/campaign.py next --hours 2.5 --launch   # ... started in the background,
                                                           # from a snapshot of HEAD
     python sweeps/campaign.py finished               # finished runs git does not hold yet
+    python sweeps/campaign.py finished --docs --how "two runs at once"  # ... and their rows
+                                                     # added to docs/results.md
     python sweeps/campaign.py --train cpu_v1 status  # another training preset's campaign
 
 The campaign of training preset P lives in the grids' ``results_dir`` (``results/paper_<P>/``,
@@ -41,6 +43,7 @@ import functools
 import itertools
 import json
 import os
+import re
 import shlex
 import shutil
 import socket
@@ -51,7 +54,7 @@ from pathlib import Path
 import yaml
 
 from crowdrl.config import run_name
-from crowdrl.io import lock_holder
+from crowdrl.io import lock_holder, write_text_atomic
 
 ROOT = Path(__file__).resolve().parents[1]
 SNAPSHOTS = ".campaign"  # under ROOT: the launched lanes' code snapshots (git worktrees)
@@ -242,17 +245,34 @@ def uncommitted(runs: list[Run]) -> list[Run]:
     return [r for r in done if (r.dir / "COMPLETE").resolve() not in tracked]
 
 
-def table_row(run: Run) -> str:
+def table_row(run: Run, how: str = "") -> str:
     """The run's row of docs/results.md's campaign table: final SR, the checkpoint series' SR
-    in whole percent, training and series minutes, commit (add how it ran by hand)."""
+    in whole percent, training and series minutes (with ``how`` it ran, e.g. "two runs at
+    once", in brackets), commit."""
     done = json.loads((run.dir / "COMPLETE").read_text())
     lines = (run.dir / "checkpoint_evals.csv").read_text().strip().splitlines()
     col = lines[0].split(",").index("SR")
     series = " ".join(str(round(100 * float(ln.split(",")[col]))) for ln in lines[1:])
     return (f"| `{run.folder}/{run.name}` | {done['summary']['SR']:.3f} | {series} | "
             f"{done.get('train_wall_s', 0) / 60:.1f} min, "
-            f"{done.get('series_eval_wall_s', 0) / 60:.1f} min | "
+            f"{done.get('series_eval_wall_s', 0) / 60:.1f} min{f' ({how})' if how else ''} | "
             f"{code_cell(done)} |")
+
+
+ROWS_END = "\n\n**Code versions.**"  # the campaign table ends where this paragraph starts
+COUNT = re.compile(r"^(## The reproduction campaign .*?: )(\d+)( of \d+ runs)", re.M)
+
+
+def docs_with_rows(text: str, rows: list[str], done: int) -> str:
+    """docs/results.md with ``rows`` appended to the campaign table (rows whose run is already
+    listed are left out) and its heading's count of finished runs set to ``done``."""
+    end = text.find(ROWS_END)
+    if end < 0 or not COUNT.search(text):
+        raise ValueError("docs/results.md: no campaign table ending before '**Code versions.**' "
+                         "under a '## The reproduction campaign ...: N of M runs' heading")
+    new = [r for r in rows if r.split(" | ")[0] + " |" not in text[:end]]
+    text = text[:end] + "".join("\n" + r for r in new) + text[end:]
+    return COUNT.sub(lambda m: f"{m.group(1)}{done}{m.group(3)}", text, count=1)
 
 
 def code_cell(done: dict) -> str:
@@ -270,7 +290,12 @@ def main() -> None:
     ap.add_argument("--train", default=TRAIN, help="training preset (crowdrl.train.TRAIN_PRESETS)")
     sub = ap.add_subparsers(dest="cmd", required=True)
     sub.add_parser("status")
-    sub.add_parser("finished", help="finished runs not in git yet: their folders and table rows")
+    fin = sub.add_parser("finished",
+                         help="finished runs not in git yet: their folders and table rows")
+    fin.add_argument("--docs", action="store_true",
+                     help="also add their rows to docs/results.md and update its count")
+    fin.add_argument("--how", default="", help="how they ran, for the rows' time cells "
+                     "(e.g. 'two runs at once')")
     nxt = sub.add_parser("next")
     nxt.add_argument("--hours", type=float, required=True, help="wall time available")
     nxt.add_argument("--jobs", type=int, default=2, help="runs at once (one thread each)")
@@ -288,12 +313,17 @@ def main() -> None:
     runs = campaign(args.train)
     if args.cmd == "finished":
         todo = uncommitted(runs)
-        for r in todo:
-            print(table_row(r))
+        rows = [table_row(r, args.how) for r in todo]
+        print("\n".join(rows))
         if todo:
             print("git add " + " ".join(str(r.dir.relative_to(ROOT)) for r in todo))
         else:
             print("every finished run is in git")
+        if args.docs and todo:
+            docs = ROOT / "docs" / "results.md"
+            done = sum(r.status == "done" for r in runs if r.grid not in EXTRA)
+            write_text_atomic(docs, docs_with_rows(docs.read_text(), rows, done))
+            print(f"{docs.relative_to(ROOT)}: {len(rows)} row(s) added, {done} runs done")
         return
     if args.cmd == "status":
         est = minutes(runs)

@@ -6,6 +6,8 @@ import importlib.util
 import sys
 from pathlib import Path
 
+import pytest
+
 ROOT = Path(__file__).resolve().parents[1]
 spec = importlib.util.spec_from_file_location("campaign", ROOT / "sweeps" / "campaign.py")
 campaign = importlib.util.module_from_spec(spec)
@@ -119,6 +121,23 @@ def test_finished_lists_runs_git_lacks_with_their_table_rows(monkeypatch, tmp_pa
         "`0:?` `67:6e0abce`, evaluated by `6e0abce`")
     assert campaign.code_cell({"commit": "6e0abce84283", "training_parts": parts[1:]}) == (
         "`6e0abce`")
+
+    assert campaign.table_row(b, "two runs at once") == (
+        "| `table2/gst-liu-sf-s1` | 0.912 | 6 50 | 12.0 min, 1.5 min (two runs at once) | "
+        "`0123456` |")
+
+
+def test_docs_rows_go_at_the_end_of_the_campaign_table_once_and_the_count_follows():
+    text = ("# Results\n\n## The reproduction campaign (`results/paper_cpu/`, the `cpu` preset): "
+            "3 of 66 runs\nintro\n\n| run | SR |\n|---|---|\n| `table1/a-s0` | 0.9 |"
+            "\n\n**Code versions.** text\n\n| `table1/a-s0` | other table |\n")
+    rows = ["| `table1/a-s0` | 0.9 |", "| `table2/b-s1` | 0.5 |"]
+    out = campaign.docs_with_rows(text, rows, 4)
+    assert out == text.replace("3 of 66", "4 of 66").replace(
+        "| 0.9 |\n\n**Code", "| 0.9 |\n| `table2/b-s1` | 0.5 |\n\n**Code")
+    assert campaign.docs_with_rows(out, rows, 4) == out  # idempotent
+    with pytest.raises(ValueError, match="Code versions"):
+        campaign.docs_with_rows("# Results\n| `x` |\n", rows, 4)
 
 
 def test_lanes_run_a_snapshot_of_head_writing_to_this_checkouts_results(monkeypatch, tmp_path):
