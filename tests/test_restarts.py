@@ -59,3 +59,36 @@ def test_restart_frame_keeps_the_early_leader_beside_the_all_seed_means():
     assert "| ORCA | With TGRF (Ours) | GST + HH Attn | s0 2.00, s1 5.00, s2 1.00 | s1 | " \
            "60.0 / 75.0 | no | 43.3 / 43.3 | 60.0 | 94.1 / 97 |" in md
     assert "best-final seed in 0 of 1 rows" in md and "by -15.0 points" in md
+
+
+def test_concordance_counts_seed_pairs_the_early_score_orders_as_the_final_sr():
+    summary = pd.concat([_summary("gst", [0.90, 0.60, 0.75]), _summary("truth", [0.5, 0.7]),
+                         _summary("constvel", [0.8])])
+    early = {"gst-s0": 3.0, "gst-s1": 1.0, "gst-s2": 2.0, "truth-s0": 1.0, "truth-s1": 1.0}
+    progress = pd.concat([_progress(run, np.full(100, v)) for run, v in early.items()])
+    seeds = R.seed_frame(summary, progress)
+    assert list(seeds["run"]) == ["gst-s0", "gst-s1", "gst-s2", "truth-s0", "truth-s1"]
+    assert list(seeds["final_SR"]) == pytest.approx([90, 60, 75, 50, 70])
+    # GST: early 3 > 2 > 1 and final 90 > 75 > 60, all 3 pairs agree; Truth's tie is no pair
+    assert R.concordance(seeds) == (3, 3)
+    seeds.loc[seeds["run"] == "gst-s1", "early_return"] = 5.0  # now s1 leads early, ends last
+    assert R.concordance(seeds) == (1, 3)
+    rs = R.restart_frame(summary, progress, pd.DataFrame())
+    assert "orders 3 of 3 seed pairs" in R.restart_markdown(rs, R.seed_frame(summary, progress))
+
+
+def test_restarts_figure_has_a_point_per_seed_and_rings_the_kept_ones():
+    from crowdrl.report.figures import restarts_figure
+
+    summary = pd.concat([_summary("gst", [0.90, 0.60]), _summary("truth", [0.5, 0.7])])
+    summary.loc[summary["method"] == "truth", "humans"] = "sf"
+    early = {"gst-s0": 3.0, "gst-s1": 1.0, "truth-s0": 1.0, "truth-s1": 4.0}
+    progress = pd.concat([_progress(run, np.full(100, v)) for run, v in early.items()])
+    seeds = R.seed_frame(summary, progress)
+    fig = restarts_figure(seeds, R.restart_frame(summary, progress, pd.DataFrame()))
+    orca, sf = fig.axes[:2]
+    assert [ax.get_title() for ax in (orca, sf)] == ["humans ORCA", "humans SF"]
+    points = [c.get_offsets() for c in orca.collections]
+    assert np.allclose(points[0], [[3.0, 90.0], [1.0, 60.0]])  # both seeds
+    assert np.allclose(points[1], [[3.0, 90.0]])  # the kept one, ringed
+    assert np.allclose(sf.collections[1].get_offsets(), [[4.0, 70.0]])

@@ -235,7 +235,7 @@ def _convergence_section(ckpts: pd.DataFrame, d: Path, out: Path) -> list[str]:
 
 
 def _restarts_section(summary: pd.DataFrame, progress: pd.DataFrame, ckpts: pd.DataFrame,
-                      d: Path, out: Path) -> list[str]:
+                      d: Path, out: Path, built: _Built) -> list[str]:
     lines = ["### Extra analysis: restarting poor runs, emulated\n",
              "**Selected runs, not the table's statistic.** The paper's author restarted runs "
              "whose training reward was low after about 6000 updates (TGRF issue #3). Per row "
@@ -244,11 +244,18 @@ def _restarts_section(summary: pd.DataFrame, progress: pd.DataFrame, ckpts: pd.D
              f"({R.CHECK_FRACTION - R.WINDOW:.0%}, {R.CHECK_FRACTION:.0%}] of its budget; "
              "every seed stays in the tables above. See `crowdrl.report.restarts`.\n"]
     rs = R.restart_frame(summary, progress, ckpts)
-    md = R.restart_markdown(rs)
+    seeds = R.seed_frame(summary, progress)
+    md = R.restart_markdown(rs, seeds)
     if rs.empty:
         return [*lines, md]
     paths = T.write_table(rs, d / "tables" / "restarts", markdown=md)
-    return [*lines, f"Files: {_links(paths, out)}\n", md]
+    lines += [f"Files: {_links(paths, out)}\n", md]
+    if built.figures:
+        paths = F.save_figure(F.restarts_figure(seeds, rs), d / "figures" / "restarts")
+        lines.append(f"![early return vs final SR]({paths[0].relative_to(out).as_posix()}) "
+                     f"({_links(paths, out)}). Each reward has its own return scale: compare "
+                     "the seeds of one row (joined), not rows.\n")
+    return lines
 
 
 def _aggregates_section(summary: pd.DataFrame, d: Path, out: Path) -> list[str]:
@@ -333,7 +340,7 @@ def _sweep_section(runs: list[Run], d: Path, out: Path, built: _Built) -> list[s
     lines += _fig8_section(learning_frame(runs), d, out, built)
     progress = progress_frame(runs)
     lines += _convergence_section(ckpts, d, out)
-    lines += _restarts_section(summary, progress, ckpts, d, out)
+    lines += _restarts_section(summary, progress, ckpts, d, out, built)
     lines += _aggregates_section(summary, d, out)
     lines += _episodes_section(episodes_frame(runs), d, out, built)
     lines += _balance_section(progress, d, out, built)

@@ -7,6 +7,8 @@
   reward.
 * `balance_figure`: mean per-step r_disc, r_pred and r_pot over training, one panel per reward.
 * `claims_figure`: a forest plot of the claims' cells (paired difference, CI, verdict, paper).
+* `restarts_figure`: each seed's early training return against its final SR, the seeds of a
+  table row joined (does an early check predict the outcome?).
 """
 
 from __future__ import annotations
@@ -29,6 +31,7 @@ from crowdrl.report.collect import (
     ID_COLUMNS,
     humans_label,
     method_label,
+    method_order,
     reward_label,
 )
 from crowdrl.report.stats import bootstrap_ci
@@ -347,4 +350,50 @@ def claims_figure(cells: pd.DataFrame, campaign: str) -> Figure:
     where = "" if campaign == "." else f", campaign `{campaign}`"
     fig.suptitle(f"The paper's claims{where}: mean paired difference over seeds, 95% t-CI")
     fig.tight_layout()
+    return fig
+
+
+# ---------------------------------------------------------------------------- restarts
+REWARD_MARKERS = {"tgrf": "o", "liu": "s", "liu_fork": "^", "scan": "v", "camrl": "D"}
+
+
+def restarts_figure(seeds: pd.DataFrame, kept: pd.DataFrame) -> Figure:
+    """Per seed (`crowdrl.report.restarts.seed_frame`) its early training return (x) and
+    final SR (y), one panel per human model; colour = method, marker = reward, the seeds of a
+    table row joined by a thin line, the seed an early check keeps (``kept``: its
+    `restart_frame`) ringed in black."""
+    humans = list(dict.fromkeys(seeds["humans"]))
+    fig = Figure(figsize=(5.0 * max(1, len(humans)), 4.4))
+    axes = np.atleast_1d(fig.subplots(1, max(1, len(humans)))).ravel()
+    methods = sorted(dict.fromkeys(seeds["method"]), key=method_order)
+    keys = ["sweep", "humans", "reward", "reconstruction", "method"]
+    keep = {(*k, s) for k, s in zip(kept[keys].itertuples(index=False, name=None),
+                                    kept["kept_seed"], strict=True)} if not kept.empty else set()
+    for ax, h in zip(axes, humans, strict=False):
+        for key, g in seeds[seeds["humans"] == h].groupby(keys, sort=False):
+            color = f"C{methods.index(key[-1]) % 10}"
+            marker = REWARD_MARKERS.get(key[2], "o")
+            fill = "none" if key[3] else color
+            ax.plot(g["early_return"], g["final_SR"], color=color, linewidth=0.6, alpha=0.5)
+            ax.scatter(g["early_return"], g["final_SR"], marker=marker, s=28,
+                       facecolors=fill, edgecolors=color)
+            ringed = g[[(*key, s) in keep for s in g["seed"]]]
+            ax.scatter(ringed["early_return"], ringed["final_SR"], marker=marker, s=80,
+                       facecolors="none", edgecolors="k", linewidths=1.0)
+        ax.set_title(f"humans {humans_label(h)}", fontsize=9)
+        ax.set_xlabel("mean training return, early-check window")
+        ax.grid(alpha=0.3)
+    axes[0].set_ylabel("final SR (%), 500 test cases")
+    handles = [axes[0].plot([], [], "o", color=f"C{i % 10}", label=method_label(m))[0]
+               for i, m in enumerate(methods)]
+    rewards = list(dict.fromkeys(zip(seeds["reward"], seeds["reconstruction"], strict=True)))
+    handles += [axes[0].plot([], [], REWARD_MARKERS.get(r, "o"), color="0.4",
+                             markerfacecolor="none" if c else "0.4",
+                             label=reward_label(r, bool(c)))[0] for r, c in rewards]
+    handles.append(axes[0].plot([], [], "o", markerfacecolor="none", markeredgecolor="k",
+                                markersize=9, label="kept by the early check")[0])
+    fig.legend(handles=handles, loc="lower center", ncol=min(len(handles), 4), fontsize=7)
+    fig.suptitle("Early training return vs final SR per seed (extra analysis: restarting "
+                 "poor runs, emulated)", fontsize=10)
+    fig.tight_layout(rect=(0, 0.02 + 0.045 * math.ceil(len(handles) / 4), 1, 0.94))
     return fig

@@ -11,11 +11,13 @@ beside the all-seed means and the paper's cells.
 
 The paper's 6000 "episodes" are PPO updates (audit §4.5) of about 20833 in its 1e7-step budget,
 hence `CHECK_FRACTION` = 0.29 of each run's budget. The table also says, per row, whether the
-early pick is the seed with the best final SR, i.e. whether an early check predicts the outcome.
+early pick is the seed with the best final SR, and how many seed pairs the early score orders
+as the final SR does, i.e. whether an early check predicts the outcome.
 """
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import numpy as np
@@ -58,28 +60,55 @@ def kept_seed(scores: dict[int, float]) -> int | None:
     return next(s for s, v in finite if v == best)
 
 
+def seed_frame(summary: pd.DataFrame, progress: pd.DataFrame) -> pd.DataFrame:
+    """One row per complete run of a table row with >= 2 complete seeds: its `GROUP` keys,
+    seed, early score (`early_return`) and final SR (%), seeds in order."""
+    if summary.empty:
+        return pd.DataFrame(columns=[*GROUP, "seed", "run", "early_return", "final_SR"])
+    early = {run: early_return(p) for run, p in progress.groupby("run")} \
+        if not progress.empty else {}
+    summary = summary.reset_index(drop=True)
+    sizes = summary.groupby(GROUP, sort=False)["run"].transform("size")
+    out = summary.loc[sizes >= 2, [*GROUP, "seed", "run"]].copy()
+    out["seed"] = out["seed"].astype(int)
+    out["early_return"] = [early.get(r, math.nan) for r in out["run"]]
+    out["final_SR"] = 100.0 * summary.loc[sizes >= 2, "SR"].astype(float)
+    return out.sort_values([*GROUP, "seed"], kind="stable").reset_index(drop=True)
+
+
+def concordance(seeds: pd.DataFrame) -> tuple[int, int]:
+    """Within each table row, the pairs of seeds whose early scores and final SRs both differ:
+    ``(pairs ordered the same way by both, all such pairs)``. Half is what a coin would get;
+    all of them means the early check predicts which seed ends best."""
+    same = total = 0
+    for _, g in seeds.groupby(GROUP, sort=False):
+        e, f = g["early_return"].to_numpy(np.float64), g["final_SR"].to_numpy(np.float64)
+        for i, j in itertools.combinations(range(len(g)), 2):
+            de, df = e[i] - e[j], f[i] - f[j]
+            if math.isfinite(de) and de != 0 and df != 0:
+                total += 1
+                same += int((de > 0) == (df > 0))
+    return same, total
+
+
 def restart_frame(summary: pd.DataFrame, progress: pd.DataFrame,
                   checkpoints: pd.DataFrame) -> pd.DataFrame:
     """One row per table row with >= 2 complete seeds: every seed's early score, the kept
     seed, its final SR and checkpoint-series statistic beside the all-seed means (percents),
     whether it is the best-final seed, and the paper's cells."""
-    if summary.empty:
+    seeds = seed_frame(summary, progress)
+    if seeds.empty:
         return pd.DataFrame()
-    early = {run: early_return(p) for run, p in progress.groupby("run")} \
-        if not progress.empty else {}
     stats = {run: run_paper_statistic(c.sort_values("update", kind="stable"))
              for run, c in checkpoints.groupby("run")} if not checkpoints.empty else {}
     rows = []
-    for key, g in summary.groupby(GROUP, sort=False):
-        if len(g) < 2:
-            continue
-        g = g.sort_values("seed")
-        seed_run = dict(zip(g["seed"].astype(int), g["run"], strict=True))
-        scores = {s: early.get(run, math.nan) for s, run in seed_run.items()}
+    for key, g in seeds.groupby(GROUP, sort=False):
+        seed_run = dict(zip(g["seed"], g["run"], strict=True))
+        scores = dict(zip(g["seed"], g["early_return"], strict=True))
         keep = kept_seed(scores)
         if keep is None:
             continue
-        final = dict(zip(g["seed"].astype(int), 100.0 * g["SR"].astype(float), strict=True))
+        final = dict(zip(g["seed"], g["final_SR"], strict=True))
         series = {s: stats[run] for s, run in seed_run.items() if run in stats}
         ident = dict(zip(GROUP, key, strict=True))
         cell = paper_cell(ident["humans"], ident["reward"], ident["method"])
@@ -106,9 +135,10 @@ def _num(v: float, digits: int = 1) -> str:
     return f"{v:.{digits}f}" if isinstance(v, int | float) and math.isfinite(v) else DASH
 
 
-def restart_markdown(rs: pd.DataFrame) -> str:
+def restart_markdown(rs: pd.DataFrame, seeds: pd.DataFrame | None = None) -> str:
     """The Markdown of `restart_frame`, with a closing line: how often the early pick is the
-    best-final seed and its mean gain over the all-seed mean."""
+    best-final seed and its mean gain over the all-seed mean, and (given `seed_frame`) how
+    many seed pairs the early score orders as the final SR does (`concordance`)."""
     if rs.empty:
         return ("No table row with two or more complete seeds that logged a training return "
                 "(`progress.csv` `episode_return`) in the check window.\n")
@@ -131,7 +161,10 @@ def restart_markdown(rs: pd.DataFrame) -> str:
                                 zip(rs["paper_SR_mean"], rs["paper_SR"], strict=True)]})
     gain = rs["kept_final_SR"] - rs["all_final_SR"]
     hits = int(rs["kept_is_best_final"].sum())
+    same, pairs = concordance(seeds) if seeds is not None else (0, 0)
+    order = (f" Within rows, the early score orders {same} of {pairs} seed pairs as their "
+             "final SRs are ordered (a coin: half)." if pairs else "")
     return (markdown_table(shown, "Humans") + "\n"
             f"The early pick is the best-final seed in {hits} of {len(rs)} rows; it raises the "
             f"row's final SR by {gain.mean():+.1f} points on average over the all-seed mean "
-            f"(range {gain.min():+.1f} … {gain.max():+.1f}).\n")
+            f"(range {gain.min():+.1f} … {gain.max():+.1f}).{order}\n")
