@@ -180,6 +180,9 @@ def test_comparison_table_lists_every_paper_row(synthetic: pd.DataFrame):
     row = shown[(shown["Reward"] == "With TGRF (Ours)") & (shown["Method"] == "GST + HH Attn")]
     assert row.iloc[0]["Mean(σ) of SR: paper"] == "94.1 (2.8)"
     assert row.iloc[0]["SR (%): crowdrl, seed mean"].startswith("95.0 [")
+    compact = format_comparison(cmp, ())
+    assert list(compact.columns) == list(shown.columns[:7])
+    assert compact.equals(shown.iloc[:, :7])
 
 
 def test_report_has_claims_and_paper_side_by_side(tmp_path: Path):
@@ -200,6 +203,9 @@ def test_report_has_claims_and_paper_side_by_side(tmp_path: Path):
     assert set(verdicts["claim"]) == {1, 4, 5}
     side = next((out / "tables").glob("table1_orca_vs_paper.md")).read_text()
     assert "94.1 (2.8)" in side and "77.1 (5.7)" in side
+    sr_only = (out / "tables" / "table1_orca_vs_paper_sr.md").read_text()
+    assert "94.1 (2.8)" in sr_only and "NT (s)" not in sr_only and "NT (s)" in side
+    assert "tables/table1_orca_vs_paper_sr.md" in md
     with_figures = build_report(root, tmp_path / "fig")
     assert (with_figures / "figures" / "claims.png").exists()
     assert "![claims" in (with_figures / "report.md").read_text()

@@ -131,7 +131,12 @@ def _comparison(raw: pd.DataFrame, humans: str, d: Path, out: Path) -> list[str]
     paths = T.write_table(cmp, d / "tables" / f"{stem}_vs_paper", markdown=md,
                           latex=T.latex_table(shown, f"{title} beside the paper",
                                               f"tab:{stem}_vs_paper", "Reward"))
-    return [f"**{title} beside the paper** ({humans_label(humans)}) — {_links(paths, out)}\n",
+    sr_md = (f"{title}'s SR beside the paper (the SR columns of the table below).\n\n"
+             f"{T.markdown_table(T.format_comparison(cmp, ()), 'Reward')}")
+    sr = T.write_text_atomic(d / "tables" / f"{stem}_vs_paper_sr.md", sr_md)
+    return [f"**{title}'s SR beside the paper** ({humans_label(humans)}) — {_link(sr, out)}\n",
+            sr_md,
+            f"**{title} beside the paper** ({humans_label(humans)}) — {_links(paths, out)}\n",
             md]
 
 

@@ -436,9 +436,11 @@ def comparison_frame(t: pd.DataFrame, humans: str) -> pd.DataFrame:
     return out.iloc[order].reset_index(drop=True)
 
 
-def format_comparison(c: pd.DataFrame) -> pd.DataFrame:
-    """The string table of `comparison_frame`: per metric the paper's number, crowdrl's with the
-    paper's statistic, and crowdrl's seed mean [95% CI] (a range for 2 seeds)."""
+def format_comparison(c: pd.DataFrame, metrics: tuple[tuple[str, str], ...] = COMPARED
+                      ) -> pd.DataFrame:
+    """The string table of `comparison_frame`: per metric (SR, then ``metrics``) the paper's
+    number, crowdrl's with the paper's statistic, and crowdrl's seed mean [95% CI] (a range
+    for 2 seeds); ``metrics=()`` gives the SR columns alone."""
     def seed(r: Any, k: str, digits: int) -> str:
         d = r._asdict()
         if not r.n_seeds or not math.isfinite(d.get(f"seed_{k}_mean", math.nan)):
@@ -451,7 +453,7 @@ def format_comparison(c: pd.DataFrame) -> pd.DataFrame:
 
     cols = ["Reward", "Method", "Mean(σ) of SR: paper", "Mean(σ) of SR: crowdrl, paper stat.",
             "SR (%): paper", "SR (%): crowdrl, best ckpt", "SR (%): crowdrl, seed mean"]
-    for _, label in COMPARED:
+    for _, label in metrics:
         cols += [f"{label}: paper", f"{label}: crowdrl, best ckpt",
                  f"{label}: crowdrl, seed mean"]
     rows = []
@@ -462,7 +464,7 @@ def format_comparison(c: pd.DataFrame) -> pd.DataFrame:
                ms(d.get("ours_SR_mean", math.nan), d.get("ours_SR_std", math.nan)) if mine
                else DASH, fmt(r.paper_SR, 1), fmt(d.get("ours_best_SR"), 1) if mine else DASH,
                seed(r, "SR", 1)]
-        for k, _ in COMPARED:
+        for k, _ in metrics:
             row += [fmt(d[f"paper_{k}"]), fmt(d.get(f"ours_best_{k}")) if mine else DASH,
                     seed(r, k, 2)]
         rows.append(row)
