@@ -34,6 +34,7 @@ from crowdrl.report.collect import (
     method_order,
     reward_label,
 )
+from crowdrl.report.restarts import GROUP as RESTART_GROUP
 from crowdrl.report.stats import bootstrap_ci
 from crowdrl.report.tables import BALANCE_TERMS, reward_groups
 
@@ -366,7 +367,7 @@ def restarts_figure(seeds: pd.DataFrame, kept: pd.DataFrame) -> Figure:
     fig = Figure(figsize=(5.0 * max(1, len(humans)), 4.4))
     axes = np.atleast_1d(fig.subplots(1, max(1, len(humans)))).ravel()
     methods = sorted(dict.fromkeys(seeds["method"]), key=method_order)
-    keys = ["sweep", "humans", "reward", "reconstruction", "method"]
+    keys = list(RESTART_GROUP)  # sweep, humans, reward, reconstruction, method
     keep = {(*k, s) for k, s in zip(kept[keys].itertuples(index=False, name=None),
                                     kept["kept_seed"], strict=True)} if not kept.empty else set()
     for ax, h in zip(axes, humans, strict=False):
