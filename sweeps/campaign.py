@@ -275,6 +275,11 @@ def docs_with_rows(text: str, rows: list[str], done: int) -> str:
     return COUNT.sub(lambda m: f"{m.group(1)}{done}{m.group(3)}", text, count=1)
 
 
+def core_done(runs: list[Run]) -> int:
+    """How many of the 66 (the runs outside the `EXTRA` grids) are done."""
+    return sum(r.status == "done" for r in runs if r.grid not in EXTRA)
+
+
 def code_cell(done: dict) -> str:
     """The code column: the commit, or each training part's ``update:commit`` (`?` for a part
     that predates the records) when the run was trained by more than one process."""
@@ -314,23 +319,26 @@ def main() -> None:
     if args.cmd == "finished":
         todo = uncommitted(runs)
         rows = [table_row(r, args.how) for r in todo]
-        print("\n".join(rows))
-        if todo:
-            print("git add " + " ".join(str(r.dir.relative_to(ROOT)) for r in todo))
-        else:
+        if not todo:
             print("every finished run is in git")
-        if args.docs and todo:
+            return
+        print("\n".join(rows))
+        print("git add " + " ".join(str(r.dir.relative_to(ROOT)) for r in todo))
+        if args.docs:
             docs = ROOT / "docs" / "results.md"
-            done = sum(r.status == "done" for r in runs if r.grid not in EXTRA)
-            write_text_atomic(docs, docs_with_rows(docs.read_text(), rows, done))
-            print(f"{docs.relative_to(ROOT)}: {len(rows)} row(s) added, {done} runs done")
+            try:
+                text = docs_with_rows(docs.read_text(), rows, core_done(runs))
+            except ValueError as e:
+                ap.error(f"--docs: {e}")
+            write_text_atomic(docs, text)
+            print(f"{docs.relative_to(ROOT)}: rows added, {core_done(runs)} runs done")
         return
     if args.cmd == "status":
         est = minutes(runs)
         for r in runs:
             print(f"{r.status:8s} {r.folder}/{r.name:28s} ~{est[(r.method, r.humans)]:.0f} min")
         core = [r for r in runs if r.grid not in EXTRA]
-        done = sum(r.status == "done" for r in core)
+        done = core_done(runs)
         extra = sum(r.status == "done" for r in runs if r.grid in EXTRA)
         left = sum(est[(r.method, r.humans)] for r in core if r.status != "done")
         print(f"{done}/{len(core)} campaign runs done (+{extra}/{len(runs) - len(core)} of the "

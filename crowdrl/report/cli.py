@@ -248,8 +248,8 @@ def _restarts_section(summary: pd.DataFrame, progress: pd.DataFrame, ckpts: pd.D
              "training return over the log window "
              f"({R.CHECK_FRACTION - R.WINDOW:.0%}, {R.CHECK_FRACTION:.0%}] of its budget; "
              "every seed stays in the tables above. See `crowdrl.report.restarts`.\n"]
-    rs = R.restart_frame(summary, progress, ckpts)
     seeds = R.seed_frame(summary, progress)
+    rs = R.restart_frame(summary, progress, ckpts, seeds)
     md = R.restart_markdown(rs, seeds)
     if rs.empty:
         return [*lines, md]

@@ -92,11 +92,12 @@ def concordance(seeds: pd.DataFrame) -> tuple[int, int]:
 
 
 def restart_frame(summary: pd.DataFrame, progress: pd.DataFrame,
-                  checkpoints: pd.DataFrame) -> pd.DataFrame:
+                  checkpoints: pd.DataFrame, seeds: pd.DataFrame | None = None) -> pd.DataFrame:
     """One row per table row with >= 2 complete seeds: every seed's early score, the kept
     seed, its final SR and checkpoint-series statistic beside the all-seed means (percents),
-    whether it is the best-final seed, and the paper's cells."""
-    seeds = seed_frame(summary, progress)
+    whether it is the best-final seed, and the paper's cells. ``seeds``: their `seed_frame`,
+    when the caller has it already."""
+    seeds = seed_frame(summary, progress) if seeds is None else seeds
     if seeds.empty:
         return pd.DataFrame()
     stats = {run: run_paper_statistic(c.sort_values("update", kind="stable"))
