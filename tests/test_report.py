@@ -223,6 +223,9 @@ def test_figures(report: Path):
     np.testing.assert_allclose(tg["paper_updates"], tg["frames"] / 480)
     np.testing.assert_allclose(tg["frames"], [96000, 192000, 288000])
     assert tg["mean"].tolist() == pytest.approx([55.0, 85.0, 92.5])
+    assert (tg["band"] == "range").all()  # 2 seeds: the band is their range, not a CI
+    assert (tg["hi"] - tg["lo"] >= 0).all()
+    assert (liu_sr["band"] == "t").all()
     md = (report / "report.md").read_text()
     assert "With TGRF (Ours): checkpoint_evals.csv (500 test cases, n=2 seeds)" in md
     assert f"{LIU}: curve.csv (100 test cases, n=3 seeds)" in md
@@ -539,3 +542,17 @@ def test_compute_of_a_cuda_run_and_of_an_old_marker():
     parts = [{"from_update": 0, "commit": None}, {"from_update": 67, "commit": "6e0abce8428+dirty"}]
     assert run_compute({"training_parts": parts})["training_parts"] == "0:? 67:6e0abce+dirty"
     assert native_label({"gst": "not used", "orca": False}) == "none"
+
+
+def test_seed_band_closed_forms():
+    from crowdrl.report.figures import seed_band
+
+    # 3 seeds: mean 80, s = 10, t(0.975, 2) = 4.302653 -> half-width 4.302653 * 10 / sqrt(3)
+    lo, hi, kind = seed_band(np.array([70.0, 80.0, 90.0]), upper=100.0)
+    half = 4.302653 * 10.0 / math.sqrt(3)
+    assert kind == "t" and lo == pytest.approx(80 - half, abs=1e-4)
+    assert hi == 100.0  # 80 + 24.8 clipped to the metric's bound
+    assert seed_band(np.array([1.0, 2.0, 9.0]))[0] == 0.0  # non-negative metrics: clipped at 0
+    assert seed_band(np.array([60.0, 75.0])) == (60.0, 75.0, "range")
+    lo1, hi1, kind1 = seed_band(np.array([50.0]))
+    assert math.isnan(lo1) and math.isnan(hi1) and kind1 == ""

@@ -200,9 +200,10 @@ def _fig8_section(curves: pd.DataFrame, d: Path, out: Path, built: _Built) -> li
              "(`curve.csv`); each figure says which file and how many test cases. x: "
              "environment steps, and paper updates (env-steps / 480): the paper's \"episodes\" "
              "are PPO updates of 16 envs x 30 steps, so its 20000 are about 1e7 steps (fidelity "
-             "audit §4.5). Lines: mean over seeds at each update; bands: 95% percentile "
-             f"bootstrap ({F.CURVE_BOOT:,} resamples) of that mean, drawn where >= 2 seeds have "
-             "the point. Partial runs are included.\n"]
+             "audit §4.5). Lines: mean over seeds at each update; bands: as the tables' seed "
+             "statistic, the Student-t 95% CI of that mean where >= 3 seeds have the point, "
+             "the range of the seeds where 2 do (`band` in the CSV). Partial runs are "
+             "included.\n"]
     pairs = _pairs(curves)
     if not pairs:
         return [*lines, "No learning curves (`checkpoint_evals.csv` or `curve.csv`) found.\n"]

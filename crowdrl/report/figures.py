@@ -2,7 +2,8 @@
 
 * `fig8_figure`: the paper's Fig. 8 — SR, NT, PL, ITR over training (``checkpoint_evals.csv``,
   else ``curve.csv``) against env-steps or "paper updates" (env-steps / 480, the paper's
-  "episodes"), one line per reward, mean over seeds with a 95 % percentile-bootstrap band.
+  "episodes"), one line per reward: the mean over seeds, banded as the tables' seed statistic
+  (a Student-t 95% CI with >= 3 seeds, the range with 2; `seed_band`).
 * `histogram_figure`: per-episode metric distributions of the test episodes, one outline per
   reward.
 * `balance_figure`: mean per-step r_disc, r_pred and r_pot over training, one panel per reward.
@@ -35,14 +36,14 @@ from crowdrl.report.collect import (
     reward_label,
 )
 from crowdrl.report.restarts import GROUP as RESTART_GROUP
-from crowdrl.report.stats import bootstrap_ci
+from crowdrl.report.stats import t_ci
 from crowdrl.report.tables import BALANCE_TERMS, reward_groups
 
-CURVE_BOOT = 2000
 REWARD_COLORS = {"tgrf": "C0", "liu": "C1", "scan": "C2", "camrl": "C3", "dsrnn": "C4",
                  "liu_fork": "C5"}
-FIG8_PANELS = (("SR", "(a) SR (%)", 100.0), ("NT", "(b) NT (s)", 1.0),
-               ("PL", "(c) PL (m)", 1.0), ("ITR", "(d) ITR (%)", 1.0))
+# (metric, panel title, scale, upper bound of its band)
+FIG8_PANELS = (("SR", "(a) SR (%)", 100.0, 100.0), ("NT", "(b) NT (s)", 1.0, math.inf),
+               ("PL", "(c) PL (m)", 1.0, math.inf), ("ITR", "(d) ITR (%)", 1.0, 100.0))
 X_LABELS = {"frames": "environment steps (frames)",
             "paper_updates": "paper updates (env-steps / 480)"}
 FIG8_X = ("frames", "paper_updates")
@@ -125,23 +126,37 @@ def paper_updates(frames: pd.Series | np.ndarray | float) -> pd.Series | np.ndar
     return frames / PAPER_STEPS_PER_UPDATE
 
 
+def seed_band(v: np.ndarray, upper: float = math.inf) -> tuple[float, float, str]:
+    """``(lo, hi, kind)`` over seeds, as the tables' seed statistic: the Student-t 95% CI of
+    the mean (``kind`` "t") with >= 3 values, clipped to ``[0, upper]`` (every Fig. 8 metric is
+    non-negative); the range min-max ("range") with 2; NaNs ("") with fewer. A percentile
+    bootstrap of 2-3 seeds would be far narrower than a 95% interval (`stats.t_ci`)."""
+    if v.size >= 3:
+        lo, hi = t_ci(v)
+        return max(lo, 0.0), min(hi, upper), "t"
+    if v.size == 2:
+        return float(v.min()), float(v.max()), "range"
+    return math.nan, math.nan, ""
+
+
 def aggregate_curve(curves: pd.DataFrame, metric: str, scale: float = 1.0,
-                    n_boot: int = CURVE_BOOT, seed: int = 0) -> pd.DataFrame:
-    """Mean and 95 % bootstrap band over seeds of ``metric`` at each logged ``update``.
+                    upper: float = math.inf) -> pd.DataFrame:
+    """Mean and `seed_band` over seeds of ``metric`` (times ``scale``, at most ``upper``) at
+    each logged ``update``.
 
     ``curves``: the stacked rows of one reward's runs from one source. Seeds are aligned by
     update (the same number of frames); the x values are the mean frames of the seeds at that
-    update and `paper_updates` of it. The band is NaN where fewer than 2 seeds have a value.
+    update and `paper_updates` of it.
     """
     rows = []
     for update, g in curves.groupby("update", sort=True):
         v = scale * pd.to_numeric(g[metric], errors="coerce").to_numpy(dtype=float)
         v = v[np.isfinite(v)]
-        lo, hi = bootstrap_ci(v, n=n_boot, seed=seed) if v.size > 1 else (math.nan, math.nan)
+        lo, hi, band = seed_band(v, upper)
         frames = float(pd.to_numeric(g["frames"], errors="coerce").mean())
         row = {"update": update, "frames": frames, "paper_updates": paper_updates(frames),
                "n": int(v.size), "mean": float(v.mean()) if v.size else math.nan,
-               "lo": lo, "hi": hi}
+               "lo": lo, "hi": hi, "band": band}
         if "episodes" in g.columns:
             row["episodes"] = float(pd.to_numeric(g["episodes"], errors="coerce").mean())
         rows.append(row)
@@ -161,10 +176,10 @@ def fig8_data(curves: pd.DataFrame) -> pd.DataFrame:
     for rk in reward_groups(curves):
         g = curves[(curves["reward"] == rk[0]) & (curves["reconstruction"] == rk[1])]
         for src, gs in g.groupby("source", sort=True):
-            for metric, _, scale in FIG8_PANELS:
+            for metric, _, scale, upper in FIG8_PANELS:
                 if metric not in gs.columns:
                     continue
-                a = aggregate_curve(gs, metric, scale)
+                a = aggregate_curve(gs, metric, scale, upper)
                 a.insert(0, "metric", metric)
                 a.insert(0, "cases", _cases_text(gs["cases"]))
                 a.insert(0, "source", src)
@@ -197,14 +212,14 @@ def fig8_figure(data: pd.DataFrame, humans: str, method: str, x: str = "frames")
             n = int(ds["n"].max()) if len(ds) else 0
             marker = "o" if src == CHECKPOINT_FILE else "x"
             label = f"{reward_label(*rk)} (n={n}; {src}, {ds['cases'].iloc[0]} cases)"
-            for ax, (metric, _, _) in zip(axes, FIG8_PANELS, strict=True):
+            for ax, (metric, *_) in zip(axes, FIG8_PANELS, strict=True):
                 m = ds[ds["metric"] == metric].sort_values("update")
                 if m.empty or x not in m.columns:
                     continue
                 ax.plot(m[x], m["mean"], marker=marker, markersize=3, label=label, **style)
                 ax.fill_between(m[x], m["lo"], m["hi"], color=style["color"], alpha=0.2,
                                 linewidth=0)
-    for ax, (_, title, _) in zip(axes, FIG8_PANELS, strict=True):
+    for ax, (_, title, *_) in zip(axes, FIG8_PANELS, strict=True):
         ax.set_title(title)
         ax.set_xlabel(X_LABELS.get(x, x))
         ax.ticklabel_format(axis="x", style="sci", scilimits=(-3, 4))
@@ -214,7 +229,7 @@ def fig8_figure(data: pd.DataFrame, humans: str, method: str, x: str = "frames")
         fig.legend(handles, labels, loc="lower center", ncol=min(len(labels), 2), fontsize=8,
                    bbox_to_anchor=(0.5, 0.0))
     fig.suptitle(f"{method_label(method)}, humans {humans_label(humans)}: mean over seeds, "
-                 "95% percentile-bootstrap band")
+                 "band: 95% Student-t CI (3+ seeds) or range (2)")
     fig.tight_layout(rect=(0, 0.08, 1, 0.96))
     return fig
 
