@@ -253,3 +253,21 @@ def test_claims_forest_plot_draws_every_cell(synthetic: pd.DataFrame, tmp_path: 
     assert to_rgba(at_top.get_color()) == to_rgba(F.VERDICT_COLORS[top["verdict"]])
     diamonds = [ln for ln in ax.lines if ln.get_marker() == "D" and len(ln.get_xdata()) == 1]
     assert len(diamonds) == cells["paper_diff"].notna().sum()
+
+
+def test_claims_forest_plot_cuts_intervals_at_100_points(synthetic: pd.DataFrame):
+    """A 2-seed t interval can reach past ±100 points; the axis stays at ±100 (+5), the
+    segment is cut at the edge and marked there with an arrowhead."""
+    from crowdrl.report import figures as F
+
+    cells, _ = C.claims_frame(synthetic)
+    cells = cells.copy()
+    cells.loc[0, ["diff", "diff_lo", "diff_hi"]] = [20.0, -180.0, 220.0]
+    ax = F.claims_figure(cells, "camp").axes[0]
+    assert ax.get_xlim() == (-105.0, 105.0)
+    top = len(cells) - 1
+    segs = [ln for ln in ax.lines if len(ln.get_xdata()) == 2 and ln.get_ydata()[0] == top]
+    assert [list(s.get_xdata()) for s in segs] == [[-100.0, 100.0]]
+    heads = sorted((ln.get_marker(), ln.get_xdata()[0]) for ln in ax.lines
+                   if ln.get_marker() in ("<", ">") and ln.get_ydata()[0] == top)
+    assert heads == [("<", -100.0), (">", 100.0)]

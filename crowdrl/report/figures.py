@@ -335,20 +335,28 @@ def balance_figure(progress: pd.DataFrame, humans: str, method: str) -> Figure:
 
 # ---------------------------------------------------------------------------- claims
 VERDICT_COLORS = {"reproduced": "C2", "not reproduced": "C3", "unclear": "0.5"}
+CLAIMS_XLIM = 100.0  # the claims' forest plot: x from -100 to 100 percentage points
 
 
 def claims_figure(cells: pd.DataFrame, campaign: str) -> Figure:
     """Forest plot of one campaign's claim cells (`crowdrl.report.claims.claim_cells`): per
     cell the mean paired difference with its 95% t-CI, signed so that > 0 is the paper's
-    direction and coloured by verdict, beside the paper's own difference (hollow diamond)."""
+    direction and coloured by verdict, beside the paper's own difference (hollow diamond).
+    The axis spans ±`CLAIMS_XLIM` points (a difference of two percentages cannot leave ±100):
+    an interval reaching past it is cut at the edge, with an arrowhead there."""
     c = cells[cells["campaign"] == campaign].reset_index(drop=True)
-    fig = Figure(figsize=(8, 1.2 + 0.28 * max(len(c), 1)))
+    fig = Figure(figsize=(11, 1.6 + 0.28 * max(len(c), 1)))
     ax = fig.subplots()
     y = np.arange(len(c))[::-1]
     for yi, r in zip(y, c.itertuples(), strict=True):
         color = VERDICT_COLORS.get(r.verdict, "0.5")
         if math.isfinite(r.diff_lo) and math.isfinite(r.diff_hi):
-            ax.plot([r.diff_lo, r.diff_hi], [yi, yi], color=color, linewidth=2)
+            lo, hi = max(r.diff_lo, -CLAIMS_XLIM), min(r.diff_hi, CLAIMS_XLIM)
+            ax.plot([lo, hi], [yi, yi], color=color, linewidth=2)
+            for end, cut, marker in ((lo, r.diff_lo < -CLAIMS_XLIM, "<"),
+                                     (hi, r.diff_hi > CLAIMS_XLIM, ">")):
+                if cut:
+                    ax.plot(end, yi, marker, color=color, markersize=6)
         if math.isfinite(r.diff):
             ax.plot(r.diff, yi, "o", color=color, markersize=5)
         if math.isfinite(r.paper_diff):
@@ -357,15 +365,16 @@ def claims_figure(cells: pd.DataFrame, campaign: str) -> Figure:
     ax.axvline(0.0, color="k", linewidth=0.8)
     ax.set_yticks(y, [f"({r.claim}) {humans_label(r.humans)} · {r.scope} · "
                       f"{r.statistic.removesuffix(' (%)')}" for r in c.itertuples()], fontsize=7)
-    ax.set_xlabel("signed difference (percentage points; > 0 = the paper's direction)")
+    ax.set_xlabel("signed difference (points; > 0: the paper's direction)")
     ax.grid(axis="x", alpha=0.3)
     handles = [ax.plot([], [], "o-", color=col, label=v)[0] for v, col in VERDICT_COLORS.items()]
     handles.append(ax.plot([], [], "D", markerfacecolor="none", markeredgecolor="k",
                            label="paper")[0])
-    ax.legend(handles=handles, fontsize=7, loc="best")
+    ax.set_xlim(-CLAIMS_XLIM - 5, CLAIMS_XLIM + 5)
+    fig.legend(handles=handles, fontsize=7, loc="lower center", ncol=len(handles))
     where = "" if campaign == "." else f", campaign `{campaign}`"
     fig.suptitle(f"The paper's claims{where}: mean paired difference over seeds, 95% t-CI")
-    fig.tight_layout()
+    fig.tight_layout(rect=(0, 0.6 / fig.get_figheight(), 1, 1))
     return fig
 
 
