@@ -326,12 +326,13 @@ def main() -> None:
         print("git add " + " ".join(str(r.dir.relative_to(ROOT)) for r in todo))
         if args.docs:
             docs = ROOT / "docs" / "results.md"
+            done = core_done(runs)
             try:
-                text = docs_with_rows(docs.read_text(), rows, core_done(runs))
+                text = docs_with_rows(docs.read_text(), rows, done)
             except ValueError as e:
                 ap.error(f"--docs: {e}")
             write_text_atomic(docs, text)
-            print(f"{docs.relative_to(ROOT)}: rows added, {core_done(runs)} runs done")
+            print(f"{docs.relative_to(ROOT)}: rows added, {done} runs done")
         return
     if args.cmd == "status":
         est = minutes(runs)

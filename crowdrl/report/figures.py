@@ -36,8 +36,7 @@ from crowdrl.report.collect import (
     reward_label,
 )
 from crowdrl.report.restarts import GROUP as RESTART_GROUP
-from crowdrl.report.stats import t_ci
-from crowdrl.report.tables import BALANCE_TERMS, reward_groups
+from crowdrl.report.tables import BALANCE_TERMS, reward_groups, seed_spread
 
 REWARD_COLORS = {"tgrf": "C0", "liu": "C1", "scan": "C2", "camrl": "C3", "dsrnn": "C4",
                  "liu_fork": "C5"}
@@ -126,17 +125,18 @@ def paper_updates(frames: pd.Series | np.ndarray | float) -> pd.Series | np.ndar
     return frames / PAPER_STEPS_PER_UPDATE
 
 
+BAND_KINDS = {"ci": "t", "range": "range", "none": ""}  # tables.seed_spread kind -> CSV's band
+
+
 def seed_band(v: np.ndarray, upper: float = math.inf) -> tuple[float, float, str]:
-    """``(lo, hi, kind)`` over seeds, as the tables' seed statistic: the Student-t 95% CI of
-    the mean (``kind`` "t") with >= 3 values, clipped to ``[0, upper]`` (every Fig. 8 metric is
-    non-negative); the range min-max ("range") with 2; NaNs ("") with fewer. A percentile
-    bootstrap of 2-3 seeds would be far narrower than a 95% interval (`stats.t_ci`)."""
-    if v.size >= 3:
-        lo, hi = t_ci(v)
-        return max(lo, 0.0), min(hi, upper), "t"
-    if v.size == 2:
-        return float(v.min()), float(v.max()), "range"
-    return math.nan, math.nan, ""
+    """``(lo, hi, kind)`` over seeds: the tables' `seed_spread` (a Student-t 95% CI, ``kind``
+    "t", with >= 3 values, clipped here to ``[0, upper]`` since every Fig. 8 metric is
+    non-negative; the range with 2; NaNs and "" with fewer). A percentile bootstrap of 2-3
+    seeds would be far narrower than a 95% interval (`stats.t_ci`)."""
+    kind, lo, hi, _ = seed_spread(v)
+    if kind == "ci":
+        lo, hi = max(lo, 0.0), min(hi, upper)
+    return lo, hi, BAND_KINDS[kind]
 
 
 def aggregate_curve(curves: pd.DataFrame, metric: str, scale: float = 1.0,
