@@ -501,7 +501,8 @@ def _marker(name: str, train_s: float, series_s: float, wall_s: float, *, thread
 def test_compute_table_sums_cpu_hours(tmp_path: Path):
     """The Compute section: a run's total is its whole call, or training + series evaluations
     when it was resumed (its wall_s covers only the last part); CPU-hours = total x threads;
-    runs on other native backends get their own row; the last row sums the tree."""
+    runs on other native backends or another machine (here: thread count) get their own row;
+    the last row sums the tree."""
     root = tmp_path / "r"
     a = make_run(root, "constvel", "tgrf", 0, 0.9)
     (a / "COMPLETE").write_text(_marker(a.name, 600.0, 60.0, 700.0))  # 700 s, 1 thread
@@ -513,12 +514,14 @@ def test_compute_table_sums_cpu_hours(tmp_path: Path):
     make_run(root, "constvel", "tgrf", 0, 0.9, humans="sf", complete=False)
     out = build_report(root, tmp_path / "out", figures=False)
     t = pd.read_csv(out / "tables" / "compute.csv")
-    assert t["native"].tolist() == ["attn,orca", "orca", "all"]
-    assert t["runs"].tolist() == [1, 2, 3]
-    assert t["cpu_hours"].tolist() == pytest.approx([1000 / 3600, (700 + 1260 * 2) / 3600,
+    assert t["native"].tolist() == ["attn,orca", "orca", "orca", "all"]
+    assert t["machines"].tolist()[:3] == ["Test CPU x 1 thr", "Test CPU x 1 thr",
+                                          "Test CPU x 2 thr"]
+    assert t["runs"].tolist() == [1, 1, 1, 3]
+    assert t["cpu_hours"].tolist() == pytest.approx([1000 / 3600, 700 / 3600, 1260 * 2 / 3600,
                                                      (700 + 2520 + 1000) / 3600])
-    assert t["train_min_min"].iloc[1] == pytest.approx(10.0)
-    assert t["train_min_max"].iloc[1] == pytest.approx(20.0)
+    assert t["train_min_min"].iloc[3] == pytest.approx(10.0)
+    assert t["train_min_max"].iloc[3] == pytest.approx(20.0)
     per_run = pd.read_csv(out / "tables" / "compute_runs.csv")
     assert set(per_run["commit"]) == {"0123456+dirty"}
     assert per_run.set_index("run")["total_min"].to_dict() == pytest.approx(

@@ -187,8 +187,9 @@ def _compute_section(runs: list[Run], out: Path) -> list[str]:
             "Wall time of every complete run, from its `COMPLETE`: training (all its parts, "
             "if resumed), the checkpoint series' test evaluations, and the run's total; "
             "CPU-hours are the total times the torch threads (a CUDA run counts GPU-hours). "
-            "Rows split by the native backends a run used, since native and torch kernels "
-            "cost differently. Times are as measured: runs that shared a machine took longer "
+            "Rows split by the native backends a run used and by its machine (CPU model and "
+            "threads, or GPU), since native and torch kernels, and CPU models, cost "
+            "differently. Times are as measured: runs that shared a machine took longer "
             "than they would alone. See `crowdrl.report.compute`.\n",
             f"Files: {_links(paths, out)} · per run: {_link(per_run, out)}\n", md]
 

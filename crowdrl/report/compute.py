@@ -96,10 +96,11 @@ def compute_frame(runs: list[Run]) -> pd.DataFrame:
     return pd.DataFrame(rows, columns=[*ID_COLUMNS, *RUN_COLUMNS])
 
 
-def _machines(g: pd.DataFrame) -> str:
-    parts = sorted({f"{c} x {'?' if pd.isna(t) else int(t)} thr" if d == "cpu" else str(d)
-                    for c, t, d in zip(g["cpu"], g["threads"], g["device"], strict=True)})
-    return "; ".join(parts)
+def _machine_labels(frame: pd.DataFrame) -> pd.Series:
+    """Per run: ``<CPU model> x <threads> thr``, or the CUDA device a run used."""
+    return pd.Series([f"{c} x {'?' if pd.isna(t) else int(t)} thr" if d == "cpu" else str(d)
+                      for c, t, d in zip(frame["cpu"], frame["threads"], frame["device"],
+                                         strict=True)], index=frame.index, dtype=object)
 
 
 def _row(g: pd.DataFrame, humans: str, method: str, native: str) -> dict[str, Any]:
@@ -108,19 +109,21 @@ def _row(g: pd.DataFrame, humans: str, method: str, native: str) -> dict[str, An
             "train_min_max": g["train_min"].max(), "series_min_mean": g["series_min"].mean(),
             "total_min_mean": g["total_min"].mean(),
             "cpu_hours": g["cpu_hours"].sum(min_count=1),
-            "gpu_hours": g["gpu_hours"].sum(min_count=1), "machines": _machines(g)}
+            "gpu_hours": g["gpu_hours"].sum(min_count=1),
+            "machines": "; ".join(sorted(set(_machine_labels(g))))}
 
 
 def compute_table(frame: pd.DataFrame) -> pd.DataFrame:
-    """Per humans x method x native backends (the code's arithmetic): runs, minutes per run
-    (training mean and range, series evaluation, total) and the summed CPU- / GPU-hours; the
-    last row (humans ``all``) sums the whole tree."""
+    """Per humans x method x native backends (the code's arithmetic) x machine (CPU models run
+    ~1.5x apart): runs, minutes per run (training mean and range, series evaluation, total)
+    and the summed CPU- / GPU-hours; the last row (humans ``all``) sums the whole tree."""
     if frame.empty:
         return pd.DataFrame()
+    keyed = frame.assign(machine=_machine_labels(frame))
     rows = []
-    for (h, m, n), g in sorted(frame.groupby(["humans", "method", "native"]),
-                               key=lambda kv: (humans_order(kv[0][0]), method_order(kv[0][1]),
-                                               kv[0][2])):
+    for (h, m, n, _), g in sorted(keyed.groupby(["humans", "method", "native", "machine"]),
+                                  key=lambda kv: (humans_order(kv[0][0]),
+                                                  method_order(kv[0][1]), kv[0][2], kv[0][3])):
         rows.append(_row(g, h, m, n))
     rows.append(_row(frame, "all", "all", "all"))
     return pd.DataFrame(rows)
