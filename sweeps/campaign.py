@@ -263,14 +263,20 @@ ROWS_END = "\n\n**Code versions.**"  # the campaign table ends where this paragr
 COUNT = re.compile(r"^(## The reproduction campaign .*?: )(\d+)( of \d+ runs)", re.M)
 
 
-def docs_with_rows(text: str, rows: list[str], done: int) -> str:
-    """docs/results.md with ``rows`` appended to the campaign table (rows whose run is already
-    listed are left out) and its heading's count of finished runs set to ``done``."""
+def unlisted_rows(text: str, rows: list[str]) -> list[str]:
+    """The ``rows`` whose run the campaign table of docs/results.md ``text`` does not list."""
     end = text.find(ROWS_END)
     if end < 0 or not COUNT.search(text):
         raise ValueError("docs/results.md: no campaign table ending before '**Code versions.**' "
                          "under a '## The reproduction campaign ...: N of M runs' heading")
-    new = [r for r in rows if r.split(" | ")[0] + " |" not in text[:end]]
+    return [r for r in rows if r.split(" | ")[0] + " |" not in text[:end]]
+
+
+def docs_with_rows(text: str, rows: list[str], done: int) -> str:
+    """docs/results.md with ``rows`` appended to the campaign table (rows whose run is already
+    listed are left out) and its heading's count of finished runs set to ``done``."""
+    new = unlisted_rows(text, rows)
+    end = text.find(ROWS_END)
     text = text[:end] + "".join("\n" + r for r in new) + text[end:]
     return COUNT.sub(lambda m: f"{m.group(1)}{done}{m.group(3)}", text, count=1)
 
@@ -327,12 +333,14 @@ def main() -> None:
         if args.docs:
             docs = ROOT / "docs" / "results.md"
             done = core_done(runs)
+            old = docs.read_text()
             try:
-                text = docs_with_rows(docs.read_text(), rows, done)
+                added = len(unlisted_rows(old, rows))
+                text = docs_with_rows(old, rows, done)
             except ValueError as e:
                 ap.error(f"--docs: {e}")
             write_text_atomic(docs, text)
-            print(f"{docs.relative_to(ROOT)}: rows added, {done} runs done")
+            print(f"{docs.relative_to(ROOT)}: {added} row(s) added, {done} runs done")
         return
     if args.cmd == "status":
         est = minutes(runs)

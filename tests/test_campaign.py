@@ -136,6 +136,7 @@ def test_docs_rows_go_at_the_end_of_the_campaign_table_once_and_the_count_follow
     assert out == text.replace("3 of 66", "4 of 66").replace(
         "| 0.9 |\n\n**Code", "| 0.9 |\n| `table2/b-s1` | 0.5 |\n\n**Code")
     assert campaign.docs_with_rows(out, rows, 4) == out  # idempotent
+    assert campaign.unlisted_rows(text, rows) == rows[1:] and not campaign.unlisted_rows(out, rows)
     with pytest.raises(ValueError, match="Code versions"):
         campaign.docs_with_rows("# Results\n| `x` |\n", rows, 4)
 
