@@ -392,7 +392,7 @@ def _build(results_dir: str | Path, out: str | Path | None, figures: bool) -> _B
     dest.mkdir(parents=True, exist_ok=True)
     runs = collect_runs(root, exclude=(dest,))
     built = _Built(dest, figures=figures, runs=runs)
-    lines = [f"# crowdrl report: `{root.resolve()}`\n",
+    lines = [f"# crowdrl report: `{root.as_posix()}`\n",
              "Statistics and layout: see `docs/reporting.md`. Reward labels marked "
              "*(reconstruction)* are rewards rebuilt here because the original could not be "
              "retrieved (config `reward.is_reconstruction: true`).\n"]
