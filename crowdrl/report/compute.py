@@ -104,13 +104,14 @@ def _machine_labels(frame: pd.DataFrame) -> pd.Series:
 
 
 def _row(g: pd.DataFrame, humans: str, method: str, native: str) -> dict[str, Any]:
+    """One row of `compute_table` from the runs ``g`` (with their ``machine`` labels)."""
     return {"humans": humans, "method": method, "native": native, "runs": len(g),
             "train_min_mean": g["train_min"].mean(), "train_min_min": g["train_min"].min(),
             "train_min_max": g["train_min"].max(), "series_min_mean": g["series_min"].mean(),
             "total_min_mean": g["total_min"].mean(),
             "cpu_hours": g["cpu_hours"].sum(min_count=1),
             "gpu_hours": g["gpu_hours"].sum(min_count=1),
-            "machines": "; ".join(sorted(set(_machine_labels(g))))}
+            "machines": "; ".join(sorted(set(g["machine"])))}
 
 
 def compute_table(frame: pd.DataFrame) -> pd.DataFrame:
@@ -125,7 +126,7 @@ def compute_table(frame: pd.DataFrame) -> pd.DataFrame:
                                   key=lambda kv: (humans_order(kv[0][0]),
                                                   method_order(kv[0][1]), kv[0][2], kv[0][3])):
         rows.append(_row(g, h, m, n))
-    rows.append(_row(frame, "all", "all", "all"))
+    rows.append(_row(keyed, "all", "all", "all"))
     return pd.DataFrame(rows)
 
 
