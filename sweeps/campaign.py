@@ -24,7 +24,7 @@ its most recently finished run (``COMPLETE``; the latest code and machine), else
 Runs go ``--jobs`` at a time (default 2), each with one torch thread: on the 2-core machines
 two single-thread runs give ~1.4x the env-steps/s of one two-thread run (docs/benchmarks.md).
 Each lane runs its runs one after the other through the grid's own command, so folders, names
-and the skip/resume logic are the grids'.
+and the skip/resume logic are the grids'; it logs to ``<results>/logs/lane<i>-<launch time>.log``.
 
 Launched lanes run a snapshot of the code: a git worktree of HEAD in ``.campaign/<commit>/``
 whose results folders link to this checkout's, so code edited or checked out here meanwhile
@@ -48,6 +48,7 @@ import shlex
 import shutil
 import socket
 import subprocess
+import time
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -373,12 +374,13 @@ def main() -> None:
         cwd = snapshot(args.train)
         env = {**os.environ, "PYTHONPATH": str(cwd)}  # its crowdrl, not this checkout's
         print(f"lanes run the code of {cwd}")
+    stamp = time.strftime("%Y%m%d-%H%M%S")  # a later launch beside running lanes gets its own logs
     for i, lane in enumerate(lanes):
         script = " ; ".join(r.command() for r in lane)  # a failed run does not stop the lane
         print(f"lane {i}: {', '.join(r.name for r in lane)}\n  {script}")
         if args.launch:
             logs.mkdir(parents=True, exist_ok=True)
-            with open(logs / f"lane{i}.log", "ab") as log:
+            with open(logs / f"lane{i}-{stamp}.log", "ab") as log:
                 subprocess.Popen(["bash", "-c", script], cwd=cwd, stdout=log, stderr=log,
                                  env=env, start_new_session=True)
 
