@@ -17,7 +17,9 @@ when a sitting ends keeps its last checkpoint (every 50 updates, a few minutes o
 the next part resumes such interrupted runs first. A run whose folder's ``.lock`` is held by a
 live process is *running* and is not handed out again, so `next` can top up a sitting while
 other lanes still compute; a lock from another host cannot be checked for liveness, so it
-counts as running and `next` names it, to be removed once that sitting is over.
+counts as running and `next` names it, to be removed once that sitting is over. A run that a
+live lane has still to start is *queued* and is not handed out either: each launched lane
+leaves ``lane<i>-<launch time>.pid`` (``host pid``, as a lock) and ``.runs`` beside its log.
 
 The estimate per method and human model is the wall time (training and every evaluation) of
 its most recently finished run (``COMPLETE``; the latest code and machine), else a default.
@@ -185,13 +187,32 @@ def left(run: Run) -> float:
     return max(0.0, 1.0 - frames / total)
 
 
-def next_part(runs: list[Run], hours: float, jobs: int) -> list[list[Run]]:
+def run_key(run: Run) -> str:
+    """``<folder>/<name>``: a run's folder under its results root, as lane records list it."""
+    return f"{run.folder}/{run.name}"
+
+
+def queued(logs: Path) -> set[str]:
+    """The `run_key` of every run that a live launched lane lists (``lane*.pid`` held, as
+    `crowdrl.io.lock_holder` reads it; a lane on another host counts as live)."""
+    keys: set[str] = set()
+    for pid in sorted(logs.glob("lane*.pid")) if logs.is_dir() else []:
+        listed = pid.with_suffix(".runs")
+        if lock_holder(pid) is not None and listed.exists():
+            keys.update(ln for ln in listed.read_text().splitlines() if ln)
+    return keys
+
+
+def next_part(runs: list[Run], hours: float, jobs: int,
+              skip: set[str] = frozenset()) -> list[list[Run]]:
     """Lanes of runs whose estimated minutes fit in ``hours``: interrupted runs first (they
-    resume from their last checkpoint), then to-do runs in campaign order."""
+    resume from their last checkpoint), then to-do runs in campaign order; runs whose
+    `run_key` is in ``skip`` (queued in a live lane) are left to that lane."""
     est = minutes(runs)
     lanes: list[list[Run]] = [[] for _ in range(jobs)]
     used = [0.0] * jobs
-    ordered = [r for r in runs if r.status == "partial"] + [r for r in runs if r.status == "todo"]
+    ordered = [r for st in ("partial", "todo") for r in runs
+               if r.status == st and run_key(r) not in skip]
     for r in ordered:
         m = est[(r.method, r.humans)] * left(r)
         i = min(range(jobs), key=used.__getitem__)
@@ -343,10 +364,14 @@ def main() -> None:
             write_text_atomic(docs, text)
             print(f"{docs.relative_to(ROOT)}: {added} row(s) added, {done} runs done")
         return
+    logs = results_root(GRIDS[0], args.train) / "logs"
+    waiting = queued(logs)
     if args.cmd == "status":
         est = minutes(runs)
         for r in runs:
-            print(f"{r.status:8s} {r.folder}/{r.name:28s} ~{est[(r.method, r.humans)]:.0f} min")
+            st = "queued" if r.status in ("todo", "partial") and run_key(r) in waiting \
+                else r.status
+            print(f"{st:8s} {r.folder}/{r.name:28s} ~{est[(r.method, r.humans)]:.0f} min")
         core = [r for r in runs if r.grid not in EXTRA]
         done = core_done(runs)
         extra = sum(r.status == "done" for r in runs if r.grid in EXTRA)
@@ -360,11 +385,10 @@ def main() -> None:
         if holder is not None and holder[0] != socket.gethostname():
             print(f"{r.dir / '.lock'} is held by process {holder[1]} on {holder[0]}: remove it "
                   "if that process is gone")
-    lanes = next_part(runs, args.hours, args.jobs)
+    lanes = next_part(runs, args.hours, args.jobs, waiting)
     if not lanes:
         print("nothing fits (or nothing left)")
         return
-    logs = results_root(GRIDS[0], args.train) / "logs"
     cwd, env = ROOT, None
     if args.launch and not args.here:
         changed = unsnapshotted_changes()
@@ -380,9 +404,12 @@ def main() -> None:
         print(f"lane {i}: {', '.join(r.name for r in lane)}\n  {script}")
         if args.launch:
             logs.mkdir(parents=True, exist_ok=True)
-            with open(logs / f"lane{i}-{stamp}.log", "ab") as log:
-                subprocess.Popen(["bash", "-c", script], cwd=cwd, stdout=log, stderr=log,
-                                 env=env, start_new_session=True)
+            base = logs / f"lane{i}-{stamp}"
+            write_text_atomic(base.with_suffix(".runs"), "".join(f"{run_key(r)}\n" for r in lane))
+            with open(base.with_suffix(".log"), "ab") as log:
+                lane_proc = subprocess.Popen(["bash", "-c", script], cwd=cwd, stdout=log,
+                                             stderr=log, env=env, start_new_session=True)
+            write_text_atomic(base.with_suffix(".pid"), f"{socket.gethostname()} {lane_proc.pid}")
 
 
 if __name__ == "__main__":

@@ -187,3 +187,26 @@ def test_a_run_held_by_a_live_process_is_running_and_not_handed_out(monkeypatch,
     handed = [r for lane in campaign.next_part(runs, hours=3.0, jobs=2) for r in lane]
     assert stale in handed and live not in handed
     assert handed[0] == stale  # the interrupted run resumes first
+
+
+def test_runs_queued_in_a_live_lane_are_not_handed_out(monkeypatch, tmp_path):
+    import os
+    import socket
+
+    monkeypatch.setattr(campaign, "RESULTS", tmp_path)
+    _defaults(monkeypatch)
+    runs = campaign.campaign()
+    logs = tmp_path / "lanes"
+    logs.mkdir()
+    first = campaign.next_part(runs, hours=1.0, jobs=1)[0]
+    (logs / "lane0-1.runs").write_text("".join(f"{campaign.run_key(r)}\n" for r in first))
+    (logs / "lane0-1.pid").write_text(f"{socket.gethostname()} {os.getpid()}")  # live
+    (logs / "lane1-1.runs").write_text(f"{campaign.run_key(runs[-1])}\n")
+    (logs / "lane1-1.pid").write_text(f"{socket.gethostname()} 999999999")  # a finished lane
+    waiting = campaign.queued(logs)
+    assert waiting == {campaign.run_key(r) for r in first}
+    handed = [r for lane in campaign.next_part(runs, hours=3.0, jobs=2, skip=waiting)
+              for r in lane]
+    assert handed and not set(first) & set(handed)
+    assert handed[0] == runs[len(first)]  # the next run in campaign order
+    assert campaign.queued(tmp_path / "no-logs") == set()
