@@ -1,4 +1,4 @@
-"""The reproduction campaign (66 runs + 9 extra, six grids): what is done, and what runs next.
+"""The reproduction campaign (66 runs + 9 extra) and its follow-up: what is done, what runs next.
 
     python sweeps/campaign.py status                 # every run: done / partial / to do
     python sweeps/campaign.py next --hours 2.5       # the runs that fit, as two lanes
@@ -34,8 +34,11 @@ never reaches a running run (``--here`` runs this checkout as it is; uncommitted
 in a snapshot, and `next` says so).
 
 Order: the runs behind the shipped policies, then seed 0 of Tables I and II, then seeds 1 and 2,
-then Fig. 8 and the [13]-constants sensitivity; last the labelled extras (`EXTRA`): the
-SF-trained GST row and Truth with the fork's [13] constants.
+then Fig. 8 and the [13]-constants sensitivity; then the labelled extras (`EXTRA`): the
+SF-trained GST row and Truth with the fork's [13] constants. Last the follow-up
+(`FOLLOWUP`, docs/analysis-plan.md section 1): seeds 3-7 of the eight Tier-1 groups, one seed at
+a time over all eight (so a contrast's arms at a seed tend to share a sitting and its machine),
+then the fair tuning of Const vel + HH Attn (`results/tuning/`), seed by seed.
 """
 
 from __future__ import annotations
@@ -63,8 +66,13 @@ ROOT = Path(__file__).resolve().parents[1]
 SNAPSHOTS = ".campaign"  # under ROOT: the launched lanes' code snapshots (git worktrees)
 RESULTS = ROOT / "results"
 TRAIN = "cpu"  # the default training preset
-GRIDS = ("table1", "table2", "fig8", "table1_fork", "table2_sfgst", "table1_fork_truth")
+GRIDS = ("table1", "table2", "fig8", "table1_fork", "table2_sfgst", "table1_fork_truth",
+         "seeds8", "seeds8_sf", "tune_lr1e-3", "tune_lr5e-4", "tune_lr2e-3")
 EXTRA = ("table2_sfgst", "table1_fork_truth")  # labelled extra rows: run last, not in the 66
+# the decisive-verdicts follow-up (docs/analysis-plan.md): seeds 3-7, then the fair tuning
+SEEDS8 = ("seeds8", "seeds8_sf")
+TUNING = ("tune_lr1e-3", "tune_lr5e-4", "tune_lr2e-3")
+FOLLOWUP = SEEDS8 + TUNING
 # minutes per run, 1 thread with two runs at once on a 2-core AMD EPYC, until COMPLETE files
 # give measured ones (the cpu preset: 2 M env-steps, DS-RNN 4 M; the series included; the
 # native policy kernels, docs/benchmarks.md session 9)
@@ -145,13 +153,15 @@ def grid_runs(grid: str, train: str = TRAIN) -> list[Run]:
 
 
 def campaign(train: str = TRAIN) -> list[Run]:
-    """All 66 runs and the 9 extra ones of preset ``train``, in the order they are run."""
+    """The 66 runs, the 9 extra ones and the follow-up of preset ``train``, in the order they
+    are run."""
     runs = [r for g in GRIDS for r in grid_runs(g, train)]
 
     def rank(r: Run) -> tuple:
         seed = int(r.name.rsplit("-s", 1)[1])
         first = r.name in PRETRAINED and r.grid in ("table1", "table2")
-        return (not first, r.grid in EXTRA, GRIDS.index(r.grid) >= 2, seed,
+        phase = 3 if r.grid in TUNING else 2 if r.grid in SEEDS8 else int(r.grid in EXTRA)
+        return (not first, phase, r.grid not in FOLLOWUP and GRIDS.index(r.grid) >= 2, seed,
                 GRIDS.index(r.grid))
 
     return sorted(runs, key=rank)
@@ -176,7 +186,7 @@ def minutes(runs: list[Run]) -> dict[tuple[str, str], float]:
     return out
 
 
-def left(run: Run) -> float:
+def left_of(run: Run) -> float:
     """The fraction of a run's env-steps still to train (1 for a run not started)."""
     progress = run.dir / "progress.csv"
     if run.status != "partial" or not progress.exists():
@@ -214,7 +224,7 @@ def next_part(runs: list[Run], hours: float, jobs: int,
     ordered = [r for st in ("partial", "todo") for r in runs
                if r.status == st and run_key(r) not in skip]
     for r in ordered:
-        m = est[(r.method, r.humans)] * left(r)
+        m = est[(r.method, r.humans)] * left_of(r)
         i = min(range(jobs), key=used.__getitem__)
         if used[i] + m <= 60 * hours:
             lanes[i].append(r)
@@ -303,9 +313,14 @@ def docs_with_rows(text: str, rows: list[str], done: int) -> str:
     return COUNT.sub(lambda m: f"{m.group(1)}{done}{m.group(3)}", text, count=1)
 
 
+def core(runs: list[Run]) -> list[Run]:
+    """The 66: the runs outside the `EXTRA` and `FOLLOWUP` grids."""
+    return [r for r in runs if r.grid not in EXTRA + FOLLOWUP]
+
+
 def core_done(runs: list[Run]) -> int:
-    """How many of the 66 (the runs outside the `EXTRA` grids) are done."""
-    return sum(r.status == "done" for r in runs if r.grid not in EXTRA)
+    """How many of the 66 are done."""
+    return sum(r.status == "done" for r in core(runs))
 
 
 def code_cell(done: dict) -> str:
@@ -346,7 +361,8 @@ def main() -> None:
     runs = campaign(args.train)
     if args.cmd == "finished":
         todo = uncommitted(runs)
-        rows = [table_row(r, args.how) for r in todo]
+        # docs/results.md lists the campaign's runs; the tuning runs have their own summary
+        rows = [table_row(r, args.how) for r in todo if r.grid not in TUNING]
         if not todo:
             print("every finished run is in git")
             return
@@ -372,13 +388,15 @@ def main() -> None:
             st = "queued" if r.status in ("todo", "partial") and run_key(r) in waiting \
                 else r.status
             print(f"{st:8s} {r.folder}/{r.name:28s} ~{est[(r.method, r.humans)]:.0f} min")
-        core = [r for r in runs if r.grid not in EXTRA]
-        done = core_done(runs)
-        extra = sum(r.status == "done" for r in runs if r.grid in EXTRA)
-        left = sum(est[(r.method, r.humans)] for r in core if r.status != "done")
-        print(f"{done}/{len(core)} campaign runs done (+{extra}/{len(runs) - len(core)} of the "
-              f"extra rows: {', '.join(EXTRA)}); ~{left / 60:.1f} run-hours left for the 66 "
-              f"(~{left / 120:.1f} h of wall time two at a time)")
+        for label, group in (("the 66", core(runs)),
+                             ("extras", [r for r in runs if r.grid in EXTRA]),
+                             ("seeds 3-7", [r for r in runs if r.grid in SEEDS8]),
+                             ("tuning", [r for r in runs if r.grid in TUNING])):
+            done = sum(r.status == "done" for r in group)
+            left = sum(est[(r.method, r.humans)] * left_of(r) for r in group
+                       if r.status != "done")
+            print(f"{label}: {done}/{len(group)} done, ~{left / 60:.1f} run-hours left "
+                  f"(~{left / 120:.1f} h of wall time two at a time)")
         return
     for r in runs:
         holder = lock_holder(r.dir / ".lock")

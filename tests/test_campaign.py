@@ -18,13 +18,27 @@ spec.loader.exec_module(campaign)
 def test_run_list_matches_the_grids():
     counts = {g: len(campaign.grid_runs(g)) for g in campaign.GRIDS}
     assert counts == {"table1": 30, "table2": 24, "fig8": 6, "table1_fork": 6,
-                      "table2_sfgst": 6, "table1_fork_truth": 3}
+                      "table2_sfgst": 6, "table1_fork_truth": 3, "seeds8": 30, "seeds8_sf": 10,
+                      "tune_lr1e-3": 6, "tune_lr5e-4": 9, "tune_lr2e-3": 9}
     runs = campaign.campaign()
-    assert len({(r.folder, r.name) for r in runs}) == 75
+    assert len({(r.dir, r.name) for r in runs}) == 75 + 40 + 24
+    assert len(campaign.core(runs)) == 66
     assert [r.name for r in runs[:4]] == list(campaign.PRETRAINED)
     assert all("+sfgst" in r.name for r in runs if r.grid == "table2_sfgst")
-    extra = [r.grid in campaign.EXTRA for r in runs]
-    assert extra == sorted(extra) and sum(extra) == 9  # the extras after all of the 66
+    phase = [2 if r.grid in campaign.TUNING else 1 if r.grid in campaign.SEEDS8
+             else 0 if r.grid in campaign.EXTRA else -1 for r in runs]
+    assert phase == sorted(phase)  # the 66, the 9 extras, seeds 3-7, the tuning
+    assert phase.count(0) == 9
+    seeds8 = [r for r in runs if r.grid in campaign.SEEDS8]
+    # seed by seed over all eight Tier-1 groups, which join Tables I and II's folders
+    assert [r.name.rsplit("-s", 1)[1] for r in seeds8] == [str(s) for s in range(3, 8)
+                                                           for _ in range(8)]
+    assert {r.folder for r in seeds8} == {"table1", "table2"}
+    tuned = [r for r in runs if r.grid in campaign.TUNING]
+    assert {r.dir.parent.name for r in tuned} == {"lr5e-4_lin_e5", "lr1e-3_lin_e5",
+                                                  "lr2e-3_lin_e5"}
+    assert all(r.dir.parents[1] == campaign.RESULTS / "tuning" for r in tuned)
+    assert "train.lr=0.0005" in next(r for r in tuned if r.folder == "lr5e-4_lin_e5").command()
     assert {r.name for r in runs if r.grid == "table1_fork_truth"} == {
         f"truth-liu_fork-orca-s{s}" for s in range(3)}
 
@@ -75,7 +89,7 @@ def test_partial_runs_resume_first_with_their_remaining_time(monkeypatch, tmp_pa
     late = by_name["table1", "constvel-liu-orca-s2"]
     _fake_run(tmp_path, late, frames=3000)  # 3/4 trained
     assert campaign.minutes(runs)["constvel", "orca"] == 100.0
-    assert campaign.left(late) == 0.25
+    assert campaign.left_of(late) == 0.25
     lanes = campaign.next_part(runs, hours=0.6, jobs=2)
     assert lanes == [[late]]  # 25 min left fits 36 minutes; nothing else does (>= 42 min)
 
