@@ -126,3 +126,60 @@ def test_probability_of_improvement_ci():
     p, lo, hi = average_probability_of_improvement([([1.0], [0.0]), ([0.0], [1.0])], n=100)
     assert (p, lo, hi) == (0.5, 0.5, 0.5)
     assert all(math.isnan(v) for v in average_probability_of_improvement([([], [1.0])]))
+
+
+def test_t_sf_closed_forms():
+    from crowdrl.report.stats import t_quantile, t_sf
+
+    for t in (0.0, 0.3, 1.0, 2.5, 12.0, -1.7):
+        # df = 1 is the Cauchy distribution; df = 2 has a closed-form CDF
+        assert t_sf(t, 1) == pytest.approx(0.5 - math.atan(t) / math.pi, abs=1e-12)
+        assert t_sf(t, 2) == pytest.approx(0.5 - t / (2 * math.sqrt(2 + t * t)), abs=1e-12)
+    assert t_sf(1.959963985, 1e7) == pytest.approx(0.025, abs=1e-7)  # the normal limit
+    assert t_quantile(0.975, 2) == pytest.approx(4.302652730, abs=1e-8)
+    assert t_quantile(0.975, 10) == pytest.approx(2.228138852, abs=1e-8)
+    assert t_sf(t_quantile(0.95, 3.7), 3.7) == pytest.approx(0.05, abs=1e-10)  # real df
+
+
+def test_stratified_welch_one_stratum_is_welch():
+    from crowdrl.report.stats import stratified_welch
+
+    a, b = [91.0, 93.0, 88.0, 95.0], [84.0, 80.0, 89.0]
+    r = stratified_welch([(a, b)])
+    va, vb = np.var(a, ddof=1) / 4, np.var(b, ddof=1) / 3
+    df = (va + vb) ** 2 / (va**2 / 3 + vb**2 / 2)  # Welch-Satterthwaite by hand
+    assert r["estimate"] == pytest.approx(np.mean(a) - np.mean(b))
+    assert r["se"] == pytest.approx(math.sqrt(va + vb))
+    assert r["df"] == pytest.approx(df)
+    assert r["strata"] == 1
+    # p against the module's other t distribution (Simpson integration of the density)
+    from crowdrl.report.stats import _t_cdf
+
+    t = r["estimate"] / r["se"]
+    assert r["p"] == pytest.approx(2 * (1 - _t_cdf(t, df)), abs=1e-8)
+    assert 0.05 < r["p"] < 0.1  # t = 2.47 on 3.3 df
+
+
+def test_stratified_welch_pools_with_equal_weights():
+    from crowdrl.report.stats import stratified_welch
+
+    s1, s2 = ([1.0, 2.0, 3.0], [0.0, 1.0, 2.0]), ([10.0, 12.0], [4.0, 6.0, 8.0, 10.0])
+    r = stratified_welch([s1, s2, ([5.0], [1.0, 2.0])])  # the last stratum is too small
+    assert r["strata"] == 2
+    assert r["estimate"] == pytest.approx((1.0 + (11.0 - 7.0)) / 2)
+    var = (1 / 3 + 1 / 3 + 2 / 2 + (20 / 3) / 4) / 4
+    assert r["se"] == pytest.approx(math.sqrt(var))
+    assert r["lo"] < r["estimate"] < r["hi"]
+    assert math.isnan(stratified_welch([([1.0], [2.0])])["estimate"])
+
+
+def test_tost_and_holm():
+    from crowdrl.report.stats import holm, t_sf, tost_p
+
+    # a difference of 0 with SE 1: both one-sided tests are the tail at the margin
+    assert tost_p(0.0, 1.0, 8.0, 3.0) == pytest.approx(t_sf(3.0, 8.0))
+    assert tost_p(2.9, 1.0, 8.0, 3.0) > 0.4  # next to the margin: not equivalent
+    assert math.isnan(tost_p(1.0, math.nan, 3.0, 3.0))
+    assert holm([0.01, 0.04, 0.03]) == pytest.approx([0.03, 0.06, 0.06])
+    out = holm([0.2, math.nan, 0.01])
+    assert out[0] == pytest.approx(0.2) and math.isnan(out[1]) and out[2] == pytest.approx(0.02)

@@ -10,6 +10,9 @@
   estimators, reimplemented here).
 * ``probability_of_improvement`` (+ ``_ci``, ``average_probability_of_improvement``): the
   Mann-Whitney ``P(X > Y) + 0.5 P(X = Y)`` of two sets of seeds.
+* ``stratified_welch``, ``tost_p``, ``holm`` (with ``t_sf`` / ``t_quantile`` / ``betainc`` for
+  real degrees of freedom): the estimator, equivalence test and multiplicity control of the
+  pre-registered analysis (docs/analysis-plan.md).
 
 NaNs are dropped from every input. Every resampling function takes a ``seed`` and draws from its
 own ``numpy.random.Generator``, so results are reproducible.
@@ -224,3 +227,109 @@ def average_probability_of_improvement(
         boot += _poi_matrix(xs, ys)
     lo, hi = _percentiles(boot / len(ps), alpha)
     return point, lo, hi
+
+
+# ------------------------------------------------------------- tests of the analysis plan
+def _betacf(a: float, b: float, x: float) -> float:
+    """Continued fraction of the regularised incomplete beta function (modified Lentz)."""
+    tiny, qab, qap, qam = 1e-300, a + b, a + 1.0, a - 1.0
+    c, d = 1.0, 1.0 - qab * x / qap
+    d = 1.0 / (d if abs(d) > tiny else tiny)
+    h = d
+    for m in range(1, 400):
+        for num in (m * (b - m) * x / ((qam + 2 * m) * (a + 2 * m)),
+                    -(a + m) * (qab + m) * x / ((a + 2 * m) * (qap + 2 * m))):
+            d = 1.0 + num * d
+            d = 1.0 / (d if abs(d) > tiny else tiny)
+            c = 1.0 + num / c
+            c = c if abs(c) > tiny else tiny
+            h *= d * c
+        if abs(d * c - 1.0) < 1e-15:
+            break
+    return h
+
+
+def betainc(a: float, b: float, x: float) -> float:
+    """Regularised incomplete beta function ``I_x(a, b)`` (``a, b > 0``, ``0 <= x <= 1``)."""
+    if x <= 0.0:
+        return 0.0
+    if x >= 1.0:
+        return 1.0
+    front = math.exp(math.lgamma(a + b) - math.lgamma(a) - math.lgamma(b)
+                     + a * math.log(x) + b * math.log1p(-x))
+    if x < (a + 1.0) / (a + b + 2.0):
+        return front * _betacf(a, b, x) / a
+    return 1.0 - front * _betacf(b, a, 1.0 - x) / b
+
+
+def t_sf(t: float, df: float) -> float:
+    """Upper tail ``P(T > t)`` of Student's t with ``df > 0`` (real) degrees of freedom."""
+    if not math.isfinite(t):
+        return 0.0 if t > 0 else 1.0
+    tail = 0.5 * betainc(df / 2.0, 0.5, df / (df + t * t))
+    return tail if t >= 0 else 1.0 - tail
+
+
+def t_quantile(q: float, df: float) -> float:
+    """Quantile ``q`` in (0.5, 1) of Student's t with real ``df > 0`` (bisection on `t_sf`)."""
+    if not 0.5 < q < 1.0 or not df > 0:
+        raise ValueError(f"need 0.5 < q < 1 and df > 0, got q={q}, df={df}")
+    lo, hi = 0.0, 1.0
+    while t_sf(hi, df) > 1.0 - q:
+        lo, hi = hi, 2.0 * hi
+    for _ in range(100):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if t_sf(mid, df) > 1.0 - q else (lo, mid)
+    return 0.5 * (lo + hi)
+
+
+def stratified_welch(strata: Sequence[tuple[Sequence[float], Sequence[float]]],
+                     alpha: float = 0.05) -> dict[str, float]:
+    """The method-stratified Welch contrast of docs/analysis-plan.md: the unweighted mean over
+    strata of ``mean(a_k) - mean(b_k)``, its SE, Welch-Satterthwaite df, the two-sided
+    ``(1 - alpha)`` t-CI and p-value of H0: difference = 0.
+
+    ``strata``: one ``(a_k, b_k)`` per stratum (seeds as the unit); strata with fewer than 2
+    finite values on either side are left out (``strata`` in the result counts those used).
+    NaNs throughout when none is usable or every variance is 0.
+    """
+    used = [(a, b) for a, b in ((_clean(a), _clean(b)) for a, b in strata)
+            if a.size >= 2 and b.size >= 2]
+    out = {"estimate": math.nan, "se": math.nan, "df": math.nan, "lo": math.nan,
+           "hi": math.nan, "p": math.nan, "strata": float(len(used))}
+    if not used:
+        return out
+    k = len(used)
+    est = float(np.mean([a.mean() - b.mean() for a, b in used]))
+    terms = [(float(x.var(ddof=1)) / x.size / k**2, x.size - 1) for a, b in used
+             for x in (a, b)]
+    var = sum(v for v, _ in terms)
+    out["estimate"] = est
+    if var <= 0:
+        return out
+    se = math.sqrt(var)
+    df = float(var**2 / sum(v * v / n1 for v, n1 in terms if v > 0))
+    half = t_quantile(1 - alpha / 2, df) * se
+    out.update(se=se, df=df, lo=est - half, hi=est + half,
+               p=float(min(1.0, 2.0 * t_sf(abs(est) / se, df))))
+    return out
+
+
+def tost_p(estimate: float, se: float, df: float, margin: float) -> float:
+    """Two one-sided tests of equivalence within ``±margin``: the larger one-sided p-value of
+    H0: diff <= -margin and H0: diff >= +margin (NaN without an SE)."""
+    if not (math.isfinite(estimate) and math.isfinite(se) and se > 0 and df > 0):
+        return math.nan
+    return max(t_sf((estimate + margin) / se, df), t_sf((margin - estimate) / se, df))
+
+
+def holm(pvalues: Sequence[float]) -> list[float]:
+    """Holm's step-down adjusted p-values (NaNs stay NaN and do not count in the family)."""
+    p = np.asarray(pvalues, dtype=np.float64)
+    out = np.full(p.shape, math.nan)
+    idx = [i for i in np.argsort(p, kind="stable") if math.isfinite(p[i])]
+    m, running = len(idx), 0.0
+    for rank, i in enumerate(idx):
+        running = max(running, min(1.0, (m - rank) * p[i]))
+        out[i] = running
+    return out.tolist()
