@@ -11,14 +11,20 @@ paired difference, signed so that a positive difference is what the paper claims
 * **unclear**: the CI contains 0, or fewer than 2 paired seeds (no interval).
 
 Beside it: the probability of improvement P(X > Y) of the two seed sets with its bootstrap CI
-(`crowdrl.report.stats`, rliable's estimator), the group means, and the paper's numbers
-(`crowdrl.report.paper`). A claim over several cells is *reproduced* when every cell is, *not
-reproduced* when any cell is, else *unclear*. Scores: the final models' test metrics
-(``eval.json``); "learns faster" uses the mean SR over the checkpoint series (the area under the
-test-SR curve, the statistic of the paper's Mean(σ) cells), and claims 1 and 2 are judged on
-that too, in a second cell beside each final-SR one, when both groups have checkpoint series:
-the paper's own numbers for them are Mean(σ) cells, so that cell compares like with like.
+(`crowdrl.report.stats`, rliable's estimator; in the CSV always, in the markdown only from
+`POI_MIN_SEEDS` seeds on, since with 3 v 3 seeds complete separation gives a degenerate
+"1.00 [1.00, 1.00]"), the group means, and the paper's numbers (`crowdrl.report.paper`: its
+Mean(σ) cells, whatever the cell's statistic). A claim over several cells is *reproduced* when
+every cell is, *not reproduced* when any cell is, else *unclear*. Scores: the final models' test
+metrics (``eval.json``); "learns faster" uses the mean SR over the checkpoint series (the area
+under the test-SR curve), and claims 1 and 2 are judged on
+that too, in a second cell beside each final-SR one, when both groups have checkpoint series.
+That cell is a learning-curve statistic: crowdrl's series start near 0% SR and rise, where the
+paper's sit on a plateau, so it is *not* the paper's Mean(σ) statistic (docs/results.md).
 Claim 3 is one group's seed mean against a threshold.
+
+These cells and their all-of rule predate the pre-registered analysis; they stay as evidence.
+The verdicts are `crowdrl.report.primary`'s (docs/analysis-plan.md).
 """
 
 from __future__ import annotations
@@ -50,6 +56,7 @@ REPRODUCED, NOT_REPRODUCED, UNCLEAR = "reproduced", "not reproduced", "unclear"
 COLLAPSE_SR = 20.0  # claim 3: "collapses" = seed-mean final SR below this (%); paper: 5.5
 WITHOUT = ("liu", "liu_fork")  # crowdrl's rewards that stand for the paper's "without TGRF" [13]
 FIG8_OTHERS = ("liu", "scan", "camrl")
+POI_MIN_SEEDS = 6  # P(A better) is shown from this many paired seeds on (markdown)
 
 CLAIMS = {
     "1": "TGRF gives a higher SR than [13], for each method (Tables I-II)",
@@ -340,11 +347,13 @@ def claims_markdown(cells: pd.DataFrame, notes: list[str] | None = None) -> str:
                                  zip(c["a_mean"], c["b_mean"], strict=True)],
                 "difference [95% t-CI]": [_pp(x, lo, hi) for x, lo, hi in
                                           zip(c["diff"], c["diff_lo"], c["diff_hi"], strict=True)],
-                "P(A better) [95% CI]": [DASH if not math.isfinite(p) else
-                                         f"{p:.2f} {fmt_ci(lo, hi, 2)}" if math.isfinite(lo)
-                                         else f"{p:.2f} [{DASH}]" for p, lo, hi in
-                                         zip(c["poi"], c["poi_lo"], c["poi_hi"], strict=True)],
-                "paper (A, B; difference)": [
+                "P(A better) [95% CI]": [DASH if not math.isfinite(p) or n < POI_MIN_SEEDS
+                                         else f"{p:.2f} {fmt_ci(lo, hi, 2)}" if
+                                         math.isfinite(lo) else f"{p:.2f} [{DASH}]"
+                                         for p, lo, hi, n in zip(c["poi"], c["poi_lo"],
+                                                                 c["poi_hi"], c["n"],
+                                                                 strict=True)],
+                "paper Mean(σ) or ITR (A, B; difference)": [
                     DASH if not math.isfinite(d) else f"{fmt(x, 1)}, {fmt(y, 1)}; {d:+.1f}"
                     for x, y, d in zip(c["paper_a"], c["paper_b"], c["paper_diff"], strict=True)],
                 "verdict": c["verdict"]})

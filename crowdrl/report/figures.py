@@ -378,6 +378,70 @@ def claims_figure(cells: pd.DataFrame, campaign: str) -> Figure:
     return fig
 
 
+PRIMARY_COLORS = {**VERDICT_COLORS, "equivalent": "C0"}
+
+
+def primary_figure(rows: pd.DataFrame, campaign: str) -> Figure:
+    """The claims a reader reads first: one row per pre-registered primary contrast
+    (`crowdrl.report.primary`), its stratified Welch estimate with the 95% CI coloured by
+    verdict, the equivalence band (±margin, shaded), 0, and the paper's own difference (hollow
+    diamond). The axis fits the two-group contrasts; what reaches past it (claim 3's distance
+    from its threshold, a paper value) is cut at the edge with an arrowhead. Hollow estimates
+    are interim."""
+    r = rows[rows["campaign"] == campaign].reset_index(drop=True)
+    fig = Figure(figsize=(11, 1.5 + 0.34 * max(len(r), 1)))
+    ax = fig.subplots()
+    y = np.arange(len(r))[::-1]
+    two = r[r["claim"] != "3"]
+    finite = [abs(v) for v in (*two["lo"], *two["hi"]) if math.isfinite(v)]
+    edge = max(12.0, 1.1 * max(finite)) if finite else 12.0
+
+    def clip(v: float) -> float:
+        return min(max(v, -edge), edge)
+
+    def cut(v: float, yi: float, **style) -> None:
+        if abs(v) > edge:
+            ax.plot(clip(v), yi, ">" if v > 0 else "<", **style)
+
+    for yi, c in zip(y, r.itertuples(), strict=True):
+        color = PRIMARY_COLORS.get(c.verdict, "0.5")
+        if math.isfinite(c.margin):
+            ax.fill_betweenx([yi - 0.35, yi + 0.35], -c.margin, c.margin, color="C0",
+                             alpha=0.12, linewidth=0)
+        if math.isfinite(c.lo) and math.isfinite(c.hi):
+            ax.plot([clip(c.lo), clip(c.hi)], [yi, yi], color=color, linewidth=2.2)
+            for end in (c.lo, c.hi):
+                cut(end, yi, color=color, markersize=6)
+        if math.isfinite(c.estimate) and abs(c.estimate) <= edge:
+            ax.plot(c.estimate, yi, "o", color=color, markersize=6,
+                    markerfacecolor=color if c.complete else "white")
+        elif math.isfinite(c.estimate):  # off the axis: its value at the edge
+            ax.annotate(f"{c.estimate:+.1f}", (clip(c.estimate), yi), xytext=(0, 5),
+                        textcoords="offset points", ha="center", fontsize=7, color=color)
+        if math.isfinite(c.paper):
+            paper = {"markerfacecolor": "none", "markeredgecolor": "k", "markersize": 6}
+            if abs(c.paper) <= edge:
+                ax.plot(c.paper, yi, "D", **paper)
+            cut(c.paper, yi, **paper)
+    ax.axvline(0.0, color="k", linewidth=0.8)
+    ax.set_xlim(-edge * 1.04, edge * 1.04)
+    ax.set_yticks(y, [f"{c.id} · {humans_label(c.humans)} · {c.contrast}" for c in r.itertuples()],
+                  fontsize=7)
+    ax.set_xlabel("difference (points; > 0: the paper's claim)")
+    ax.grid(axis="x", alpha=0.3)
+    handles = [ax.plot([], [], "o-", color=col, label=v)[0] for v, col in PRIMARY_COLORS.items()]
+    handles += [ax.fill_between([], [], color="C0", alpha=0.12, label="equivalence margin"),
+                ax.plot([], [], "D", markerfacecolor="none", markeredgecolor="k",
+                        label="paper")[0],
+                ax.plot([], [], "o", color="0.3", markerfacecolor="white", label="interim")[0]]
+    fig.legend(handles=handles, fontsize=7, loc="lower center", ncol=len(handles))
+    where = "" if campaign == "." else f", campaign `{campaign}`"
+    fig.suptitle(f"Primary contrasts{where}: stratified Welch estimate, 95% CI, Holm within "
+                 "claims", fontsize=10)
+    fig.tight_layout(rect=(0, 0.45 / fig.get_figheight(), 1, 1))
+    return fig
+
+
 # ---------------------------------------------------------------------------- restarts
 REWARD_MARKERS = {"tgrf": "o", "liu": "s", "liu_fork": "^", "scan": "v", "camrl": "D"}
 

@@ -119,7 +119,8 @@ CONTRASTS: tuple[Contrast, ...] = (
 # sensitivity: 1b / 4b with the labelled extra Truth + liu_fork stratum (never a verdict)
 SENSITIVITY: tuple[Contrast, ...] = tuple(
     Contrast(f"{c.id}+truth", c.claim, c.humans, c.text + ", with the extra Truth stratum",
-             _vs("orca", "liu_fork", PREDICTORS), c.score, c.margin, family=f"sensitivity {c.claim}")
+             _vs("orca", "liu_fork", PREDICTORS), c.score, c.margin,
+             family=f"sensitivity {c.claim}")
     for c in CONTRASTS if c.id in ("1b", "4b"))
 
 COLUMNS = ["campaign", "id", "claim", "humans", "contrast", "statistic", "strata", "n_a", "n_b",
