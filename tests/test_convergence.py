@@ -35,6 +35,8 @@ def test_trend_verdicts():
     assert V.trend(-1.5, 1.9, 3) == V.FLAT
     assert V.trend(-3.0, 1.0, 3) == V.NO_TREND
     assert V.trend(math.nan, math.nan, 1) == V.NO_TREND
+    # above 0 but within the flat band (SF TGRF Const vel at 2 M: +0.8 [0.4, 1.2]): flat
+    assert V.trend(0.4, 1.2, 3) == V.FLAT
 
 
 def test_convergence_frame_per_row_with_seed_ci():
@@ -53,3 +55,8 @@ def test_convergence_frame_per_row_with_seed_ci():
     md = V.convergence_markdown(conv)
     assert "|  | With TGRF (Ours) | GST + HH Attn | 3 | 4 | 82.0 | +4.4 [1.7, 7.1] |" in md
     assert md.count("| ORCA |") == 1  # repeats of the humans column blanked
+    assert not by["at_ceiling"].any() and "at its ceiling" not in md
+    top = [_series(f"t-s{s}", base + [0.97, 0.975 + e, 0.98, 0.98 + e]) for s, e in
+           enumerate((0.0, 0.005, 0.01))]
+    high = V.convergence_frame(pd.concat(top, ignore_index=True))
+    assert high["at_ceiling"].all() and "at its ceiling" in V.convergence_markdown(high)

@@ -6,10 +6,14 @@ last `LATE_FRACTION` of the budget (the last four of the `cpu` preset's eleven, 
 in percentage points per tenth of the budget. Per table row (sweep, humans, reward, method): the
 seed mean of the slopes with a Student-t 95% CI, and
 
+* **flat** when it lies within ±`FLAT_PP` points per tenth (a converged row; checked first, so
+  a row that still creeps up by less than that is flat, not rising);
 * **still rising** when the CI lies above 0 (more budget would likely raise the row's SR);
 * **falling** when it lies below 0;
-* **flat** when it lies within ±`FLAT_PP` points per tenth (a converged row);
 * **no clear trend** otherwise, and with one seed (no interval; the slope is still shown).
+
+A row whose mean final-checkpoint SR is at least `CEILING_SR` is also marked *at its ceiling*:
+within the analysis plan's 3-point margin of 100%, there is no room left to rise.
 
 A test SR on 500 cases has a standard error of ~2 points, so one run's late slope is noisy; the
 seed CI is what decides.
@@ -34,6 +38,7 @@ from crowdrl.report.tables import DASH, fmt_ci, markdown_table, whole_percent
 LATE_FRACTION = 0.35  # the late part of the budget whose checkpoints the slope is fitted on
 FLAT_PP = 2.0  # |CI| within this many points per tenth of the budget: flat
 MIN_POINTS = 3
+CEILING_SR = 97.0  # final SR (%) from which a row is "at its ceiling"
 RISING, FALLING, FLAT, NO_TREND = "still rising", "falling", "flat", "no clear trend"
 GROUP = ["sweep", "humans", "reward", "reconstruction", "method"]
 
@@ -55,11 +60,9 @@ def trend(lo: float, hi: float, n: int) -> str:
     """The verdict of a row from the CI ``[lo, hi]`` of its mean late slope over ``n`` seeds."""
     if n < 2 or not (math.isfinite(lo) and math.isfinite(hi)):
         return NO_TREND
-    if lo > 0:
-        return RISING
-    if hi < 0:
-        return FALLING
-    return FLAT if -FLAT_PP <= lo and hi <= FLAT_PP else NO_TREND
+    if -FLAT_PP <= lo and hi <= FLAT_PP:
+        return FLAT
+    return RISING if lo > 0 else FALLING if hi < 0 else NO_TREND
 
 
 def convergence_frame(checkpoints: pd.DataFrame) -> pd.DataFrame:
@@ -79,7 +82,8 @@ def convergence_frame(checkpoints: pd.DataFrame) -> pd.DataFrame:
                      "points": min(n for _, n in per_run), "slope": float(slopes.mean()),
                      "slope_lo": lo, "slope_hi": hi, "slope_min": float(slopes.min()),
                      "slope_max": float(slopes.max()), "final_SR": float(final),
-                     "trend": trend(lo, hi, int(slopes.size))})
+                     "trend": trend(lo, hi, int(slopes.size)),
+                     "at_ceiling": bool(final >= CEILING_SR)})
     out = pd.DataFrame(rows)
     if out.empty:
         return out
@@ -104,5 +108,6 @@ def convergence_markdown(conv: pd.DataFrame) -> str:
                                  strict=True)],
         "seed range": [f"{a:+.1f} … {b:+.1f}" if n > 1 else DASH for a, b, n in
                        zip(conv["slope_min"], conv["slope_max"], conv["seeds"], strict=True)],
-        "trend": conv["trend"]})
+        "trend": [f"{t}, at its ceiling" if c else t for t, c in
+                  zip(conv["trend"], conv["at_ceiling"], strict=True)]})
     return markdown_table(shown, "Humans")

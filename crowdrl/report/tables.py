@@ -192,8 +192,12 @@ def table_caption(humans: str) -> str:
         "best of those values "
         "(fidelity audit §4a), so here they are the mean and ddof-0 std of each run's "
         "checkpoint-series SR (checkpoint_evals.csv, rounded to whole percent) and the metrics "
-        "of its best checkpoint (highest SR; ties: earliest), averaged over seeds "
-        "(n = checkpoints × seeds). The 'seed' columns are the final models (eval.json) over "
+        "of its best checkpoint (highest SR; ties: earliest), each computed per run over its "
+        "checkpoints and then averaged over seeds. That whole-series Mean(σ) is a learning-"
+        "curve statistic here (crowdrl's series start near 0% SR, the paper's sit on a "
+        "plateau); the paper-comparable one is the 'from 0.96 M' column: the same statistic "
+        "over the checkpoints from 0.96 M env-steps on, where the runs are near their "
+        "plateau. The 'seed' columns are the final models (eval.json) over "
         "seeds: mean with a Student-t 95% CI (ddof 1, clipped to [0, 100]) for n >= 3 seeds, "
         "the range min–max for "
         "n = 2, '–' for n = 1. PL is crowdrl's mean path length over all test episodes, each "
@@ -236,13 +240,32 @@ def _nanmean(values: Iterable[float]) -> float:
     return float(np.nanmean(a)) if np.isfinite(a).any() else math.nan
 
 
+# the near-plateau window: checkpoints from here on (env-steps) sit where the paper's series sit,
+# on a plateau (science audit §3: 6 of the `cpu` preset's 11 checkpoints, DS-RNN's 9)
+PLATEAU_FROM = 960_000
+
+
+def late_statistic(ckpt: pd.DataFrame, start: int = PLATEAU_FROM) -> dict[str, float]:
+    """Mean and population std (ddof 0) of one run's whole-percent checkpoint SRs from
+    ``start`` env-steps on, and how many there are (NaNs when none or no ``frames``)."""
+    late = ckpt[ckpt["frames"] >= start] if "frames" in ckpt.columns else ckpt.iloc[0:0]
+    mean, std = mean_pstd(whole_percent(late["SR"])) if len(late) else (math.nan, math.nan)
+    return {"late_SR_mean_pct": mean, "late_SR_std_pct": std, "late_n_ckpt": float(len(late))}
+
+
 def paper_statistic(ckpts: pd.DataFrame) -> dict[str, Any]:
-    """`run_paper_statistic` of every run of ``ckpts`` (one row group's seeds), averaged over
-    the runs; ``paper_n_runs`` = 0 and NaNs when there are no checkpoint evaluations."""
-    per_run = [run_paper_statistic(g.sort_values("update", kind="stable"))
-               for _, g in ckpts.groupby("run", sort=True)] if not ckpts.empty else []
-    keys = ["SR_mean_pct", "SR_std_pct", *[f"best_{k}" for k in PAPER_METRICS]]
+    """`run_paper_statistic` and `late_statistic` of every run of ``ckpts`` (one row group's
+    seeds), averaged over the runs; ``paper_n_runs`` = 0 and NaNs when there are no checkpoint
+    evaluations."""
+    per_run = [{**run_paper_statistic(g), **late_statistic(g)} for g in
+               (g.sort_values("update", kind="stable") for _, g in
+                ckpts.groupby("run", sort=True))] if not ckpts.empty else []
+    keys = ["SR_mean_pct", "SR_std_pct", "late_SR_mean_pct", "late_SR_std_pct",
+            *[f"best_{k}" for k in PAPER_METRICS]]
     out: dict[str, Any] = {f"paper_{k}": _nanmean(r[k] for r in per_run) for k in keys}
+    late = [int(r["late_n_ckpt"]) for r in per_run]
+    out.update({"paper_late_n_ckpt_min": min(late, default=0),
+                "paper_late_n_ckpt_max": max(late, default=0)})
     n = [int(r["n_ckpt"]) for r in per_run]
     cases = sorted({int(c) for c in ckpts.get("cases", pd.Series(dtype=float)).dropna()})
     out.update({"paper_n_runs": len(per_run), "paper_n_ckpt_min": min(n, default=0),
@@ -356,7 +379,9 @@ def format_paper_table(t: pd.DataFrame) -> pd.DataFrame:
     metrics = [("NT", "NT (s)", 1.0), ("PL", "PL (m)", 1.0),
                *([("PL_ref", "PL_ref (m)", 1.0)] if ref else []), ("ITR", "ITR (%)", 1.0)]
     n = _n_text(t["n_seeds"])
-    cols = ["Reward", "Method", f"Mean(σ) of SR (%), paper stat., {pn}",
+    late = _n_text([r.paper_late_n_ckpt_min for r in ns] + [r.paper_late_n_ckpt_max for r in ns])
+    cols = ["Reward", "Method", f"Mean(σ) of SR (%), whole learning curve, {pn}",
+            f"Mean(σ) of SR (%) from 0.96 M env-steps (paper-comparable), n={late} ckpts",
             "SR (%), paper stat. (best ckpt)",
             *[f"{label}, best ckpt" for _, label, _ in metrics], "ckpts × seeds",
             _seed_header(t), *[f"{label}, seed mean, n={n}" for _, label, _ in metrics]]
@@ -365,7 +390,10 @@ def format_paper_table(t: pd.DataFrame) -> pd.DataFrame:
         d = r._asdict()
         paper = DASH if not r.paper_n_runs else \
             f"{fmt(r.paper_SR_mean_pct, 3)} ({fmt(r.paper_SR_std_pct, 3)})"
-        rows.append([r.reward_label, r.method_label, paper, fmt(100 * r.paper_best_SR, 1),
+        plateau = DASH if not math.isfinite(r.paper_late_SR_mean_pct) else \
+            f"{fmt(r.paper_late_SR_mean_pct, 3)} ({fmt(r.paper_late_SR_std_pct, 3)})"
+        rows.append([r.reward_label, r.method_label, paper, plateau,
+                     fmt(100 * r.paper_best_SR, 1),
                      *[fmt(d[f"paper_best_{k}"]) for k, _, _ in metrics], _paper_n(r),
                      _spread_cell(100 * r.seed_SR_mean, r.seed_spread, 100 * r.seed_SR_lo,
                                   100 * r.seed_SR_hi, 1),
@@ -414,6 +442,8 @@ def comparison_frame(t: pd.DataFrame, humans: str) -> pd.DataFrame:
                      **{f"paper_{k}": getattr(cell, k) if cell else math.nan
                         for k in PAPER_FIELDS},
                      "ours_SR_mean": r.paper_SR_mean_pct, "ours_SR_std": r.paper_SR_std_pct,
+                     "ours_late_SR_mean": r.paper_late_SR_mean_pct,
+                     "ours_late_SR_std": r.paper_late_SR_std_pct,
                      "ours_best_SR": 100 * r.paper_best_SR,
                      **{f"ours_best_{k}": getattr(r, f"paper_best_{k}") for k, _ in COMPARED},
                      "seed_spread": r.seed_spread,
@@ -451,8 +481,10 @@ def format_comparison(c: pd.DataFrame, metrics: tuple[tuple[str, str], ...] = CO
     def ms(m: float, s: float) -> str:
         return DASH if not math.isfinite(m) else f"{fmt(m, 1)} ({fmt(s, 1)})"
 
-    cols = ["Reward", "Method", "Mean(σ) of SR: paper", "Mean(σ) of SR: crowdrl, paper stat.",
-            "SR (%): paper", "SR (%): crowdrl, best ckpt", "SR (%): crowdrl, seed mean"]
+    cols = ["Reward", "Method", "Mean(σ) of SR: paper",
+            "Mean(σ) of SR: crowdrl, from 0.96 M env-steps (paper-comparable)",
+            "Mean(σ) of SR: crowdrl, whole learning curve", "SR (%): paper",
+            "SR (%): crowdrl, best ckpt", "SR (%): crowdrl, seed mean"]
     for _, label in metrics:
         cols += [f"{label}: paper", f"{label}: crowdrl, best ckpt",
                  f"{label}: crowdrl, seed mean"]
@@ -461,6 +493,8 @@ def format_comparison(c: pd.DataFrame, metrics: tuple[tuple[str, str], ...] = CO
         d = r._asdict()
         mine = bool(r.n_seeds)
         row = [r.reward_label, r.method_label, ms(r.paper_SR_mean, r.paper_SR_std),
+               ms(d.get("ours_late_SR_mean", math.nan), d.get("ours_late_SR_std", math.nan))
+               if mine else DASH,
                ms(d.get("ours_SR_mean", math.nan), d.get("ours_SR_std", math.nan)) if mine
                else DASH, fmt(r.paper_SR, 1), fmt(d.get("ours_best_SR"), 1) if mine else DASH,
                seed(r, "SR", 1)]
@@ -573,8 +607,11 @@ def aggregates_markdown(agg: pd.DataFrame) -> str:
 
 # ---------------------------------------------------------------------------- reward balance
 def balance_columns(progress: pd.DataFrame) -> list[str]:
-    """The reward-term balance columns present: ``r_disc_per_step`` etc."""
-    return [f"{t}_per_step" for t in BALANCE_TERMS if f"{t}_per_step" in progress.columns]
+    """Every logged reward term's column (``<term>_per_step``): `BALANCE_TERMS` first, then the
+    others (the sparse r_goal / r_col / r_timeout, plugin terms) in logged order."""
+    logged = [c for c in progress.columns if str(c).endswith("_per_step")]
+    first = [f"{t}_per_step" for t in BALANCE_TERMS if f"{t}_per_step" in logged]
+    return first + [c for c in logged if c not in first]
 
 
 def reward_balance_frame(progress: pd.DataFrame) -> pd.DataFrame:
@@ -606,7 +643,11 @@ def reward_balance_markdown(bal: pd.DataFrame) -> str:
     """Markdown of `reward_balance_frame`."""
     cols = [c for c in bal.columns if c.endswith("_per_step")]
     t = pd.DataFrame({"Humans": bal["humans"].map(humans_label),
-                      "Method": bal["method"].map(method_label), "Reward": bal["reward_label"],
+                      "Method": bal["method"].map(method_label),
+                      # the config's name, not the paper's label: neutral for one's own runs
+                      "Reward": [r + (" (reconstruction)" if "(reconstruction)" in lab else "")
+                                 for r, lab in zip(bal["reward"], bal["reward_label"],
+                                                   strict=True)],
                       "runs": bal["n_runs"].astype(str),
                       **{c.removesuffix("_per_step") + " / step": [fmt(v, 4) for v in bal[c]]
                          for c in cols},
