@@ -118,11 +118,27 @@ def write_text_atomic(path: str | os.PathLike, text: str) -> Path:
     return atomic_write(path, write)
 
 
-def save_torch_atomic(obj: Any, path: str | os.PathLike) -> Path:
-    """``torch.save(obj)`` to ``path`` atomically."""
+def torch_bytes(obj: Any) -> bytes:
+    """``torch.save(obj)`` as bytes. Saved to memory, the zip's records are named ``archive/``
+    (saved to a file, torch names them after the file, here a random temp name), so equal
+    contents give byte-identical files."""
+    import io
+
     import torch
 
-    return atomic_write(path, lambda tmp: torch.save(obj, tmp))
+    buf = io.BytesIO()
+    torch.save(obj, buf)
+    return buf.getvalue()
+
+
+def save_torch_atomic(obj: Any, path: str | os.PathLike) -> Path:
+    """``torch.save(obj)`` to ``path`` atomically; equal contents give equal bytes."""
+    data = torch_bytes(obj)
+
+    def write(tmp: Path) -> None:
+        with open(tmp, "xb") as f:
+            f.write(data)
+    return atomic_write(path, write)
 
 
 def copy_atomic(src: str | os.PathLike, dst: str | os.PathLike) -> Path:

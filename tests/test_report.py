@@ -17,13 +17,14 @@ from crowdrl.report.collect import collect_runs
 from crowdrl.report.tables import (
     aggregates_frame,
     format_paper_table,
+    late_statistic,
     markdown_table,
     paper_table,
     run_paper_statistic,
     seed_spread,
 )
 
-SWEEP = "paper"
+SWEEP = "table1"  # a sweep of the paper's grid: the report adds its tables, claims, Fig. 8
 # test SR (fraction) of seed 0 / seed 1 of each reward x method
 SR = {("liu", "constvel"): (0.60, 0.70), ("liu", "gst"): (0.75, 0.80),
       ("tgrf", "constvel"): (0.85, 0.80), ("tgrf", "gst"): (0.95, 0.90)}

@@ -1,9 +1,12 @@
-"""``crowdrl-report RESULTS_DIR [--out DIR]``: tables, figures and ``report.md`` of a results tree.
+"""``crowdrl-report RESULTS_DIR [--baseline KEY=VALUE] [--paper] [--out DIR]``: the report.
 
-`build_report` reads every run under ``RESULTS_DIR`` (see `crowdrl.report.collect`), writes the
-paper's Tables I-II (Markdown, LaTeX, CSV), Fig. 8, rliable-style aggregates, per-episode
-histograms and the reward-term balance into ``DIR`` (default ``RESULTS_DIR/report``), and one
-``report.md`` linking them and listing partial and corrupted runs. See ``docs/reporting.md``.
+`build_report` reads every run under ``RESULTS_DIR`` (see `crowdrl.report.collect`) and writes
+into ``DIR`` (default ``RESULTS_DIR/report``) one ``report.md`` linking its tables and figures.
+The general report is neutral (`crowdrl.report.neutral`): a summary per group of seeds (mean
+with CI, IQM, learning curves), comparisons against the baseline the user names, per-episode
+histograms, every logged reward term, compute, and the partial and corrupted runs. The paper's
+Tables I-II, claims, Fig. 8 and its extra analyses (`_paper_report`) are added when the folder
+holds the paper's grid (`neutral.PAPER_SWEEPS`) or with ``--paper``. See ``docs/reporting.md``.
 """
 
 from __future__ import annotations
@@ -21,6 +24,8 @@ from crowdrl.report import claims as C
 from crowdrl.report import compute as W
 from crowdrl.report import convergence as V
 from crowdrl.report import figures as F
+from crowdrl.report import neutral as N
+from crowdrl.report import primary as PR
 from crowdrl.report import restarts as R
 from crowdrl.report import tables as T
 from crowdrl.report.collect import (
@@ -44,6 +49,7 @@ class _Built:
     figures: bool = True  # draw the figures (else only tables and data CSVs)
     tables_md: list[str] = field(default_factory=list)  # printed by the CLI
     runs: list[Run] = field(default_factory=list)
+    paper: bool = False  # the paper's part was built
 
 NO_FIGURES = "Figures skipped (`--no-figures`).\n"
 
@@ -155,22 +161,54 @@ def _claims_figures(cells: pd.DataFrame, out: Path, built: _Built) -> list[str]:
     return lines
 
 
+def _primary_section(runs: list[Run], out: Path, built: _Built) -> list[str]:
+    """The pre-registered primary contrasts and their four-way verdicts (first in the report:
+    docs/analysis-plan.md)."""
+    s = C.with_checkpoint_means(summary_frame(runs), checkpoint_frame(runs))
+    s["campaign"] = [C.campaign_of(r) for r in s["run"]]
+    rows = PR.primary_frame(s)
+    if rows.empty:
+        return []
+    md = PR.primary_markdown(rows)
+    paths = T.write_table(rows, out / "tables" / "claims_primary", markdown=md)
+    figures = []
+    if built.figures:
+        for camp in sorted(set(rows["campaign"])):
+            stem = "claims_primary" if camp == "." else f"claims_primary_{_safe(camp)}"
+            fig = F.save_figure(F.primary_figure(rows, camp), out / "figures" / stem)
+            figures.append(f"![primary contrasts, campaign {camp}]"
+                           f"({fig[0].relative_to(out).as_posix()}) ({_links(fig, out)})\n")
+    return ["## The paper's claims: pre-registered verdicts\n",
+            "The primary contrasts of docs/analysis-plan.md, fixed before the follow-up runs: "
+            "per claim a few pooled contrasts (method-stratified Welch over seeds, Holm within "
+            "the claim's family, TOST at a stated margin) with a four-way verdict: "
+            "**reproduced**, **not reproduced**, **equivalent** (within the margin) or "
+            "**unclear**. Only the plan's runs enter (the labelled extras appear in the "
+            "`+truth` sensitivity rows alone). The per-cell tables are at the end of the "
+            "report, as evidence. See `crowdrl.report.primary`.\n",
+            f"Files: {_links(paths, out)}\n", *figures, md]
+
+
 def _claims_section(runs: list[Run], out: Path, built: _Built) -> list[str]:
-    """The paper's claims over every complete run (campaign by campaign)."""
+    """The paper's claims cell by cell over every complete run (campaign by campaign)."""
     cells, notes = C.claims_frame(summary_frame(runs), checkpoint_frame(runs))
     md = C.claims_markdown(cells, notes)
     paths = T.write_table(cells, out / "tables" / "claims", markdown=md)
     verdicts = T.write_text_atomic(out / "tables" / "claim_verdicts.csv",
                                    C.claim_verdicts(cells).to_csv(index=False))
     figures = _claims_figures(cells, out, built)
-    return ["## The paper's claims\n",
+    return ["## Appendix: the paper's claims cell by cell\n",
+            "Evidence beside the pre-registered verdicts above, not a verdict of its own. "
             "Each claim is split into cells; a cell pairs seed s of one group of complete runs "
             "with seed s of the other and is **reproduced** when the Student-t 95% CI of the "
             "mean paired difference (signed so that positive is the paper's direction) lies "
             "above 0, **not reproduced** when it lies below 0, **unclear** otherwise (or with "
             "fewer than 2 paired seeds). A claim is reproduced when all its cells are, not "
-            "reproduced when any is. P(A better) is the probability of improvement of the two "
-            "seed sets with a bootstrap CI; the paper's numbers are its Mean(σ) cells (Fig. 8: "
+            "reproduced when any is: an all-of rule without multiplicity control, kept as it "
+            "was before the analysis plan. P(A better) is the probability of improvement of "
+            "the two seed sets with a bootstrap CI, shown only where each side has at least "
+            f"{C.POI_MIN_SEEDS} seeds (with fewer, its bootstrap interval is degenerate); the "
+            "paper's numbers are its Mean(σ) cells whatever the cell's statistic (Fig. 8: "
             "the maximum SRs its text gives). See `crowdrl.report.claims`.\n",
             f"Files: {_links(paths, out)} · {_link(verdicts, out)}\n", *figures, md]
 
@@ -300,14 +338,17 @@ def _episodes_section(episodes: pd.DataFrame, d: Path, out: Path, built: _Built)
 
 def _balance_section(progress: pd.DataFrame, d: Path, out: Path, built: _Built) -> list[str]:
     lines = ["### Reward-term balance\n",
-             "Mean reward per step of r_disc, r_pred and r_pot over training (`progress.csv`, "
-             "the trainer's window of recent episodes), mean over seeds. The paper (§II-B) "
-             "argues that [13]'s r_pred outweighs its r_disc about nine-fold; the table gives "
-             "each run's last logged values (mean over seeds) and |r_pred| / |r_disc|.\n"]
+             "Mean reward per step of every logged reward term (each `<term>_per_step` column "
+             "of `progress.csv`, plugin terms included) over training (the trainer's window of "
+             "recent episodes), mean over seeds; the table gives each run's last logged values "
+             "(mean over seeds) and |r_pred| / |r_disc| (the paper, §II-B, argues that [13]'s "
+             "r_pred outweighs its r_disc about nine-fold).\n"]
     if progress.empty or not T.balance_columns(progress):
         return [*lines, "No per-term columns (`r_disc_per_step`, ...) in `progress.csv`.\n"]
     for h, m in _pairs(progress) if built.figures else []:
-        paths = F.save_figure(F.balance_figure(_hm(progress, h, m), h, m),
+        title = (f"Reward terms during training, {method_label(m)}, humans {humans_label(h)} "
+                 "(mean over seeds)")
+        paths = F.save_figure(N.balance_figure(_hm(progress, h, m), title),
                               d / "figures" / f"balance_{_safe(h)}_{_safe(m)}", ("png",))
         lines.append(f"![balance {m} {h}]({paths[0].relative_to(out).as_posix()})\n")
     bal = T.reward_balance_frame(progress)
@@ -341,17 +382,119 @@ def _episode_section(runs: list[Run], d: Path, out: Path) -> list[str]:
 
 
 def _sweep_section(runs: list[Run], d: Path, out: Path, built: _Built) -> list[str]:
+    """The general sections of one sweep: its test episode, convergence, per-episode
+    distributions and reward terms."""
+    lines = _episode_section([r for r in runs if r.status == "complete"], d, out)
+    lines += _convergence_section(checkpoint_frame(runs), d, out)
+    lines += _episodes_section(episodes_frame(runs), d, out, built)
+    lines += _balance_section(progress_frame(runs), d, out, built)
+    return lines
+
+
+def _paper_sweep_section(runs: list[Run], d: Path, out: Path, built: _Built) -> list[str]:
+    """The paper's sections of one sweep: Tables I/II (beside the paper), Fig. 8, the emulated
+    restarts and the rliable-style aggregates with P(TGRF > other)."""
     summary, ckpts = summary_frame(runs), checkpoint_frame(runs)
     lines = _tables_section(summary, ckpts, {r.humans for r in runs}, d, out, built)
-    lines += _episode_section([r for r in runs if r.status == "complete"], d, out)
     lines += _fig8_section(learning_frame(runs), d, out, built)
-    progress = progress_frame(runs)
-    lines += _convergence_section(ckpts, d, out)
-    lines += _restarts_section(summary, progress, ckpts, d, out, built)
+    lines += _restarts_section(summary, progress_frame(runs), ckpts, d, out, built)
     lines += _aggregates_section(summary, d, out)
-    lines += _episodes_section(episodes_frame(runs), d, out, built)
-    lines += _balance_section(progress, d, out, built)
     return lines
+
+
+def _sweep_dirs(runs: list[Run], dest: Path) -> list[tuple[str, Path, list[Run]]]:
+    """``(sweep, output folder, its readable runs)``; one folder per sweep when several."""
+    ok = [r for r in runs if r.identified]
+    sweeps = sorted({r.sweep for r in ok})
+    return [(s, dest / _safe(s) if len(sweeps) > 1 else dest, [r for r in ok if r.sweep == s])
+            for s in sweeps]
+
+
+def _paper_report(runs: list[Run], dest: Path, built: _Built) -> tuple[list[str], list[str]]:
+    """Everything specific to the paper, built only for the paper's grid or ``--paper``, as
+    ``(opening, closing)``: the pre-registered verdicts open the report; its closing part is,
+    per sweep, Tables I/II, Fig. 8 and the extra analyses, then the claims cell by cell."""
+    opening = _primary_section(runs, dest, built)
+    closing = ["# The paper's tables, claims and Fig. 8\n",
+               "The reproduction of Kim et al.'s Tables I-II, claims and Fig. 8 (built because "
+               "the folder holds the paper's grid, or `--paper`).\n"]
+    for sweep, d, sr in _sweep_dirs(runs, dest):
+        closing.append(f"## The paper's tables, sweep `{sweep or '.'}`\n")
+        closing += _paper_sweep_section(sr, d, dest, built)
+    closing += _claims_section(runs, dest, built)
+    return opening, closing
+
+
+def _neutral_section(runs: list[Run], dest: Path, built: _Built,
+                     baseline: dict[str, str] | None) -> list[str]:
+    """The summary per group of seeds, its learning curves, and the baseline comparisons."""
+    summary = summary_frame(runs)
+    table = N.summary_table(summary) if not summary.empty else pd.DataFrame()
+    md = N.summary_markdown(table)
+    built.tables_md.append(md)
+    lines = ["## Summary per group\n",
+             "A group is the complete runs that differ only in their seed (same sweep, human "
+             "model and crowd size, method and reward). Per metric: the mean over seeds with "
+             "its Student-t 95% CI (seeds are the unit; '–' with one seed) and, for SR, the "
+             "IQM with its bootstrap 95% CI; the final model on the run's test cases "
+             "(`eval.json`). See `crowdrl.report.neutral`.\n"]
+    if not table.empty:
+        paths = T.write_table(table, dest / "tables" / "summary", markdown=md)
+        lines.append(f"Files: {_links(paths, dest)}\n")
+    lines += [md, *_curves_section(runs, dest, built)]
+    return lines + _baseline_section(summary, dest, built, baseline)
+
+
+def _curves_section(runs: list[Run], dest: Path, built: _Built) -> list[str]:
+    """Test SR over training, one line per group, one figure per sweep."""
+    lines = ["### Learning curves\n",
+             "Test SR over training per group, from each run's `checkpoint_evals.csv` (or "
+             "`curve.csv`): mean over seeds, band = Student-t 95% CI with >= 3 seeds, the range "
+             "with 2. Partial runs are included.\n"]
+    curves = learning_frame(runs)
+    if curves.empty:
+        return [*lines, "No learning curves (`checkpoint_evals.csv` or `curve.csv`) found.\n"]
+    for sweep, d, _ in _sweep_dirs(runs, dest):
+        data = N.curves_data(curves[curves["sweep"] == sweep], F.aggregate_curve)
+        if data.empty:
+            continue
+        csv = T.write_text_atomic(d / "figures" / "curves_sr.csv", data.to_csv(index=False))
+        lines.append(f"**Sweep `{sweep or '.'}`** — plotted numbers: {_link(csv, dest)}\n")
+        if built.figures:
+            paths = F.save_figure(N.curves_figure(data, f"Test SR, sweep {sweep or '.'}"),
+                                  d / "figures" / "curves_sr")
+            lines.append(f"![learning curves {sweep}]({paths[0].relative_to(dest).as_posix()})"
+                         f" ({_links(paths, dest)})\n")
+    return lines if built.figures else [*lines, NO_FIGURES]
+
+
+def _baseline_section(summary: pd.DataFrame, dest: Path, built: _Built,
+                      baseline: dict[str, str] | None) -> list[str]:
+    """Every group against the baseline the user named (or how to name one)."""
+    if baseline is None:
+        return ["## Comparison against a baseline\n",
+                "None asked for: `crowdrl-report RESULTS_DIR --baseline reward=tgrf` compares "
+                "every group with the group of its stratum that has reward = tgrf (any of "
+                f"{', '.join(N.BASELINE_KEYS)}; several as `reward=tgrf,method=gst`).\n"]
+    name = ", ".join(f"{k} = {v}" for k, v in baseline.items())
+    cmp = N.comparison_frame(summary, baseline)
+    md = N.comparison_markdown(cmp, baseline)
+    built.tables_md.append(f"Against the baseline {name}:\n\n{md}")
+    lines = [f"## Comparison against the baseline ({name})\n",
+             "Each group against the baseline group of its stratum (the runs that agree with it "
+             "on everything the baseline does not name). Δ: the difference of seed means, group "
+             "minus baseline, with its Welch 95% CI and two-sided p (seeds are the unit; "
+             "Welch-Satterthwaite df; docs/analysis-plan.md); rows 'all K': the "
+             "method-stratified Welch contrast, the unweighted mean of the K strata's "
+             "differences. P(better): the probability that a seed of the group beats a seed of "
+             "the baseline (ties count half) with a bootstrap 95% CI (shown from "
+             f"{N.POI_MIN_SEEDS} seeds a side: with fewer it is degenerate); 'all K' rows "
+             "average it over the strata. No multiplicity correction: these are "
+             "descriptive unless you pre-registered them.\n"]
+    if not cmp.empty:
+        paths = T.write_table(cmp, dest / "tables" / "comparison", markdown=md)
+        lines.append(f"Files: {_links(paths, dest)}\n")
+    return [*lines, md]
 
 
 def _inventory(runs: list[Run], out: Path) -> list[str]:
@@ -382,7 +525,8 @@ def _inventory(runs: list[Run], out: Path) -> list[str]:
     return lines
 
 
-def _build(results_dir: str | Path, out: str | Path | None, figures: bool) -> _Built:
+def _build(results_dir: str | Path, out: str | Path | None, figures: bool,
+           paper: bool | None = None, baseline: dict[str, str] | None = None) -> _Built:
     root = Path(results_dir).expanduser()
     if not root.exists():
         raise FileNotFoundError(f"results directory {root} does not exist")
@@ -397,39 +541,48 @@ def _build(results_dir: str | Path, out: str | Path | None, figures: bool) -> _B
              "*(reconstruction)* are rewards rebuilt here because the original could not be "
              "retrieved (config `reward.is_reconstruction: true`).\n"]
     lines += _inventory(runs, dest)
-    lines += _claims_section(runs, dest, built)
-    lines += _compute_section(runs, dest)
     ok = [r for r in runs if r.identified]
-    sweeps = sorted({r.sweep for r in ok})
+    built.paper = N.is_paper_grid({r.sweep for r in ok}) if paper is None else paper
+    opening, closing = _paper_report(runs, dest, built) if built.paper else ([], [])
+    lines += opening
     if not ok:
         lines.append(f"No readable runs under `{root}`: nothing to tabulate.\n")
-    for sweep in sweeps:
-        d = dest / _safe(sweep) if len(sweeps) > 1 else dest
+    lines += _neutral_section(runs, dest, built, baseline)
+    for sweep, d, sr in _sweep_dirs(runs, dest):
         lines.append(f"## Sweep `{sweep or '.'}`\n")
-        lines += _sweep_section([r for r in ok if r.sweep == sweep], d, dest, built)
+        lines += _sweep_section(sr, d, dest, built)
+    lines += _compute_section(runs, dest)
+    lines += closing
     T.write_text_atomic(dest / "report.md", "\n".join(lines).rstrip() + "\n")
     return built
 
 
 def build_report(results_dir: str | Path, out: str | Path | None = None, *,
-                 figures: bool = True, style: str = "default") -> Path:
+                 figures: bool = True, style: str = "default", paper: bool | None = None,
+                 baseline: str | dict[str, str] | None = None) -> Path:
     """Build the report of every run under ``results_dir`` into ``out`` (default
     ``results_dir/report``); returns the output folder (it holds ``report.md``).
 
     ``figures=False`` skips drawing (tables, aggregates and the plotted data CSVs only).
+    ``paper``: add the paper's tables, claims and Fig. 8 (None: when the folder holds the
+    paper's grid). ``baseline``: ``"reward=tgrf"`` (or its dict) to compare every group with.
 
-    Raises ``FileNotFoundError`` / ``NotADirectoryError`` for a bad ``results_dir``; broken
-    runs never raise, they are listed in ``report.md``.
+    Raises ``FileNotFoundError`` / ``NotADirectoryError`` for a bad ``results_dir`` and
+    `neutral.BaselineError` for a bad baseline; broken runs never raise, they are listed in
+    ``report.md``.
     """
+    if isinstance(baseline, str):
+        baseline = N.parse_baseline(baseline)
     with F.figure_style(style):
-        return _build(results_dir, out, figures).out
+        return _build(results_dir, out, figures, paper, baseline).out
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Console entry point ``crowdrl-report``."""
     p = argparse.ArgumentParser(
         prog="crowdrl-report",
-        description="Tables I-II, Fig. 8, aggregates and histograms of a crowdrl results tree.")
+        description="Summary, learning curves and baseline comparisons of a crowdrl results "
+                    "tree; the paper's Tables I-II, claims and Fig. 8 for the paper's grid.")
     p.add_argument("results_dir", metavar="RESULTS_DIR", help="folder holding run folders")
     p.add_argument("--out", metavar="DIR", default=None,
                    help="output folder (default: RESULTS_DIR/report)")
@@ -438,24 +591,46 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--no-figures", action="store_true",
                    help="skip the figures (much faster; tables, aggregates and data only)")
     p.add_argument("-q", "--quiet", action="store_true", help="do not print the tables")
+    p.add_argument("--baseline", metavar="KEY=VALUE", default=None,
+                   help="compare every group with this one, e.g. reward=tgrf (keys: "
+                        f"{', '.join(N.BASELINE_KEYS)}; several: reward=tgrf,method=gst)")
+    p.add_argument("--paper", action=argparse.BooleanOptionalAction, default=None,
+                   help="add (or, --no-paper, leave out) the paper's Tables I-II, claims and "
+                        "Fig. 8 (default: only when the folder holds the paper's grid)")
     args = p.parse_args(argv)
     try:
+        baseline = N.parse_baseline(args.baseline) if args.baseline is not None else None
         with F.figure_style(args.style):
-            built = _build(args.results_dir, args.out, not args.no_figures)
-    except (FileNotFoundError, NotADirectoryError) as e:
+            built = _build(args.results_dir, args.out, not args.no_figures, args.paper,
+                           baseline)
+    except (FileNotFoundError, NotADirectoryError, N.BaselineError) as e:
         raise SystemExit(f"crowdrl-report: error: {e}") from None
     if not args.quiet:
         for md in built.tables_md:
             print(md)
     bad = [r for r in built.runs if r.status != "complete"]
-    if not built.runs:
-        print(f"crowdrl-report: warning: no runs found under {args.results_dir}",
-              file=sys.stderr)
-    elif bad:
+    if not any(r.status == "complete" for r in built.runs):
+        print(f"crowdrl-report: error: nothing to report under {args.results_dir}: "
+              f"{_found(built.runs, Path(args.results_dir))}; wrote "
+              f"{built.out / 'report.md'}", file=sys.stderr)
+        return 1
+    if bad:
         print(f"crowdrl-report: {len(bad)} of {len(built.runs)} runs partial or corrupted "
               "(listed in report.md)", file=sys.stderr)
     print(f"crowdrl-report: wrote {built.out / 'report.md'}")
     return 0
+
+
+def _found(runs: list[Run], root: Path) -> str:
+    """What a folder without complete runs holds, in a few words."""
+    if runs:
+        counts = {s: sum(r.status == s for r in runs) for s in ("partial", "corrupted")}
+        return (f"{len(runs)} run folder(s), none complete ({counts['partial']} partial, "
+                f"{counts['corrupted']} corrupted)")
+    entries = sorted(p.name for p in root.iterdir() if p.name != "report")
+    shown = ", ".join(entries[:5]) + (", ..." if len(entries) > 5 else "")
+    return ("no run folders (a run folder holds config.yaml and COMPLETE)"
+            + (f"; it holds {shown}" if entries else "; it is empty"))
 
 
 if __name__ == "__main__":
