@@ -57,3 +57,37 @@ def test_time_to_sr_table_and_figure(tmp_path: Path) -> None:
     assert "**2.5**" in lines[4] and "False" in lines[4]
     out = plot_tts(doc, tmp_path / "f.png")
     assert out.stat().st_size > 1000
+
+
+def _arm_run(root: Path, reward: str, seed: int, val_sr: list[float]) -> None:
+    d = root / f"constvel-{reward}-orca-s{seed}"
+    d.mkdir(parents=True)
+    frames = [100 * (i + 1) for i in range(len(val_sr))]
+    pd.DataFrame({"frames": frames, "SR": val_sr}).to_csv(d / "curve.csv", index=False)
+    pd.DataFrame({"env_steps_per_s": [10.0]}).to_csv(d / "progress.csv", index=False)
+    (d / "COMPLETE").write_text("{}")
+
+
+def test_select_applies_the_rule_per_arm(tmp_path: Path):
+    from crowdrl.docfigures.tuning import select
+
+    slow, fast = tmp_path / "lr5e-4_lin_e5", tmp_path / "lr1e-3_lin_e5"
+    for s in range(3):
+        # tgrf: both qualify; lr5e-4 hits 0.85 first (200 vs 300 env-steps): it wins
+        _arm_run(slow, "tgrf", s, [0.5, 0.86, 0.9, 0.9, 0.9])
+        _arm_run(fast, "tgrf", s, [0.5, 0.6, 0.86, 0.9, 0.9])
+        # liu: neither qualifies (one seed ends below 0.85): the higher mean final SR wins
+        _arm_run(slow, "liu", s, [0.5, 0.6, 0.7, 0.7, 0.7])
+        _arm_run(fast, "liu", s, [0.5, 0.6, 0.9, 0.9, 0.9] if s else [0.5, 0.6, 0.8, 0.8, 0.8])
+        # liu_fork: a tie on every count goes to the preset (lr1e-3)
+        _arm_run(slow, "liu_fork", s, [0.9] * 5)
+        _arm_run(fast, "liu_fork", s, [0.9] * 5)
+    sel = select(summarize([slow, fast], 0.85), 0.85)
+    best = sel[sel["best"]].set_index("arm")["candidate"].to_dict()
+    assert best == {"tgrf": "lr5e-4_lin_e5", "liu": "lr1e-3_lin_e5", "liu_fork": "lr1e-3_lin_e5"}
+    assert not sel.set_index(["arm", "candidate"]).loc[("liu", "lr1e-3_lin_e5"), "qualifies"]
+    assert sel["complete"].all()
+    (slow / "constvel-tgrf-orca-s2" / "COMPLETE").unlink()  # a run still going: no winner
+    sel = select(summarize([slow, fast], 0.85), 0.85)
+    assert not sel[sel["arm"] == "tgrf"]["best"].any()
+    assert not sel[sel["arm"] == "tgrf"]["complete"].any()
