@@ -94,3 +94,27 @@ def test_primary_frame_keeps_the_paper_crowd_and_labels_interim():
     assert math.isfinite(_row(rows, "5a")["estimate"])  # learning-curve area: ckpt means
     assert _row(rows, "5a")["estimate"] == pytest.approx(10.0)
     assert P.primary_markdown(P.primary_frame(s.iloc[0:0])).startswith("No primary contrast")
+
+
+def test_sensitivity_rows_never_enter_the_primary_families():
+    """The SF-trained GST and per-CPU-model rows are their own families: the primary rows'
+    Holm p-values are those of the primary contrasts alone."""
+    g = {("sf", r, m): v for (r, m), v in {
+        ("tgrf", "constvel"): [97, 98, 99], ("liu", "constvel"): [88, 89, 90],
+        ("tgrf", "gst"): [98, 99, 98.5], ("liu", "gst"): [92, 91, 93],
+        ("tgrf", P.SFGST): [98, 98, 98.5], ("liu", P.SFGST): [94, 95, 89]}.items()}
+    s = _runs(g)
+    s["cpu"] = ["AMD EPYC" if seed < 2 else "Intel Xeon" for seed in s["seed"]]
+    rows = P.primary_frame(s)
+    ids = set(rows["id"])
+    assert {"1c", "1c~sfgst", "4c~sfgst", "1c@AMD EPYC"} <= ids
+    assert "1c@Intel Xeon" not in ids  # one seed per arm on the Xeon: no contrast
+    main = P.primary_only(rows).set_index("id")
+    # primary claim-1 family here: 1c alone (no ORCA runs), so Holm leaves its p unchanged
+    assert main.loc["1c", "p_holm"] == pytest.approx(main.loc["1c", "p"])
+    sf = rows.set_index("id").loc["1c~sfgst"]
+    ref = stratified_welch([(g[("sf", "tgrf", m)], g[("sf", "liu", m)])
+                            for m in ("constvel", P.SFGST)])
+    assert sf["estimate"] == pytest.approx(ref["estimate"])
+    md = P.primary_markdown(rows)
+    assert md.index("Sensitivity analyses") < md.index("| 1c~sfgst |")

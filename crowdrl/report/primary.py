@@ -116,12 +116,19 @@ CONTRASTS: tuple[Contrast, ...] = (
                               ("c", "scan", "SCAN [16]"), ("d", "camrl", "CAM-RL [31]"))),
 )
 
-# sensitivity: 1b / 4b with the labelled extra Truth + liu_fork stratum (never a verdict)
-SENSITIVITY: tuple[Contrast, ...] = tuple(
-    Contrast(f"{c.id}+truth", c.claim, c.humans, c.text + ", with the extra Truth stratum",
-             _vs("orca", "liu_fork", PREDICTORS), c.score, c.margin,
-             family=f"sensitivity {c.claim}")
-    for c in CONTRASTS if c.id in ("1b", "4b"))
+# sensitivity (never a verdict): 1b / 4b with the labelled extra Truth + liu_fork stratum, and
+# 1c / 4c with crowdrl's SF-trained GST (the extra `gst+sfgst`) in place of the ORCA-trained one
+SFGST = "gst+sfgst"
+SENSITIVITY: tuple[Contrast, ...] = (
+    *(Contrast(f"{c.id}+truth", c.claim, c.humans, c.text + ", with the extra Truth stratum",
+               _vs("orca", "liu_fork", PREDICTORS), c.score, c.margin,
+               family=f"sensitivity {c.claim}")
+      for c in CONTRASTS if c.id in ("1b", "4b")),
+    *(Contrast(f"{c.id}~sfgst", c.claim, c.humans, c.text + ", SF-trained GST (extra)",
+               _vs("sf", "liu", ("constvel", SFGST)), c.score, c.margin,
+               family=f"sensitivity sfgst {c.claim}")
+      for c in CONTRASTS if c.id in ("1c", "4c")),
+)
 
 COLUMNS = ["campaign", "id", "claim", "humans", "contrast", "statistic", "strata", "n_a", "n_b",
            "estimate", "lo", "hi", "df", "p", "p_holm", "margin", "p_tost", "p_tost_holm",
@@ -208,7 +215,8 @@ def contrast_rows(s: pd.DataFrame, contrasts: tuple[Contrast, ...] = CONTRASTS,
     """Every contrast with runs on both sides, Holm-adjusted within its family, with verdicts
     (`COLUMNS`)."""
     rows = [{"campaign": campaign, **evaluate(s, c), "family": c.fam} for c in contrasts]
-    rows = [r for r in rows if r["n_a"] >= 2 and (r["claim"] == "3" or r["n_b"] >= 2)]
+    # a contrast needs a stratum with >= 2 seeds in each arm (else no estimate)
+    rows = [r for r in rows if math.isfinite(r["estimate"])]
     out = pd.DataFrame(rows)
     if out.empty:
         return pd.DataFrame(columns=COLUMNS)
@@ -224,11 +232,14 @@ def contrast_rows(s: pd.DataFrame, contrasts: tuple[Contrast, ...] = CONTRASTS,
 
 
 def primary_frame(summary: pd.DataFrame) -> pd.DataFrame:
-    """`contrast_rows` of every campaign under the report's root, paper's crowd only.
+    """`contrast_rows` of every campaign under the report's root, paper's crowd only, and the
+    per-machine sensitivity rows (`by_machine`).
 
-    ``summary``: `collect.summary_frame` rows with ``ckpt_SR_mean`` (`claims.with_checkpoint_means`)
-    and a ``campaign`` column (`claims.campaign_of`). Labelled extras (methods such as
-    ``gst+sfgst``, and Truth + ``liu_fork`` outside the sensitivity rows) never enter a verdict
+    ``summary``: `collect.summary_frame` rows with ``ckpt_SR_mean``
+    (`claims.with_checkpoint_means`), a ``campaign`` column (`claims.campaign_of`) and
+    optionally ``cpu`` (the CPU model from each run's ``COMPLETE``). Labelled extras (methods
+    such as ``gst+sfgst``, and Truth + ``liu_fork`` outside the sensitivity rows) never enter
+    a verdict
     because no primary contrast names them.
     """
     if summary.empty:
@@ -236,10 +247,38 @@ def primary_frame(summary: pd.DataFrame) -> pd.DataFrame:
     s = summary
     if "num_humans" in s.columns:
         s = s[s["num_humans"] == PAPER_NUM_HUMANS]
-    frames = [contrast_rows(g, CONTRASTS + SENSITIVITY, str(camp))
-              for camp, g in s.groupby("campaign", sort=True)]
+    frames = []
+    for camp, g in s.groupby("campaign", sort=True):
+        frames.append(contrast_rows(g, CONTRASTS + SENSITIVITY, str(camp)))
+        frames.append(by_machine(g, str(camp)))
     frames = [f for f in frames if not f.empty]
     return pd.concat(frames, ignore_index=True) if frames else pd.DataFrame(columns=COLUMNS)
+
+
+def by_machine(s: pd.DataFrame, campaign: str) -> pd.DataFrame:
+    """Each primary contrast restricted to the runs of one CPU model (``cpu`` column), where
+    some stratum has >= 2 seeds in each arm on it; ids ``<id>@<cpu>``, Holm within each claim
+    per model (a sensitivity family: float rounding differs across CPU models, so the same seed
+    is another draw)."""
+    if "cpu" not in s.columns or s["cpu"].nunique() < 2:
+        return pd.DataFrame(columns=COLUMNS)
+    frames = []
+    for cpu, g in s.groupby("cpu", sort=True):
+        own = tuple(Contrast(f"{c.id}@{cpu}", c.claim, c.humans, f"{c.text}, {cpu} only",
+                             c.strata, c.score, c.margin, c.threshold,
+                             family=f"machine {cpu} {c.claim}") for c in CONTRASTS)
+        rows = contrast_rows(g, own, campaign)
+        frames.append(rows[rows["claim"] != "3"])
+    frames = [f for f in frames if not f.empty]
+    return pd.concat(frames, ignore_index=True) if frames else pd.DataFrame(columns=COLUMNS)
+
+
+PRIMARY_IDS = frozenset(c.id for c in CONTRASTS)
+
+
+def primary_only(rows: pd.DataFrame) -> pd.DataFrame:
+    """The rows of the pre-registered primary contrasts (no sensitivity rows)."""
+    return rows[rows["id"].isin(PRIMARY_IDS)]
 
 
 def _num(v: float, digits: int = 1, signed: bool = True) -> str:
@@ -252,6 +291,26 @@ def _p(v: float) -> str:
     return "–" if not math.isfinite(v) else "< 0.001" if v < 0.001 else f"{v:.3f}"
 
 
+def _table(g: pd.DataFrame) -> str:
+    """The markdown table of contrast rows ``g``."""
+    lines = ["| id | humans | contrast | statistic | strata (seeds A/B) | estimate [95% CI] | "
+             "p (Holm) | TOST p (Holm; margin) | paired [95% CI] | paper | verdict |",
+             "|---|---|---|---|---|---|---|---|---|---|---|"]
+    for r in g.itertuples():
+        v = r.verdict + (" (within the margin)" if r.within_margin and r.verdict in (
+            REPRODUCED, NOT_REPRODUCED) else "")
+        v = f"{v} *(interim)*" if not r.complete else f"**{v}**"
+        margin = "–" if not math.isfinite(r.margin) else (
+            f"{_p(r.p_tost)} ({_p(r.p_tost_holm)}; ±{r.margin:g})")
+        lines.append(
+            f"| {r.id} | {humans_label(r.humans)} | {r.contrast} | "
+            f"{r.statistic.removesuffix(' (%)')} | {r.strata} | {_num(r.estimate)} "
+            f"[{_num(r.lo)}, {_num(r.hi)}] | {_p(r.p)} ({_p(r.p_holm)}) | {margin} | "
+            f"{_num(r.paired_estimate)} [{_num(r.paired_lo)}, {_num(r.paired_hi)}] | "
+            f"{_num(r.paper)} | {v} |")
+    return "\n".join(lines) + "\n"
+
+
 def primary_markdown(rows: pd.DataFrame) -> str:
     """The verdict table: one line per primary contrast, then the sensitivity rows."""
     if rows.empty:
@@ -261,33 +320,23 @@ def primary_markdown(rows: pd.DataFrame) -> str:
     for camp, g in rows.groupby("campaign", sort=True):
         if rows["campaign"].nunique() > 1 or camp != ".":
             parts.append(f"\n#### Campaign `{camp}`\n")
-        interim = not g["complete"].all()
-        if interim:
-            short = ", ".join(g.loc[~g["complete"], "id"])
+        main = primary_only(g)
+        if not main["complete"].all():
+            short = ", ".join(main.loc[~main["complete"], "id"])
             parts.append(f"**Interim**: the plan's seeds are not all in yet ({short}), so these "
                          "are not verdicts.\n")
-        lines = ["| id | humans | contrast | statistic | strata (seeds A/B) | estimate "
-                 "[95% CI] | p (Holm) | TOST p (Holm; margin) | paired [95% CI] | paper | "
-                 "verdict |", "|---|---|---|---|---|---|---|---|---|---|---|"]
-        for r in g.itertuples():
-            v = r.verdict + (" (within the margin)" if r.within_margin and r.verdict in (
-                REPRODUCED, NOT_REPRODUCED) else "")
-            v = f"{v} *(interim)*" if not r.complete else f"**{v}**"
-            margin = "–" if not math.isfinite(r.margin) else (
-                f"{_p(r.p_tost)} ({_p(r.p_tost_holm)}; ±{r.margin:g})")
-            lines.append(
-                f"| {r.id} | {humans_label(r.humans)} | {r.contrast} | "
-                f"{r.statistic.removesuffix(' (%)')} | {r.strata} | {_num(r.estimate)} "
-                f"[{_num(r.lo)}, {_num(r.hi)}] | {_p(r.p)} ({_p(r.p_holm)}) | {margin} | "
-                f"{_num(r.paired_estimate)} [{_num(r.paired_lo)}, {_num(r.paired_hi)}] | "
-                f"{_num(r.paper)} | {v} |")
-        parts.append("\n".join(lines) + "\n")
+        parts.append(_table(main))
+        rest = g[~g["id"].isin(PRIMARY_IDS)]
+        if not rest.empty:
+            parts += ["Sensitivity analyses (docs/analysis-plan.md 1.7; never verdicts):\n",
+                      _table(rest)]
     parts.append(
         "Estimates in points, signed so that > 0 is the paper's claim (claim 3: the collapse "
         f"threshold {COLLAPSE_SR:g}% minus Truth + [13]'s seed mean; claim 4: [13]'s ITR minus "
         "TGRF's). Method-stratified Welch over seeds, strata equally weighted; Holm within "
-        "each claim's family (rows `+truth` are a sensitivity family of their own); TOST at "
-        f"the margin fixed in docs/analysis-plan.md (SR ±{SR_MARGIN:g}, ITR ±{ITR_MARGIN:g} "
-        "points). 'paired' is the seed-paired sensitivity estimate; 'paper' is the paper's "
-        "own difference of its Mean(σ) (SR) or ITR cells.\n")
+        "each claim's family (the sensitivity rows `+truth`, `~sfgst` and `@<CPU model>` are "
+        "families of their own and never verdicts); TOST at the margin fixed in "
+        f"docs/analysis-plan.md (SR ±{SR_MARGIN:g}, ITR ±{ITR_MARGIN:g} points). 'paired' is "
+        "the seed-paired sensitivity estimate; 'paper' is the paper's own difference of its "
+        "Mean(σ) (SR) or ITR cells.\n")
     return "\n".join(parts)
