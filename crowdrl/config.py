@@ -261,8 +261,10 @@ def resolve(cfg: DictConfig) -> ResolvedRun:
     train = _in_group("train", lambda: TrainConfig(
         **{k: v for k, v in data["train"].items() if k != "name"}).validate())
     # the method's budget (paper §IV-A: DS-RNN 2e7, the others 1e7); the checkpoint series
-    # spacing follows the scaled budget
-    train.total_env_steps = round(train.total_env_steps * data["method"]["budget_factor"])
+    # spacing, and its extra point, follow the scaled budget
+    factor = data["method"]["budget_factor"]
+    train.total_env_steps = round(train.total_env_steps * factor)
+    train.checkpoint_series_at = round(train.checkpoint_series_at * factor)
     if method.policy == "dsrnn" and data["reward"].get("use_pred"):
         notice(f"method {method.name} has no predictions: r_pred is zeroed")
     if method.predictor == "gst":

@@ -32,7 +32,8 @@ LOCK = ".lock"  # held by the process training the run (crowdrl.io.exclusive_loc
 # fields of a run's config that may change between a run and its resumption
 BUDGET_FIELDS = {"total_env_steps", "checkpoint_every", "log_every", "eval_every", "progress",
                  "threads", "eval_cases", "eval_batch", "checkpoint_series",
-                 "checkpoint_series_every", "eval_case_offset", "eval_intrusion"}
+                 "checkpoint_series_every", "checkpoint_series_at", "eval_case_offset",
+                 "eval_intrusion"}
 SERIES_CSV = "checkpoint_evals.csv"
 SERIES_COLUMNS = ("update", "frames", "cases", "SR", "CR", "TR", "NT", "PL", "PL_ref", "ITR",
                   "SD")

@@ -79,6 +79,9 @@ class TrainConfig:
     # every K updates; either way the last is the final model (0 = off)
     checkpoint_series: int = 0
     checkpoint_series_every: int = 0
+    # env-steps: also keep (and evaluate) the checkpoint of the first update that reaches them,
+    # e.g. the 2 M point of an 8 M run beside its series (0 = none)
+    checkpoint_series_at: int = 0
     log_every: int = 20  # updates
     eval_every: int = 0  # updates between learning-curve evaluations (0 = off)
     eval_cases: int = 100
@@ -116,7 +119,7 @@ class TrainConfig:
             if getattr(self, name) not in allowed:
                 raise ValueError(f"{name}={getattr(self, name)!r} is not one of {allowed}")
         for name in ("eval_every", "checkpoint_series", "checkpoint_series_every",
-                     "eval_case_offset"):
+                     "checkpoint_series_at", "eval_case_offset"):
             if getattr(self, name) < 0:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
         if self.checkpoint_series and self.checkpoint_series_every:
@@ -136,20 +139,24 @@ class TrainConfig:
     @property
     def series_updates(self) -> tuple[int, ...]:
         """The updates whose checkpoints are kept (sorted; the last is the final update)."""
+        extra = () if not self.checkpoint_series_at else (
+            min(self.num_updates, math.ceil(self.checkpoint_series_at / self.frames_per_update)),)
         return series_updates(self.num_updates, self.checkpoint_series,
-                              self.checkpoint_series_every)
+                              self.checkpoint_series_every, extra)
 
 
-def series_updates(num_updates: int, n: int = 0, every: int = 0) -> tuple[int, ...]:
+def series_updates(num_updates: int, n: int = 0, every: int = 0,
+                   extra: tuple[int, ...] = ()) -> tuple[int, ...]:
     """``n`` evenly spaced updates ending at ``num_updates`` (``round(i U / n)``, i = 1..n), or
-    every ``every`` updates plus ``num_updates``; ``()`` when both are 0."""
+    every ``every`` updates plus ``num_updates``, plus the ``extra`` updates; ``()`` when all
+    are empty."""
     if every:
         kept = set(range(every, num_updates + 1, every)) | {num_updates}
     elif n:
         kept = {max(1, round(i * num_updates / n)) for i in range(1, n + 1)}
     else:
-        return ()
-    return tuple(sorted(kept))
+        kept = set()
+    return tuple(sorted(kept | set(extra)))
 
 
 TRAIN_PRESETS: dict[str, TrainConfig] = {
@@ -163,6 +170,12 @@ TRAIN_PRESETS: dict[str, TrainConfig] = {
     "cpu": TrainConfig(total_env_steps=2_000_000, num_envs=128, rollout_len=30, lr=1e-3,
                        lr_schedule="linear", net_size="small", epochs=5, minibatches=4,
                        checkpoint_every=50, log_every=5, eval_every=0, checkpoint_series=11),
+    # The cpu preset at 4x the budget (docs/analysis-plan.md 2.1): its linear lr decay stretched
+    # over 8 M env-steps, the series of 11 over the whole run plus the 2 M-step update (521).
+    "cpu8m": TrainConfig(total_env_steps=8_000_000, num_envs=128, rollout_len=30, lr=1e-3,
+                         lr_schedule="linear", net_size="small", epochs=5, minibatches=4,
+                         checkpoint_every=50, log_every=5, eval_every=0, checkpoint_series=11,
+                         checkpoint_series_at=2_000_000),
     # The cpu preset before issue #12 (named `cpu` until then): 4 M env-steps, lr 3e-4 constant,
     # 5 epochs. results/paper_cpu_v1/ and the CPU runs of docs/training.md were made with it.
     "cpu_v1": TrainConfig(total_env_steps=4_000_000, num_envs=128, rollout_len=30, lr=3e-4,
@@ -184,7 +197,8 @@ TRAIN_PRESETS: dict[str, TrainConfig] = {
 # fields that may differ between a checkpoint and a resumed run (bookkeeping / budget only)
 RESUME_FREE_FIELDS = {"total_env_steps", "checkpoint_every", "log_every", "eval_every",
                       "eval_cases", "eval_batch", "progress", "threads", "checkpoint_series",
-                      "checkpoint_series_every", "eval_case_offset", "eval_intrusion"}
+                      "checkpoint_series_every", "checkpoint_series_at", "eval_case_offset",
+                      "eval_intrusion"}
 
 
 # ---------------------------------------------------------------------------------- loss

@@ -36,9 +36,12 @@ in a snapshot, and `next` says so).
 Order: the runs behind the shipped policies, then seed 0 of Tables I and II, then seeds 1 and 2,
 then Fig. 8 and the [13]-constants sensitivity; then the labelled extras (`EXTRA`): the
 SF-trained GST row and Truth with the fork's [13] constants. Last the follow-up
-(`FOLLOWUP`, docs/analysis-plan.md section 1): seeds 3-7 of the eight Tier-1 groups, one seed at
-a time over all eight (so a contrast's arms at a seed tend to share a sitting and its machine),
-then the fair tuning of Const vel + HH Attn (`results/tuning/`), seed by seed.
+(`FOLLOWUP`, docs/analysis-plan.md): seeds 3-7 of the eight Tier-1 groups, one seed at a time
+over all eight (so a contrast's arms at a seed tend to share a sitting and its machine), then
+the fair tuning of Const vel + HH Attn (`results/tuning/`), seed by seed, then claim 1 at 8 M
+env-steps (`budget8m`, preset `cpu8m`) and claim 3 under the paper's profile (`claim3_paper`,
+preset `paper`): these two grids fix their own preset (`FIXED_TRAIN`). The follow-up belongs
+to the `cpu` campaign only.
 """
 
 from __future__ import annotations
@@ -67,12 +70,18 @@ SNAPSHOTS = ".campaign"  # under ROOT: the launched lanes' code snapshots (git w
 RESULTS = ROOT / "results"
 TRAIN = "cpu"  # the default training preset
 GRIDS = ("table1", "table2", "fig8", "table1_fork", "table2_sfgst", "table1_fork_truth",
-         "seeds8", "seeds8_sf", "tune_lr1e-3", "tune_lr5e-4", "tune_lr2e-3")
+         "seeds8", "seeds8_sf", "tune_lr1e-3", "tune_lr5e-4", "tune_lr2e-3", "budget8m",
+         "claim3_paper")
 EXTRA = ("table2_sfgst", "table1_fork_truth")  # labelled extra rows: run last, not in the 66
 # the decisive-verdicts follow-up (docs/analysis-plan.md): seeds 3-7, then the fair tuning
 SEEDS8 = ("seeds8", "seeds8_sf")
 TUNING = ("tune_lr1e-3", "tune_lr5e-4", "tune_lr2e-3")
-FOLLOWUP = SEEDS8 + TUNING
+BUDGET = ("budget8m", "claim3_paper")  # budget and profile (docs/analysis-plan.md section 2)
+FOLLOWUP = SEEDS8 + TUNING + BUDGET
+FIXED_TRAIN = {"budget8m": "cpu8m", "claim3_paper": "paper"}  # grids with a preset of their own
+# default minutes relative to the cpu preset's, until a finished run gives measured ones
+# (cpu8m: 4x the env-steps; paper: ~7x, its small batches at one busy thread)
+TRAIN_SCALE = {"cpu8m": 4.0, "paper": 7.0}
 # minutes per run, 1 thread with two runs at once on a 2-core AMD EPYC, until COMPLETE files
 # give measured ones (the cpu preset: 2 M env-steps, DS-RNN 4 M; the series included; the
 # native policy kernels, docs/benchmarks.md session 9)
@@ -137,7 +146,9 @@ def results_root(grid: str, train: str = TRAIN) -> Path:
 
 def grid_runs(grid: str, train: str = TRAIN) -> list[Run]:
     """The runs of ``sweeps/<grid>.yaml`` (its sweeper params' product), named by
-    `crowdrl.config.run_name` as crowdrl.run names them."""
+    `crowdrl.config.run_name` as crowdrl.run names them; a `FIXED_TRAIN` grid runs its own
+    preset whatever ``train``."""
+    train = FIXED_TRAIN.get(grid, train)
     cfg = _grid_config(grid)
     params = {k: str(v).split(",") for k, v in cfg["hydra"]["sweeper"]["params"].items()}
     runs = []
@@ -155,34 +166,42 @@ def grid_runs(grid: str, train: str = TRAIN) -> list[Run]:
 def campaign(train: str = TRAIN) -> list[Run]:
     """The 66 runs, the 9 extra ones and the follow-up of preset ``train``, in the order they
     are run."""
-    runs = [r for g in GRIDS for r in grid_runs(g, train)]
+    grids = [g for g in GRIDS if train == TRAIN or g not in FOLLOWUP]
+    runs = [r for g in grids for r in grid_runs(g, train)]
 
     def rank(r: Run) -> tuple:
         seed = int(r.name.rsplit("-s", 1)[1])
         first = r.name in PRETRAINED and r.grid in ("table1", "table2")
-        phase = 3 if r.grid in TUNING else 2 if r.grid in SEEDS8 else int(r.grid in EXTRA)
+        phase = (4 + BUDGET.index(r.grid) if r.grid in BUDGET else 3 if r.grid in TUNING
+                 else 2 if r.grid in SEEDS8 else int(r.grid in EXTRA))
         return (not first, phase, r.grid not in FOLLOWUP and GRIDS.index(r.grid) >= 2, seed,
                 GRIDS.index(r.grid))
 
     return sorted(runs, key=rank)
 
 
-def minutes(runs: list[Run]) -> dict[tuple[str, str], float]:
-    """Measured wall minutes per (method, humans): its most recently finished run's, else the
-    defaults."""
-    latest: dict[tuple[str, str], tuple[str, float]] = {}
+def est_key(run: Run) -> tuple[str, str, str]:
+    """What a run's wall time is estimated by: (method, humans, training preset)."""
+    return run.method, run.humans, run.train
+
+
+def minutes(runs: list[Run]) -> dict[tuple[str, str, str], float]:
+    """Measured wall minutes per `est_key`: its most recently finished run's, else the defaults
+    (scaled by `TRAIN_SCALE`)."""
+    latest: dict[tuple[str, str, str], tuple[str, float]] = {}
     for r in runs:
         if r.status == "done":
             done = json.loads((r.dir / "COMPLETE").read_text())
             # wall_s is the last sitting's; training + series evaluation is the whole run
             wall = (done.get("train_wall_s", 0) + done.get("series_eval_wall_s", 0)
                     or done.get("wall_s"))
-            key, when = (r.method, r.humans), str(done.get("finished", ""))
+            key, when = est_key(r), str(done.get("finished", ""))
             if wall and (key not in latest or when >= latest[key][0]):
                 latest[key] = (when, wall / 60)
     out = {k: v[1] for k, v in latest.items()}
     for r in runs:
-        out.setdefault((r.method, r.humans), DEFAULT_MINUTES.get(r.method, OTHER_MINUTES))
+        out.setdefault(est_key(r), DEFAULT_MINUTES.get(r.method, OTHER_MINUTES)
+                       * TRAIN_SCALE.get(r.train, 1.0))
     return out
 
 
@@ -224,7 +243,7 @@ def next_part(runs: list[Run], hours: float, jobs: int,
     ordered = [r for st in ("partial", "todo") for r in runs
                if r.status == st and run_key(r) not in skip]
     for r in ordered:
-        m = est[(r.method, r.humans)] * left_of(r)
+        m = est[est_key(r)] * left_of(r)
         i = min(range(jobs), key=used.__getitem__)
         if used[i] + m <= 60 * hours:
             lanes[i].append(r)
@@ -248,7 +267,7 @@ def snapshot(train: str = TRAIN) -> Path:
     if not (dest / ".git").exists():
         _git("worktree", "prune")
         _git("worktree", "add", "--detach", str(dest), head)
-    for root in sorted({results_root(g, train) for g in GRIDS}):
+    for root in sorted({results_root(g, FIXED_TRAIN.get(g, train)) for g in GRIDS}):
         link = dest / root.relative_to(ROOT)
         if link.is_symlink():
             continue
@@ -387,13 +406,17 @@ def main() -> None:
         for r in runs:
             st = "queued" if r.status in ("todo", "partial") and run_key(r) in waiting \
                 else r.status
-            print(f"{st:8s} {r.folder}/{r.name:28s} ~{est[(r.method, r.humans)]:.0f} min")
+            print(f"{st:8s} {r.folder}/{r.name:28s} ~{est[est_key(r)]:.0f} min"
+                  + (f" (train={r.train})" if r.train != args.train else ""))
         for label, group in (("the 66", core(runs)),
                              ("extras", [r for r in runs if r.grid in EXTRA]),
                              ("seeds 3-7", [r for r in runs if r.grid in SEEDS8]),
-                             ("tuning", [r for r in runs if r.grid in TUNING])):
+                             ("tuning", [r for r in runs if r.grid in TUNING]),
+                             *((g, [r for r in runs if r.grid == g]) for g in BUDGET)):
+            if not group:
+                continue
             done = sum(r.status == "done" for r in group)
-            left = sum(est[(r.method, r.humans)] * left_of(r) for r in group
+            left = sum(est[est_key(r)] * left_of(r) for r in group
                        if r.status != "done")
             print(f"{label}: {done}/{len(group)} done, ~{left / 60:.1f} run-hours left "
                   f"(~{left / 120:.1f} h of wall time two at a time)")

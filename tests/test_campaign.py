@@ -19,15 +19,18 @@ def test_run_list_matches_the_grids():
     counts = {g: len(campaign.grid_runs(g)) for g in campaign.GRIDS}
     assert counts == {"table1": 30, "table2": 24, "fig8": 6, "table1_fork": 6,
                       "table2_sfgst": 6, "table1_fork_truth": 3, "seeds8": 30, "seeds8_sf": 10,
-                      "tune_lr1e-3": 6, "tune_lr5e-4": 9, "tune_lr2e-3": 9}
+                      "tune_lr1e-3": 6, "tune_lr5e-4": 9, "tune_lr2e-3": 9, "budget8m": 9,
+                      "claim3_paper": 6}
     runs = campaign.campaign()
-    assert len({(r.dir, r.name) for r in runs}) == 75 + 40 + 24
+    assert len({(r.dir, r.name) for r in runs}) == 75 + 40 + 24 + 15
     assert len(campaign.core(runs)) == 66
     assert [r.name for r in runs[:4]] == list(campaign.PRETRAINED)
     assert all("+sfgst" in r.name for r in runs if r.grid == "table2_sfgst")
-    phase = [2 if r.grid in campaign.TUNING else 1 if r.grid in campaign.SEEDS8
+    phase = [3 + campaign.BUDGET.index(r.grid) if r.grid in campaign.BUDGET
+             else 2 if r.grid in campaign.TUNING else 1 if r.grid in campaign.SEEDS8
              else 0 if r.grid in campaign.EXTRA else -1 for r in runs]
-    assert phase == sorted(phase)  # the 66, the 9 extras, seeds 3-7, the tuning
+    # the 66, the 9 extras, seeds 3-7, the tuning, 8 M env-steps, the paper's profile
+    assert phase == sorted(phase)
     assert phase.count(0) == 9
     seeds8 = [r for r in runs if r.grid in campaign.SEEDS8]
     # seed by seed over all eight Tier-1 groups, which join Tables I and II's folders
@@ -39,6 +42,19 @@ def test_run_list_matches_the_grids():
                                                   "lr2e-3_lin_e5"}
     assert all(r.dir.parents[1] == campaign.RESULTS / "tuning" for r in tuned)
     assert "train.lr=0.0005" in next(r for r in tuned if r.folder == "lr5e-4_lin_e5").command()
+    # the budget grids run their own preset, into their own results folders
+    long = [r for r in runs if r.grid == "budget8m"]
+    assert {r.train for r in long} == {"cpu8m"} and all("train=cpu8m" in r.command()
+                                                         for r in long)
+    assert long[0].dir.parents[1] == campaign.RESULTS / "paper_cpu8m"
+    paper = [r for r in runs if r.grid == "claim3_paper"]
+    assert {r.name for r in paper} == {f"truth-{w}-orca-s{s}" for w in ("liu", "tgrf")
+                                       for s in range(3)}
+    assert paper[0].dir.parents[1] == campaign.RESULTS / "paper_profile"
+    assert "train=paper" in paper[0].command() and "train.checkpoint_series_every=417" in (
+        paper[0].command())
+    # another preset's campaign is the 66 + extras only
+    assert len(campaign.campaign("cpu_v1")) == 75
     assert {r.name for r in runs if r.grid == "table1_fork_truth"} == {
         f"truth-liu_fork-orca-s{s}" for s in range(3)}
 
@@ -57,7 +73,7 @@ def test_next_part_fits_the_hours(monkeypatch, tmp_path):
     est = campaign.minutes(runs)
     assert len(lanes) == 2
     for lane in lanes:
-        assert sum(est[(r.method, r.humans)] for r in lane) <= 150
+        assert sum(est[campaign.est_key(r)] for r in lane) <= 150
     assert lanes[0][0].name == "constvel-tgrf-orca-s0"
     assert "--config-name table1 method=constvel reward=tgrf humans=orca seed=0 train=cpu" in (
         lanes[0][0].command())
@@ -88,7 +104,7 @@ def test_partial_runs_resume_first_with_their_remaining_time(monkeypatch, tmp_pa
               {"wall_s": 60.0, "train_wall_s": 5400.0, "series_eval_wall_s": 600.0})
     late = by_name["table1", "constvel-liu-orca-s2"]
     _fake_run(tmp_path, late, frames=3000)  # 3/4 trained
-    assert campaign.minutes(runs)["constvel", "orca"] == 100.0
+    assert campaign.minutes(runs)["constvel", "orca", "cpu"] == 100.0
     assert campaign.left_of(late) == 0.25
     lanes = campaign.next_part(runs, hours=0.6, jobs=2)
     assert lanes == [[late]]  # 25 min left fits 36 minutes; nothing else does (>= 42 min)
@@ -106,7 +122,7 @@ def test_estimate_is_the_latest_finished_run_and_roots_follow_the_grids(monkeypa
     _fake_run(tmp_path, by_name["table1", "constvel-liu-orca-s0"], 4000,
               {"train_wall_s": 1200.0, "series_eval_wall_s": 0.0,
                "finished": "2026-12-17T10:00:00"})
-    assert campaign.minutes(runs)["constvel", "orca"] == 20.0
+    assert campaign.minutes(runs)["constvel", "orca", "cpu"] == 20.0
     assert campaign.results_root("table2", "cpu") == tmp_path / "paper_cpu"
     fig8 = next(r for r in runs if r.grid == "fig8")
     assert fig8.dir == tmp_path / "paper_cpu" / fig8.folder / fig8.name

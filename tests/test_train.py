@@ -225,6 +225,16 @@ def test_series_updates_closed_forms():
         TrainConfig(checkpoint_series=3, checkpoint_series_every=2).validate()
     with pytest.raises(ValueError, match="checkpoint_series"):
         TrainConfig(checkpoint_series=-1).validate()
+    # cpu8m: the cpu preset at 8 M env-steps (2084 updates), its 11 plus the 2 M-step update,
+    # the cpu preset's own final update (521: 2,000,640 env-steps), with the lr schedule's end
+    long = preset("cpu8m")
+    assert long.num_updates == 2084 and long.lr_schedule == "linear"
+    assert long.series_updates == tuple(sorted({round(i * 2084 / 11) for i in range(1, 12)}
+                                               | {521}))
+    assert series_updates(10, n=2, extra=(3,)) == (3, 5, 10)
+    assert series_updates(10, extra=(4,)) == (4,)
+    with pytest.raises(ValueError, match="checkpoint_series_at"):
+        TrainConfig(checkpoint_series_at=-1).validate()
 
 
 def test_checkpoint_series_keeps_copies(tmp_path):
