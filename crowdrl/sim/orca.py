@@ -25,12 +25,15 @@ algorithm one agent at a time; float32 equally bit-identical to RVO2, 10-100x fa
 
 from __future__ import annotations
 
-from typing import NamedTuple
+from typing import TYPE_CHECKING, NamedTuple
 
 import torch
 from torch import Tensor
 
 from crowdrl._native import BACKENDS
+
+if TYPE_CHECKING:
+    from crowdrl.sim.orca_obstacles import RVOObstacles
 
 __all__ = ["BACKENDS", "RVO_EPSILON", "orca_velocities"]
 
@@ -321,12 +324,15 @@ def _lp1(
     return ~fail, pix + ts * dix, piy + ts * diy
 
 
-def _project(lines: _Lines, line: Tensor, cols: int, active: Tensor) -> _Lines:
+def _project(lines: _Lines, line: Tensor, cols: int, active: Tensor,
+             n_obst: Tensor | None = None) -> _Lines:
     """linearProgram3's ``projLines`` for line ``line[m]``: lines ``j < line`` (first ``cols``).
 
     A line parallel to line ``i`` with the same direction is skipped (``valid`` False, order of the
     others kept); an opposite parallel one goes through the midpoint of the two points. Only rows
-    with ``active`` get any valid line.
+    with ``active`` get any valid line. With ``n_obst`` (RVO2's ``numObstLines`` per row, the
+    obstacle lines being the first columns), those lines come first unprojected, all of them
+    whatever ``line`` is, and only the agent lines ``n_obst <= j < line`` are projected.
     """
     m, k = lines.px.shape
     row = _gather_rows(lines, torch.arange(m, device=line.device) * k + line)
@@ -343,11 +349,17 @@ def _project(lines: _Lines, line: Tensor, cols: int, active: Tensor) -> _Lines:
     ppy = torch.where(parallel, 0.5 * (piy + py), piy + s * diy)
     ndx, ndy = dx - dix, dy - diy
     inv_len = 1.0 / _sqrt(ndx * ndx + ndy * ndy)  # normalize(v) = v * (1 / abs(v))
+    ndx, ndy = ndx * inv_len, ndy * inv_len
+    if n_obst is not None:  # obstacle lines: copied as they are
+        obst = torch.arange(cols, device=line.device) < n_obst.unsqueeze(1)
+        keep = torch.where(obst, lines.valid[:, :cols] & active.unsqueeze(1), keep)
+        ppx, ppy = torch.where(obst, px, ppx), torch.where(obst, py, ppy)
+        ndx, ndy = torch.where(obst, dx, ndx), torch.where(obst, dy, ndy)
     return _Lines(
         ppx.masked_fill(~keep, 0.0),
         ppy.masked_fill(~keep, 0.0),
-        (ndx * inv_len).masked_fill(~keep, 1.0),
-        (ndy * inv_len).masked_fill(~keep, 0.0),
+        ndx.masked_fill(~keep, 1.0),
+        ndy.masked_fill(~keep, 0.0),
         keep,
     )
 
@@ -439,14 +451,16 @@ def _lp2(
 
 
 def _lp3(
-    lines: _Lines, begin: Tensor, radius: Tensor, rx: Tensor, ry: Tensor
+    lines: _Lines, begin: Tensor, radius: Tensor, rx: Tensor, ry: Tensor,
+    n_obst: Tensor | None = None,
 ) -> tuple[Tensor, Tensor]:
-    """RVO2 ``linearProgram3`` (``numObstLines = 0``) from line ``begin[m]`` for each agent.
+    """RVO2 ``linearProgram3`` from line ``begin[m]`` for each agent.
 
     For each line ``i`` that the current result violates by more than the current ``distance``,
     solve ``linearProgram2`` on the projected lines ``j < i`` with direction optimisation along
     the inward normal of line ``i`` (keeping the previous result if that fails), then set
-    ``distance = det(direction_i, point_i - result)``.
+    ``distance = det(direction_i, point_i - result)``. ``n_obst`` (None: 0): RVO2's
+    ``numObstLines`` per agent, the first lines, which are kept unprojected (`_project`).
     """
     m, k = lines.px.shape
     work = _WorkingSet((rx, ry))
@@ -460,11 +474,17 @@ def _lp3(
         if not work.busy(has):
             break
         if work.sparse:
-            lines, (rx, ry), (radius, distance, first, has) = work.compact(
-                has, lines, (rx, ry), (radius, distance, first, has))
+            if n_obst is None:
+                lines, (rx, ry), (radius, distance, first, has) = work.compact(
+                    has, lines, (rx, ry), (radius, distance, first, has))
+            else:
+                lines, (rx, ry), (radius, distance, first, has, n_obst) = work.compact(
+                    has, lines, (rx, ry), (radius, distance, first, has, n_obst))
         first = first * has
         cols = int(first.max())
-        proj = _project(lines, first, cols, has)
+        if n_obst is not None:
+            cols = max(cols, int(n_obst.max()))
+        proj = _project(lines, first, cols, has, n_obst)
         rows = torch.arange(rx.shape[0], device=rx.device)
         pix, piy, dix, diy = _gather_rows(lines, rows * k + first)
         nx, ny, proj_fail = _lp2(proj, radius, -diy, dix, True, False)
@@ -537,8 +557,34 @@ def _flatten_inputs(
     )
 
 
-def _orca_torch(x: _Inputs) -> Tensor:
-    """The pure-torch implementation (any device, any float dtype): ``[B, N, 2]``."""
+def _with_obstacle_lines(lines: _Lines, x: _Inputs, obst: RVOObstacles,
+                         time_horizon_obst: Tensor) -> tuple[_Lines, Tensor]:
+    """Each agent's obstacle lines (`crowdrl.sim.orca_obstacles.obstacle_lines`) followed by
+    its agent lines, packed so the valid lines stay a prefix; and the obstacle line counts."""
+    from crowdrl.sim.orca_obstacles import obstacle_lines
+
+    opx, opy, odx, ody, n_obst = obstacle_lines(x.pos, x.vel, x.radius, x.max_speed, x.mask,
+                                                obst, time_horizon_obst)
+    ko, k = opx.shape[1], lines.px.shape[1]
+    col = torch.arange(ko + k, device=opx.device)
+    obst_col = col < n_obst.unsqueeze(1)
+    agent = (col - n_obst.unsqueeze(1)).clamp(0, max(k - 1, 0))  # agent line at each column
+    src = torch.where(obst_col, col, ko + agent)
+    valid = obst_col | (col - n_obst.unsqueeze(1) < k) & ~obst_col & (
+        lines.valid.gather(1, agent) if k > 0 else torch.zeros_like(obst_col))
+
+    def merge(o: Tensor, a: Tensor, fill: float) -> Tensor:
+        return torch.cat((o, a), 1).gather(1, src).masked_fill(~valid, fill)
+
+    merged = _Lines(merge(opx, lines.px, 0.0), merge(opy, lines.py, 0.0),
+                    merge(odx, lines.dx, 1.0), merge(ody, lines.dy, 0.0), valid)
+    return merged, n_obst
+
+
+def _orca_torch(x: _Inputs, obst: RVOObstacles | None = None,
+                time_horizon_obst: Tensor | None = None) -> Tensor:
+    """The pure-torch implementation (any device, any float dtype): ``[B, N, 2]``. With
+    ``obst`` (``B`` layouts) and ``time_horizon_obst [B]``, RVO2's obstacle lines come first."""
     b, n = x.mask.shape
     pos, vel, pref_vel, mask, mn = x.pos, x.vel, x.pref_vel, x.mask, x.max_neighbors
     inv_th = 1.0 / x.time_horizon
@@ -554,6 +600,10 @@ def _orca_torch(x: _Inputs) -> Tensor:
         vel[..., 0].contiguous(), vel[..., 1].contiguous(),
         x.radius, mask, x.neighbor_dist, mn, inv_th, inv_ts, k,
     )
+    n_obst = None
+    if obst is not None:
+        lines, n_obst = _with_obstacle_lines(lines, x, obst, time_horizon_obst)
+        k = lines.px.shape[1]
     speed = x.max_speed.reshape(-1)
     rx, ry, fail_line = _lp2(
         lines, speed, pref_vel[..., 0].reshape(-1), pref_vel[..., 1].reshape(-1),
@@ -567,6 +617,7 @@ def _orca_torch(x: _Inputs) -> Tensor:
             speed.index_select(0, failed),
             rx.index_select(0, failed),
             ry.index_select(0, failed),
+            None if n_obst is None else n_obst.index_select(0, failed),
         )
         rx = rx.index_copy(0, failed, fx)
         ry = ry.index_copy(0, failed, fy)
@@ -593,9 +644,12 @@ def orca_velocities(
     time_horizon: float | Tensor,
     dt: float | Tensor,
     mask: Tensor | None = None,
+    obstacles: Tensor | RVOObstacles | None = None,
+    obstacle_vertices: Tensor | None = None,
+    time_horizon_obst: float | Tensor | None = None,
     backend: str | None = None,
 ) -> Tensor:
-    """New velocities chosen by RVO2's ORCA for every agent (one ``doStep`` without obstacles).
+    """New velocities chosen by RVO2's ORCA for every agent (one ``doStep``).
 
     Args:
         pos, vel, pref_vel: ``[..., N, 2]`` positions, current and preferred velocities.
@@ -604,6 +658,16 @@ def orca_velocities(
         max_neighbors: int or ``[...]`` integer tensor.
         mask: optional ``[..., N]`` bool, True for real agents. Masked agents are no one's
             neighbour and get zero velocity.
+        obstacles, obstacle_vertices: static obstacles (RVO2's ``addObstacle`` for each
+            polygon, then ``processObstacles``): ``[..., P, V, 2]`` convex polygons, vertices
+            counterclockwise, and ``[..., P]`` vertex counts (0: padding, 2: a wall segment;
+            `crowdrl.sim.obstacles`), one layout per batch element, or ``[P, V, 2]`` / ``[P]``
+            for all. Or the result of `crowdrl.sim.orca_obstacles.process_obstacles` (then
+            ``obstacle_vertices`` is None), which saves processing the layout (host-side, once
+            per batch element) on every call. None: no obstacles, bit for bit the obstacle-free
+            ORCA.
+        time_horizon_obst: RVO2's ``timeHorizonObst`` (float or ``[...]``); None: the
+            ``time_horizon``.
         backend: ``"auto"`` (the native C++ backend for CPU float32 / float64 tensors when it
             builds and no input requires grad, else torch; CUDA tensors use torch), ``"torch"``
             or ``"native"`` (no autograd; raises if it does not apply, with the reason); None
@@ -615,15 +679,46 @@ def orca_velocities(
     Returns:
         ``[..., N, 2]`` new velocities, in the input dtype (all computation is in that dtype).
     """
+    obst = None
+    if obstacles is not None:
+        obst = _processed_obstacles(obstacles, obstacle_vertices, pos)
+        if time_horizon_obst is None:
+            time_horizon_obst = time_horizon
     if _use_native(backend, (pos, vel, pref_vel, radius, max_speed)):
         from crowdrl.sim.orca_native import orca_velocities_native
 
         return orca_velocities_native(
             pos, vel, pref_vel, radius, max_speed, neighbor_dist=neighbor_dist,
             max_neighbors=max_neighbors, time_horizon=time_horizon, dt=dt, mask=mask,
+            obstacles=obst, time_horizon_obst=time_horizon_obst,
         )
     x = _flatten_inputs(
         pos, vel, pref_vel, radius, max_speed, neighbor_dist, max_neighbors, time_horizon, dt,
         mask,
     )
-    return _orca_torch(x).reshape(*x.batch_shape, pos.shape[-2], 2)
+    if obst is None:
+        return _orca_torch(x).reshape(*x.batch_shape, pos.shape[-2], 2)
+    obst = obst.expand(x.batch_shape.numel())
+    tho = _per_batch(time_horizon_obst, x.batch_shape, x.pos)
+    return _orca_torch(x, obst, tho).reshape(*x.batch_shape, pos.shape[-2], 2)
+
+
+def _processed_obstacles(obstacles: Tensor | RVOObstacles, obstacle_vertices: Tensor | None,
+                         pos: Tensor) -> RVOObstacles:
+    """``orca_velocities``' obstacles as RVO2's processed obstacles (flat batch), in ``pos``'s
+    dtype and device."""
+    from crowdrl.sim.orca_obstacles import RVOObstacles, process_obstacles
+
+    if isinstance(obstacles, RVOObstacles):
+        if obstacle_vertices is not None:
+            raise ValueError("obstacle_vertices must be None with processed obstacles")
+        return obstacles._replace(edge_f=obstacles.edge_f.to(pos.dtype)) if (
+            obstacles.edge_f.dtype != pos.dtype) else obstacles
+    if obstacle_vertices is None:
+        raise ValueError("obstacle_vertices is required with obstacles (vertex counts [..., P])")
+    if obstacles.ndim > 4:
+        obstacles = obstacles.reshape(-1, *obstacles.shape[-3:])
+        obstacle_vertices = obstacle_vertices.reshape(-1, obstacle_vertices.shape[-1])
+    out = process_obstacles(obstacles, obstacle_vertices, dtype=pos.dtype)
+    return out if out.edge_f.device == pos.device else RVOObstacles(
+        *(t.to(pos.device) for t in out))
