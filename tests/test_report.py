@@ -176,20 +176,21 @@ def test_table_one(report: Path):
 
     md = (out / "tables" / "table1_orca.md").read_text()
     header, rows = md_rows(md)
-    assert header[:4] == ["Reward", "Method",
-                          "Mean(σ) of SR (%), paper stat., n=3 ckpts × 2 seeds",
-                          "SR (%), paper stat. (best ckpt)"]
+    whole = "Mean(σ) of SR (%), whole learning curve, n=3 ckpts × 2 seeds"
+    assert header[:5] == ["Reward", "Method", whole,
+                          "Mean(σ) of SR (%) from 0.96 M env-steps (paper-comparable), "
+                          "n=0 ckpts", "SR (%), paper stat. (best ckpt)"]
     assert "PL_ref (m), best ckpt" in header and "ckpts × seeds" in header
     assert "SR (%), seed mean [range], n=2" in header
     cells = dict(zip(header, rows[3], strict=True))  # With TGRF, GST
     assert cells["Method"] == "GST + HH Attn" and cells["Reward"] == ""
-    assert cells["Mean(σ) of SR (%), paper stat., n=3 ckpts × 2 seeds"] == \
+    assert cells[whole] == \
         f"77.500 ({(np.sqrt(350) + np.sqrt(200)) / 2:.3f})"
     assert cells["SR (%), paper stat. (best ckpt)"] == "92.5"
     assert cells["ckpts × seeds"] == "3 × 2"
     assert cells["SR (%), seed mean [range], n=2"] == "92.5 [range 90.0–95.0]"
     liu = dict(zip(header, rows[0], strict=True))
-    assert liu["Mean(σ) of SR (%), paper stat., n=3 ckpts × 2 seeds"] == "–"
+    assert liu[whole] == "–"
     assert liu["ckpts × seeds"] == "–" and liu["SR (%), seed mean [range], n=2"] == \
         "65.0 [range 60.0–70.0]"
     assert "no usable checkpoint_evals.csv in" in md and "paper stat. cells '–'" in md
@@ -328,6 +329,12 @@ def test_run_paper_statistic_hand_computed():
     assert p["best_SR"] == pytest.approx(0.846)
     assert p["best_NT"] == pytest.approx(20 - 0.6 + 1)
     assert p["best_PL_ref"] == pytest.approx(18.6 + 6.0)
+    # the near-plateau window: checkpoints from 0.96 M env-steps on (here updates 2000+, i.e.
+    # 0.96 M and 1.056 M: the 10th and 11th of 11)
+    late = late_statistic(ckpt_rows([0.1] * 9 + [0.604, 0.80]))
+    assert late["late_n_ckpt"] == 2 and late["late_SR_mean_pct"] == pytest.approx(70.0)
+    assert late["late_SR_std_pct"] == pytest.approx(10.0)
+    assert math.isnan(late_statistic(ck)["late_SR_mean_pct"])  # none that late
     no_ref = run_paper_statistic(ckpt_rows([0.5, 0.6], pl_ref=False))
     assert math.isnan(no_ref["best_PL_ref"]) and no_ref["best_update"] == 400
 
@@ -374,7 +381,7 @@ def test_seed_statistic_n3_n2_n1(mixed_seeds: Path):
     assert cells[("tgrf", "Truth + HH Attn")][col] == "70.0 [–]"
     assert cells[("tgrf", "Truth + HH Attn")]["ckpts × seeds"] == "2 × 1"
     assert "NT (s), seed mean, n=1–3" in header
-    assert "Mean(σ) of SR (%), paper stat., n=2 ckpts × 1–3 seeds" in header
+    assert "Mean(σ) of SR (%), whole learning curve, n=2 ckpts × 1–3 seeds" in header
     assert "PL_ref (m), best ckpt" in header  # the checkpoints have PL_ref
     agg = pd.read_csv(mixed_seeds / "tables" / "aggregates.csv")
     one = agg[(agg["method"] == "truth")]
@@ -392,7 +399,7 @@ def test_single_seed_table_without_checkpoints(tmp_path: Path):
     out = build_report(root, figures=False)
     header, rows = md_rows((out / "tables" / "table1_orca.md").read_text())
     assert "SR (%), seed mean [–: one seed], n=1" in header
-    assert "Mean(σ) of SR (%), paper stat., no ckpts" in header
+    assert "Mean(σ) of SR (%), whole learning curve, no ckpts" in header
     assert not any("PL_ref" in c for c in header)  # no run has PL_ref
     assert [r[header.index("ckpts × seeds")] for r in rows] == ["–", "–"]
     assert [r[header.index("SR (%), paper stat. (best ckpt)")] for r in rows] == ["–", "–"]
@@ -560,3 +567,21 @@ def test_seed_band_closed_forms():
     assert seed_band(np.array([60.0, 75.0])) == (60.0, 75.0, "range")
     lo1, hi1, kind1 = seed_band(np.array([50.0]))
     assert math.isnan(lo1) and math.isnan(hi1) and kind1 == ""
+
+
+def test_primary_verdicts_come_first(report: Path):
+    """The pre-registered verdicts open the report (table + CSV + figure); the per-cell claims
+    are its appendix."""
+    md = (report / "report.md").read_text()
+    heads = [ln for ln in md.splitlines() if ln.startswith("## ")]
+    # the paper's grid: its pre-registered verdicts open the report, the cells close it
+    assert heads[1] == "## The paper's claims: pre-registered verdicts"
+    assert heads[-1] == "## Appendix: the paper's claims cell by cell"
+    rows = pd.read_csv(report / "tables" / "claims_primary.csv")
+    # 2 seeds a side of Const vel and GST (ORCA): 1a over those two strata, interim
+    a = rows.set_index("id").loc["1a"]
+    assert a["strata"].count("2/2") == 2 and not a["complete"]
+    assert a["verdict"] in ("reproduced", "not reproduced", "equivalent", "unclear")
+    assert {"estimate", "lo", "hi", "p", "p_holm", "margin", "verdict"} <= set(rows.columns)
+    assert (report / "figures" / "claims_primary.png").stat().st_size > 0
+    assert "**Interim**" in md

@@ -20,6 +20,7 @@ from pathlib import Path
 
 import pandas as pd
 
+from crowdrl.report import budget as BU
 from crowdrl.report import claims as C
 from crowdrl.report import compute as W
 from crowdrl.report import convergence as V
@@ -166,16 +167,21 @@ def _primary_section(runs: list[Run], out: Path, built: _Built) -> list[str]:
     docs/analysis-plan.md)."""
     s = C.with_checkpoint_means(summary_frame(runs), checkpoint_frame(runs))
     s["campaign"] = [C.campaign_of(r) for r in s["run"]]
+    cpu = W.compute_frame(runs).set_index("run")["cpu"]  # for the per-machine sensitivity rows
+    s["cpu"] = [cpu.get(r, "?") for r in s["run"]]
     rows = PR.primary_frame(s)
     if rows.empty:
         return []
     md = PR.primary_markdown(rows)
-    paths = T.write_table(rows, out / "tables" / "claims_primary", markdown=md)
+    main = PR.primary_only(rows)
+    paths = T.write_table(main, out / "tables" / "claims_primary", markdown=md)
+    paths.append(T.write_text_atomic(out / "tables" / "claims_sensitivity.csv",
+                                     rows.drop(main.index).to_csv(index=False)))
     figures = []
     if built.figures:
-        for camp in sorted(set(rows["campaign"])):
+        for camp in sorted(set(main["campaign"])):
             stem = "claims_primary" if camp == "." else f"claims_primary_{_safe(camp)}"
-            fig = F.save_figure(F.primary_figure(rows, camp), out / "figures" / stem)
+            fig = F.save_figure(F.primary_figure(main, camp), out / "figures" / stem)
             figures.append(f"![primary contrasts, campaign {camp}]"
                            f"({fig[0].relative_to(out).as_posix()}) ({_links(fig, out)})\n")
     return ["## The paper's claims: pre-registered verdicts\n",
@@ -187,6 +193,23 @@ def _primary_section(runs: list[Run], out: Path, built: _Built) -> list[str]:
             "`+truth` sensitivity rows alone). The per-cell tables are at the end of the "
             "report, as evidence. See `crowdrl.report.primary`.\n",
             f"Files: {_links(paths, out)}\n", *figures, md]
+
+
+def _budget_section(runs: list[Run], out: Path) -> list[str]:
+    """Plan section 2 (claim 1 at 8 M env-steps, claim 3 under the paper's profile), when the
+    root holds those campaigns beside the `cpu` one (`crowdrl.report.budget`)."""
+    s, ck = summary_frame(runs), checkpoint_frame(runs)
+    if s.empty:
+        return []
+    s["campaign"] = [C.campaign_of(r) for r in s["run"]]
+    if not {BU.LONG, BU.PROFILE} & set(s["campaign"]):
+        return []
+    ck = ck.assign(run=ck["run"].astype(str)) if not ck.empty else ck
+    frame, prof = BU.budget_frame(s, ck), BU.profile_verdict(s, ck)
+    md = BU.budget_markdown(frame, prof)
+    paths = T.write_table(frame, out / "tables" / "budget", markdown=md)
+    return ["## Budget and profile (docs/analysis-plan.md section 2)\n",
+            f"Files: {_links(paths, out)}\n", md]
 
 
 def _claims_section(runs: list[Run], out: Path, built: _Built) -> list[str]:
@@ -414,7 +437,7 @@ def _paper_report(runs: list[Run], dest: Path, built: _Built) -> tuple[list[str]
     """Everything specific to the paper, built only for the paper's grid or ``--paper``, as
     ``(opening, closing)``: the pre-registered verdicts open the report; its closing part is,
     per sweep, Tables I/II, Fig. 8 and the extra analyses, then the claims cell by cell."""
-    opening = _primary_section(runs, dest, built)
+    opening = _primary_section(runs, dest, built) + _budget_section(runs, dest)
     closing = ["# The paper's tables, claims and Fig. 8\n",
                "The reproduction of Kim et al.'s Tables I-II, claims and Fig. 8 (built because "
                "the folder holds the paper's grid, or `--paper`).\n"]
