@@ -1,7 +1,8 @@
 """Native CPU backend of :func:`crowdrl.sim.orca.orca_velocities` (C++ extension).
 
 ``csrc/orca.cpp`` is a line-by-line C++ port of RVO2's ``computeNeighbors``,
-``computeNewVelocity`` and ``linearProgram1/2/3`` (agents only), one agent at a time and
+``computeNewVelocity`` and ``linearProgram1/2/3`` (with static obstacles processed on the host
+by :func:`crowdrl.sim.orca_obstacles.process_obstacles`), one agent at a time and
 parallel over all agents with ``at::parallel_for`` (it follows ``torch.set_num_threads``).
 float32 inputs compute in float like RVO2 itself; float64 inputs in double.
 
@@ -15,12 +16,16 @@ build fails, :func:`native_available` is False and :data:`native_error` says why
 from __future__ import annotations
 
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import torch
 from torch import Tensor
 
-from crowdrl._native import NativeExtension
-from crowdrl.sim.orca import _flatten_inputs
+from crowdrl._native import NativeExtension, ops_namespace
+from crowdrl.sim.orca import _flatten_inputs, _per_batch
+
+if TYPE_CHECKING:
+    from crowdrl.sim.orca_obstacles import RVOObstacles
 
 __all__ = ["EXT", "native_available", "native_error", "orca_velocities_native"]
 
@@ -30,7 +35,7 @@ _SOURCE = Path(__file__).resolve().parent / "csrc" / "orca.cpp"
 _CFLAGS = ["-O3", "-fopenmp", "-ffp-contract=off"]
 
 EXT = NativeExtension(
-    "orca", [_SOURCE], lambda: torch.ops.crowdrl.orca_velocities,
+    "orca", [_SOURCE], ops_namespace("crowdrl", "orca_velocities", "orca_velocities_obst"),
     extra_cflags=_CFLAGS, extra_ldflags=["-fopenmp"], what="native ORCA backend",
 )
 
@@ -58,11 +63,15 @@ def orca_velocities_native(
     time_horizon: float | Tensor,
     dt: float | Tensor,
     mask: Tensor | None = None,
+    obstacles: RVOObstacles | None = None,
+    time_horizon_obst: float | Tensor | None = None,
 ) -> Tensor:
     """:func:`crowdrl.sim.orca.orca_velocities` computed by the C++ extension.
 
-    Same arguments, broadcasting and result; CPU float32 / float64 tensors only. Raises
-    RuntimeError (with the build error) if the extension is unavailable.
+    Same arguments, broadcasting and result; CPU float32 / float64 tensors only; obstacles
+    already processed (`crowdrl.sim.orca_obstacles.process_obstacles`, one layout or one per
+    batch element) with their ``time_horizon_obst``. Raises RuntimeError (with the build error)
+    if the extension is unavailable.
     """
     if pos.device.type != "cpu":
         raise ValueError(f"the native ORCA backend is CPU only (got {pos.device})")
@@ -73,10 +82,19 @@ def orca_velocities_native(
         pos, vel, pref_vel, radius, max_speed, neighbor_dist, max_neighbors, time_horizon, dt,
         mask,
     )
-    out = op(
+    args = (
         x.pos.contiguous(), x.vel.contiguous(), x.pref_vel.contiguous(),
         x.radius.contiguous(), x.max_speed.contiguous(), x.neighbor_dist.contiguous(),
         x.max_neighbors.contiguous(), x.time_horizon.contiguous(), x.dt.contiguous(),
         x.mask.contiguous(),
     )
+    if obstacles is None:
+        out = op.orca_velocities(*args)
+    else:
+        ob = obstacles.expand(x.batch_shape.numel())
+        tho = _per_batch(time_horizon_obst if time_horizon_obst is not None else time_horizon,
+                         x.batch_shape, x.pos)
+        out = op.orca_velocities_obst(*args, tho.contiguous(),
+                                      ob.edge_f.to(x.pos.dtype).contiguous(),
+                                      ob.edge_i.contiguous(), ob.root.contiguous())
     return out.reshape(*x.batch_shape, pos.shape[-2], 2)

@@ -1,8 +1,9 @@
-// Native CPU backend of crowdrl.sim.orca: RVO2 2.0's ORCA (agents only, no obstacles).
+// Native CPU backend of crowdrl.sim.orca: RVO2 2.0's ORCA, with static obstacles optionally.
 //
 // A line-by-line port of RVO2's Agent::computeNeighbors (brute force over the agents of the same
-// batch element instead of the kd-tree; the kept set is the same), Agent::computeNewVelocity and
-// linearProgram1/2/3 (numObstLines = 0). Every expression is evaluated in the same order and in
+// batch element instead of the kd-tree; the kept set is the same; obstacle neighbours through
+// RVO2's obstacle kd-tree, built on the host by crowdrl.sim.orca_obstacles.process_obstacles),
+// Agent::computeNewVelocity (obstacle lines first, then agent lines) and linearProgram1/2/3. Every expression is evaluated in the same order and in
 // the same precision as RVO2: float inputs compute in float like RVO2's Vector2 (so the results
 // can be bit-identical to RVO2's), double inputs in double. Build without -ffast-math and with
 // -ffp-contract=off: reassociation or fused multiply-adds would change the rounding.
@@ -11,6 +12,9 @@
 //     max_speed [S,N], neighbor_dist [S], max_neighbors [S] int64, time_horizon [S], dt [S],
 //     mask [S,N] bool) -> new_vel [S,N,2]; all contiguous CPU tensors of one float dtype (except
 //     max_neighbors and mask). Masked agents are no one's neighbour and get zero velocity.
+// op crowdrl::orca_velocities_obst(the same ..., time_horizon_obst [S], edge_f [S,E,10],
+//     edge_i [S,E,4] int64, root [S] int64) -> new_vel [S,N,2]: with RVO2's processed
+//     obstacles (layout: crowdrl.sim.orca_obstacles.RVOObstacles).
 
 #include <ATen/Parallel.h>
 #include <ATen/core/Tensor.h>
@@ -156,18 +160,20 @@ int64_t linearProgram2(const Line<T>* lines, int64_t numLines, T radius, Vec<T> 
   return numLines;
 }
 
-// numObstLines = 0; projLines is scratch for up to numLines lines.
+// The first numObstLines lines (obstacles) are kept as they are in every projected program;
+// projLines is scratch for up to numLines lines.
 template <typename T>
-void linearProgram3(const Line<T>* lines, int64_t numLines, int64_t beginLine, T radius,
-                    Vec<T>& result, Line<T>* projLines) {
+void linearProgram3(const Line<T>* lines, int64_t numLines, int64_t numObstLines,
+                    int64_t beginLine, T radius, Vec<T>& result, Line<T>* projLines) {
   T distance = T(0);
   for (int64_t i = beginLine; i < numLines; ++i) {
     const Line<T>& li = lines[i];
     if (det(li.direction, li.point - result) <= distance) {
       continue;  // result satisfies constraint i (within the current distance)
     }
-    int64_t numProj = 0;
-    for (int64_t j = 0; j < i; ++j) {
+    int64_t numProj = numObstLines;
+    std::copy(lines, lines + numObstLines, projLines);
+    for (int64_t j = numObstLines; j < i; ++j) {
       const Line<T>& lj = lines[j];
       Line<T> line;
       const T determinant = det(li.direction, lj.direction);
@@ -321,6 +327,195 @@ OrcaLine<T> computeOrcaLine(Vec<T> position, Vec<T> velocity, T radius, Vec<T> o
   return line;
 }
 
+// RVO2's processed obstacles of one batch element: edge e runs from obstacle o = e to o->next_.
+template <typename T>
+struct Edges {
+  const T* f;  // [E, 10]: point, next point, direction, next direction, previous direction
+  const int64_t* i;  // [E, 4]: convex, next convex, left child, right child (-1: none)
+  int64_t root;
+  Vec<T> p1(int64_t e) const { return {f[10 * e], f[10 * e + 1]}; }
+  Vec<T> p2(int64_t e) const { return {f[10 * e + 2], f[10 * e + 3]}; }
+  Vec<T> dir(int64_t e) const { return {f[10 * e + 4], f[10 * e + 5]}; }
+  Vec<T> nextDir(int64_t e) const { return {f[10 * e + 6], f[10 * e + 7]}; }
+  Vec<T> prevDir(int64_t e) const { return {f[10 * e + 8], f[10 * e + 9]}; }
+  bool convex(int64_t e) const { return i[4 * e] != 0; }
+  bool nextConvex(int64_t e) const { return i[4 * e + 1] != 0; }
+};
+
+// RVO2's leftOf(a, b, c) = det(a - c, b - a) and distSqPointLineSegment(a, b, c).
+template <typename T>
+inline T leftOf(Vec<T> a, Vec<T> b, Vec<T> c) { return det(a - c, b - a); }
+template <typename T>
+inline T distSqPointLineSegment(Vec<T> a, Vec<T> b, Vec<T> c) {
+  const T r = dot(c - a, b - a) / absSq(b - a);
+  if (r < T(0)) return absSq(c - a);
+  if (r > T(1)) return absSq(c - b);
+  return absSq(c - (a + r * (b - a)));
+}
+
+// KdTree::queryObstacleTreeRecursive + Agent::insertObstacleNeighbor: out (by increasing
+// squared distance, ties in traversal order) gets the edges facing `position` within range.
+template <typename T>
+void queryObstacles(const Edges<T>& ob, int64_t node, Vec<T> position, T rangeSq,
+                    Neighbor<T>* out, int64_t& count) {
+  if (node < 0) return;
+  const Vec<T> a = ob.p1(node), b = ob.p2(node);
+  const T agentLeftOfLine = leftOf(a, b, position);
+  const int64_t nearChild = ob.i[4 * node + (agentLeftOfLine >= T(0) ? 2 : 3)];
+  const int64_t farChild = ob.i[4 * node + (agentLeftOfLine >= T(0) ? 3 : 2)];
+  queryObstacles(ob, nearChild, position, rangeSq, out, count);
+  const T distSqLine = sqr(agentLeftOfLine) / absSq(b - a);
+  if (distSqLine < rangeSq) {
+    if (agentLeftOfLine < T(0)) {  // the agent is on the right side: it sees the edge
+      const T distSq = distSqPointLineSegment(a, b, position);
+      if (distSq < rangeSq) {
+        int64_t i = count++;
+        while (i != 0 && distSq < out[i - 1].dist_sq) {
+          out[i] = out[i - 1];
+          --i;
+        }
+        out[i] = Neighbor<T>{distSq, node};
+      }
+    }
+    queryObstacles(ob, farChild, position, rangeSq, out, count);
+  }
+}
+
+// computeNewVelocity's obstacle loop: appends the obstacle ORCA lines of the agent at
+// (position, velocity, radius) for its obstacle neighbours (in order); returns their number.
+template <typename T>
+int64_t obstacleLines(const Edges<T>& ob, const Neighbor<T>* neighbors, int64_t numNeighbors,
+                      Vec<T> position, Vec<T> velocity, T radius, T invTimeHorizonObst,
+                      Line<T>* lines) {
+  int64_t numLines = 0;
+  const T inf = std::numeric_limits<T>::infinity();
+  for (int64_t k = 0; k < numNeighbors; ++k) {
+    const int64_t e = neighbors[k].index;
+    // obstacle1 = the edge's start vertex, obstacle2 = its next vertex (as RVO2's pointers)
+    Vec<T> point1 = ob.p1(e), point2 = ob.p2(e);
+    bool convex1 = ob.convex(e), convex2 = ob.nextConvex(e);
+    Vec<T> dir1 = ob.dir(e), dir2 = ob.nextDir(e), leftNeighborDir = ob.prevDir(e);
+    const Vec<T> relativePosition1 = point1 - position;
+    const Vec<T> relativePosition2 = point2 - position;
+    bool alreadyCovered = false;
+    for (int64_t j = 0; j < numLines; ++j) {
+      if (det(invTimeHorizonObst * relativePosition1 - lines[j].point, lines[j].direction) -
+                  invTimeHorizonObst * radius >= -kEpsilon<T> &&
+          det(invTimeHorizonObst * relativePosition2 - lines[j].point, lines[j].direction) -
+                  invTimeHorizonObst * radius >= -kEpsilon<T>) {
+        alreadyCovered = true;
+        break;
+      }
+    }
+    if (alreadyCovered) continue;
+    const T distSq1 = absSq(relativePosition1);
+    const T distSq2 = absSq(relativePosition2);
+    const T radiusSq = sqr(radius);
+    const Vec<T> obstacleVector = point2 - point1;
+    const T s = dot(-relativePosition1, obstacleVector) / absSq(obstacleVector);
+    const T distSqLine = absSq(-relativePosition1 - s * obstacleVector);
+    Line<T> line;
+    if (s < T(0) && distSq1 <= radiusSq) {  // collision with the left vertex
+      if (convex1) {
+        lines[numLines++] = {{T(0), T(0)},
+                             normalize(Vec<T>{-relativePosition1.y, relativePosition1.x})};
+      }
+      continue;
+    }
+    if (s > T(1) && distSq2 <= radiusSq) {  // collision with the right vertex
+      if (convex2 && det(relativePosition2, dir2) >= T(0)) {
+        lines[numLines++] = {{T(0), T(0)},
+                             normalize(Vec<T>{-relativePosition2.y, relativePosition2.x})};
+      }
+      continue;
+    }
+    if (s >= T(0) && s < T(1) && distSqLine <= radiusSq) {  // collision with the segment
+      lines[numLines++] = {{T(0), T(0)}, -dir1};
+      continue;
+    }
+    // No collision: legs (both from one vertex when viewed obliquely).
+    auto leftLeg = [&](Vec<T> rp, T distSq) {
+      const T leg = std::sqrt(distSq - radiusSq);
+      return Vec<T>{rp.x * leg - rp.y * radius, rp.x * radius + rp.y * leg} / distSq;
+    };
+    auto rightLeg = [&](Vec<T> rp, T distSq) {
+      const T leg = std::sqrt(distSq - radiusSq);
+      return Vec<T>{rp.x * leg + rp.y * radius, -rp.x * radius + rp.y * leg} / distSq;
+    };
+    Vec<T> leftLegDirection, rightLegDirection;
+    bool same = false;  // obstacle1 == obstacle2
+    if (s < T(0) && distSqLine <= radiusSq) {  // the left vertex defines the velocity obstacle
+      if (!convex1) continue;
+      same = true;  // obstacle2 = obstacle1
+      point2 = point1;
+      convex2 = convex1;
+      dir2 = dir1;
+      leftLegDirection = leftLeg(relativePosition1, distSq1);
+      rightLegDirection = rightLeg(relativePosition1, distSq1);
+    } else if (s > T(1) && distSqLine <= radiusSq) {  // ... the right vertex
+      if (!convex2) continue;
+      same = true;  // obstacle1 = obstacle2: its previous is the old obstacle1
+      point1 = point2;
+      convex1 = convex2;
+      leftNeighborDir = dir1;
+      dir1 = dir2;
+      leftLegDirection = leftLeg(relativePosition2, distSq2);
+      rightLegDirection = rightLeg(relativePosition2, distSq2);
+    } else {
+      leftLegDirection = convex1 ? leftLeg(relativePosition1, distSq1) : -dir1;
+      rightLegDirection = convex2 ? rightLeg(relativePosition2, distSq2) : dir1;
+    }
+    // A leg never points into the neighbouring edge at a convex vertex: take that edge's
+    // cut-off line instead ("foreign"; a velocity projected on it adds no constraint).
+    bool isLeftLegForeign = false, isRightLegForeign = false;
+    if (convex1 && det(leftLegDirection, -leftNeighborDir) >= T(0)) {
+      leftLegDirection = -leftNeighborDir;
+      isLeftLegForeign = true;
+    }
+    if (convex2 && det(rightLegDirection, dir2) <= T(0)) {
+      rightLegDirection = dir2;
+      isRightLegForeign = true;
+    }
+    const Vec<T> leftCutoff = invTimeHorizonObst * (point1 - position);
+    const Vec<T> rightCutoff = invTimeHorizonObst * (point2 - position);
+    const Vec<T> cutoffVector = rightCutoff - leftCutoff;
+    const T t = same ? T(0.5) : dot(velocity - leftCutoff, cutoffVector) / absSq(cutoffVector);
+    const T tLeft = dot(velocity - leftCutoff, leftLegDirection);
+    const T tRight = dot(velocity - rightCutoff, rightLegDirection);
+    const T ri = radius * invTimeHorizonObst;
+    if ((t < T(0) && tLeft < T(0)) || (same && tLeft < T(0) && tRight < T(0))) {
+      const Vec<T> unitW = normalize(velocity - leftCutoff);  // left cut-off circle
+      lines[numLines++] = {leftCutoff + ri * unitW, Vec<T>{unitW.y, -unitW.x}};
+      continue;
+    }
+    if (t > T(1) && tRight < T(0)) {
+      const Vec<T> unitW = normalize(velocity - rightCutoff);  // right cut-off circle
+      lines[numLines++] = {rightCutoff + ri * unitW, Vec<T>{unitW.y, -unitW.x}};
+      continue;
+    }
+    const T distSqCutoff = (t < T(0) || t > T(1) || same)
+                               ? inf : absSq(velocity - (leftCutoff + t * cutoffVector));
+    const T distSqLeft = tLeft < T(0)
+                             ? inf : absSq(velocity - (leftCutoff + tLeft * leftLegDirection));
+    const T distSqRight = tRight < T(0)
+                              ? inf : absSq(velocity - (rightCutoff + tRight * rightLegDirection));
+    if (distSqCutoff <= distSqLeft && distSqCutoff <= distSqRight) {  // the cut-off line
+      line.direction = -dir1;
+      line.point = leftCutoff + ri * Vec<T>{-line.direction.y, line.direction.x};
+    } else if (distSqLeft <= distSqRight) {  // the left leg
+      if (isLeftLegForeign) continue;
+      line.direction = leftLegDirection;
+      line.point = leftCutoff + ri * Vec<T>{-line.direction.y, line.direction.x};
+    } else {  // the right leg
+      if (isRightLegForeign) continue;
+      line.direction = -rightLegDirection;
+      line.point = rightCutoff + ri * Vec<T>{-line.direction.y, line.direction.x};
+    }
+    lines[numLines++] = line;
+  }
+  return numLines;
+}
+
 // The raw inputs of one call ([S, N, ...] contiguous) and the output.
 template <typename T>
 struct Problem {
@@ -330,20 +525,26 @@ struct Problem {
   const int64_t* maxNeighbors;  // [S]
   const bool* mask;  // [S, N]
   T* out;  // [S, N, 2]
+  // obstacles (edgeF == nullptr: none): [S, E, 10], [S, E, 4], [S], [S]; timeHorizonObst [S]
+  int64_t numEdges = 0;
+  const T* edgeF = nullptr;
+  const int64_t *edgeI = nullptr, *root = nullptr;
+  const T* timeHorizonObst = nullptr;
 };
 
 // Per-thread scratch, allocated once per call (never per agent).
 template <typename T>
 struct Workspace {
-  std::vector<Neighbor<T>> neighbors, candidates;
+  std::vector<Neighbor<T>> neighbors, candidates, obstacles;
   std::vector<Line<T>> lines, proj;
 
-  explicit Workspace(int64_t cap) {
+  Workspace(int64_t cap, int64_t numEdges) {
     const int64_t slots = std::max(cap, kStackLines);
     neighbors.resize(slots);
     candidates.resize(kStackLines);
-    lines.resize(slots);
-    proj.resize(slots);
+    obstacles.resize(numEdges);
+    lines.resize(slots + numEdges);
+    proj.resize(slots + numEdges);
   }
 };
 
@@ -367,6 +568,15 @@ void solveAgents(const Problem<T>& p, int64_t begin, int64_t end, Workspace<T>& 
                                            std::min(p.maxNeighbors[s], n - 1),
                                            p.neighborDist[s], ws.neighbors.data(),
                                            ws.candidates.data());
+    int64_t numObst = 0;
+    if (p.edgeF != nullptr && p.root[s] >= 0) {
+      const Edges<T> ob{p.edgeF + 10 * p.numEdges * s, p.edgeI + 4 * p.numEdges * s, p.root[s]};
+      const T range = p.timeHorizonObst[s] * p.speed[a] + radius[i];
+      int64_t numNeighbors = 0;
+      queryObstacles(ob, ob.root, pos[i], range * range, ws.obstacles.data(), numNeighbors);
+      numObst = obstacleLines(ob, ws.obstacles.data(), numNeighbors, pos[i], vel[i], radius[i],
+                              T(1) / p.timeHorizonObst[s], lines);
+    }
     // As RVO2: invTimeHorizon = 1.0f / timeHorizon_, invTimeStep = 1.0f / timeStep_.
     const T invTimeHorizon = T(1) / p.timeHorizon[s];
     const T invTimeStep = T(1) / p.timeStep[s];
@@ -374,13 +584,15 @@ void solveAgents(const Problem<T>& p, int64_t begin, int64_t end, Workspace<T>& 
       const int64_t o = ws.neighbors[k].index;
       const OrcaLine<T> line = computeOrcaLine(pos[i], vel[i], radius[i], pos[o], vel[o],
                                                radius[o], invTimeHorizon, invTimeStep);
-      lines[k] = Line<T>{vel[i] + T(0.5) * line.u, line.direction};  // line.point = ...
+      lines[numObst + k] = Line<T>{vel[i] + T(0.5) * line.u, line.direction};  // line.point
     }
+    const int64_t numLines = numObst + count;
     const Vec<T> prefVelocity{p.pref[2 * a], p.pref[2 * a + 1]};
     Vec<T> result;
-    const int64_t lineFail = linearProgram2(lines, count, p.speed[a], prefVelocity, false, result);
-    if (lineFail < count) {
-      linearProgram3(lines, count, lineFail, p.speed[a], result, ws.proj.data());
+    const int64_t lineFail = linearProgram2(lines, numLines, p.speed[a], prefVelocity, false,
+                                            result);
+    if (lineFail < numLines) {
+      linearProgram3(lines, numLines, numObst, lineFail, p.speed[a], result, ws.proj.data());
     }
     p.out[2 * a] = result.x;
     p.out[2 * a + 1] = result.y;
@@ -389,16 +601,28 @@ void solveAgents(const Problem<T>& p, int64_t begin, int64_t end, Workspace<T>& 
 
 // ---- torch binding ----
 
+// The obstacle tensors of orca_velocities_obst (all undefined: no obstacles).
+struct ObstacleTensors {
+  at::Tensor timeHorizonObst, edgeF, edgeI, root;
+};
+
 template <typename T>
 void orcaKernel(const at::Tensor& pos, const at::Tensor& vel, const at::Tensor& pref,
                 const at::Tensor& radius, const at::Tensor& speed, const at::Tensor& nd,
                 const at::Tensor& mn, const at::Tensor& th, const at::Tensor& dt,
-                const at::Tensor& mask, at::Tensor& out) {
-  const Problem<T> p{pos.size(1), pos.const_data_ptr<T>(), vel.const_data_ptr<T>(),
-                     pref.const_data_ptr<T>(), radius.const_data_ptr<T>(),
-                     speed.const_data_ptr<T>(), nd.const_data_ptr<T>(), th.const_data_ptr<T>(),
-                     dt.const_data_ptr<T>(), mn.const_data_ptr<int64_t>(),
-                     mask.const_data_ptr<bool>(), out.mutable_data_ptr<T>()};
+                const at::Tensor& mask, const ObstacleTensors& obst, at::Tensor& out) {
+  Problem<T> p{pos.size(1), pos.const_data_ptr<T>(), vel.const_data_ptr<T>(),
+               pref.const_data_ptr<T>(), radius.const_data_ptr<T>(),
+               speed.const_data_ptr<T>(), nd.const_data_ptr<T>(), th.const_data_ptr<T>(),
+               dt.const_data_ptr<T>(), mn.const_data_ptr<int64_t>(),
+               mask.const_data_ptr<bool>(), out.mutable_data_ptr<T>()};
+  if (obst.edgeF.defined()) {
+    p.numEdges = obst.edgeF.size(1);
+    p.edgeF = obst.edgeF.const_data_ptr<T>();
+    p.edgeI = obst.edgeI.const_data_ptr<int64_t>();
+    p.root = obst.root.const_data_ptr<int64_t>();
+    p.timeHorizonObst = obst.timeHorizonObst.const_data_ptr<T>();
+  }
   const int64_t total = pos.size(0) * p.n;
   int64_t cap = 0;
   for (int64_t s = 0; s < pos.size(0); ++s) {
@@ -414,18 +638,18 @@ void orcaKernel(const at::Tensor& pos, const at::Tensor& vel, const at::Tensor& 
   const int64_t chunks = (total + kChunk - 1) / kChunk;
   std::atomic<int64_t> next{0};
   at::parallel_for(0, chunks, kParallel / kChunk, [&](int64_t, int64_t) {
-    Workspace<T> ws(cap);  // once per thread
+    Workspace<T> ws(cap, p.numEdges);  // once per thread
     for (int64_t c = next++; c < chunks; c = next++) {
       solveAgents(p, c * kChunk, std::min(total, (c + 1) * kChunk), ws);
     }
   });
 }
 
-at::Tensor orcaVelocities(const at::Tensor& pos, const at::Tensor& vel, const at::Tensor& pref,
-                          const at::Tensor& radius, const at::Tensor& max_speed,
-                          const at::Tensor& neighbor_dist, const at::Tensor& max_neighbors,
-                          const at::Tensor& time_horizon, const at::Tensor& dt,
-                          const at::Tensor& mask) {
+at::Tensor orcaImpl(const at::Tensor& pos, const at::Tensor& vel, const at::Tensor& pref,
+                    const at::Tensor& radius, const at::Tensor& max_speed,
+                    const at::Tensor& neighbor_dist, const at::Tensor& max_neighbors,
+                    const at::Tensor& time_horizon, const at::Tensor& dt,
+                    const at::Tensor& mask, const ObstacleTensors& obst) {
   TORCH_CHECK(pos.dim() == 3 && pos.size(2) == 2, "pos must be [S, N, 2]");
   const int64_t s = pos.size(0), n = pos.size(1);
   const auto dtype = pos.scalar_type();
@@ -441,15 +665,43 @@ at::Tensor orcaVelocities(const at::Tensor& pos, const at::Tensor& vel, const at
   check(time_horizon, "time_horizon", {s}, dtype);
   check(dt, "dt", {s}, dtype);
   check(mask, "mask", {s, n}, at::kBool);
+  if (obst.edgeF.defined()) {
+    const int64_t e = obst.edgeF.size(1);
+    check(obst.timeHorizonObst, "time_horizon_obst", {s}, dtype);
+    check(obst.edgeF, "edge_f", {s, e, 10}, dtype);
+    check(obst.edgeI, "edge_i", {s, e, 4}, at::kLong);
+    check(obst.root, "root", {s}, at::kLong);
+  }
   at::Tensor out = at::empty_like(pos);
   if (dtype == at::kFloat) {
     orcaKernel<float>(pos, vel, pref, radius, max_speed, neighbor_dist, max_neighbors,
-                      time_horizon, dt, mask, out);
+                      time_horizon, dt, mask, obst, out);
   } else {
     orcaKernel<double>(pos, vel, pref, radius, max_speed, neighbor_dist, max_neighbors,
-                       time_horizon, dt, mask, out);
+                       time_horizon, dt, mask, obst, out);
   }
   return out;
+}
+
+at::Tensor orcaVelocities(const at::Tensor& pos, const at::Tensor& vel, const at::Tensor& pref,
+                          const at::Tensor& radius, const at::Tensor& max_speed,
+                          const at::Tensor& neighbor_dist, const at::Tensor& max_neighbors,
+                          const at::Tensor& time_horizon, const at::Tensor& dt,
+                          const at::Tensor& mask) {
+  return orcaImpl(pos, vel, pref, radius, max_speed, neighbor_dist, max_neighbors, time_horizon,
+                  dt, mask, ObstacleTensors{});
+}
+
+at::Tensor orcaVelocitiesObst(const at::Tensor& pos, const at::Tensor& vel,
+                              const at::Tensor& pref, const at::Tensor& radius,
+                              const at::Tensor& max_speed, const at::Tensor& neighbor_dist,
+                              const at::Tensor& max_neighbors, const at::Tensor& time_horizon,
+                              const at::Tensor& dt, const at::Tensor& mask,
+                              const at::Tensor& time_horizon_obst, const at::Tensor& edge_f,
+                              const at::Tensor& edge_i, const at::Tensor& root) {
+  TORCH_CHECK(edge_f.dim() == 3, "edge_f must be [S, E, 10]");
+  return orcaImpl(pos, vel, pref, radius, max_speed, neighbor_dist, max_neighbors, time_horizon,
+                  dt, mask, ObstacleTensors{time_horizon_obst, edge_f, edge_i, root});
 }
 
 }  // namespace
@@ -459,6 +711,14 @@ TORCH_LIBRARY(crowdrl, m) {
       "orca_velocities(Tensor pos, Tensor vel, Tensor pref_vel, Tensor radius, "
       "Tensor max_speed, Tensor neighbor_dist, Tensor max_neighbors, Tensor time_horizon, "
       "Tensor dt, Tensor mask) -> Tensor");
+  m.def(
+      "orca_velocities_obst(Tensor pos, Tensor vel, Tensor pref_vel, Tensor radius, "
+      "Tensor max_speed, Tensor neighbor_dist, Tensor max_neighbors, Tensor time_horizon, "
+      "Tensor dt, Tensor mask, Tensor time_horizon_obst, Tensor edge_f, Tensor edge_i, "
+      "Tensor root) -> Tensor");
 }
 
-TORCH_LIBRARY_IMPL(crowdrl, CPU, m) { m.impl("orca_velocities", &orcaVelocities); }
+TORCH_LIBRARY_IMPL(crowdrl, CPU, m) {
+  m.impl("orca_velocities", &orcaVelocities);
+  m.impl("orca_velocities_obst", &orcaVelocitiesObst);
+}
