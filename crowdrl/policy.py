@@ -3,7 +3,10 @@
 The loaded policy carries its method's predictor (through the environment it builds with
 :meth:`LoadedPolicy.make_env`, which also declares the policy's recurrent state so that
 ``env.rollout(T, policy.step)`` carries it) and returns deterministic (mean) actions.
-:meth:`LoadedPolicy.gym_actor` does the same for the gymnasium adapter. Policies trained here
+:meth:`LoadedPolicy.gym_actor` does the same for the gymnasium adapter, and
+:meth:`LoadedPolicy.predict` is Stable-Baselines3's ``predict(obs, state, episode_start,
+deterministic) -> (action, state)`` on gymnasium observations, single or from a
+``gymnasium.vector`` env (:meth:`LoadedPolicy.make_gym_vector_env`). Policies trained here
 ship with the package (`list_pretrained`, ``crowdrl/pretrained/<name>.pt`` + ``.json``).
 """
 
@@ -64,17 +67,86 @@ class LoadedPolicy:
                        compute_intrusion=phase == "test")
         return _PolicyEnv(env, self.ac.make_primer())
 
-    def make_gym_env(self, *, phase: str = "test", **overrides: Any):
-        """The gymnasium adapter (`crowdrl.envs.gym_adapter.CrowdNavGymEnv`) with this policy's
-        environment; drive it with :meth:`gym_actor`."""
-        from crowdrl.envs.gym_adapter import CrowdNavGymEnv
+    def make_gym_env(self, render_mode: str | None = None, *, phase: str = "test",
+                     case_offset: int = 0, case_stride: int = 1, **overrides: Any):
+        """This policy's environment as ``gymnasium.make("crowdrl/CrowdNav-v0", ...)`` makes
+        it (the adapter `crowdrl.envs.gym_adapter.CrowdNavGymEnv` inside gymnasium's
+        TimeLimit, order and checker wrappers; ``render_mode`` "rgb_array" or "human"; in the
+        test phase successive resets run cases ``case_offset``, ``+ case_stride``, ...).
+        Drive it with :meth:`predict` or :meth:`gym_actor`; overrides are `RunSpec` fields."""
+        import gymnasium as gym
+
+        import crowdrl
 
         spec = self._spec(overrides)
         if spec.device != "cpu":
             raise ValueError(f"the gymnasium adapter runs on the CPU (policy on {spec.device})")
         kwargs = env_kwargs(spec, phase=phase, compute_intrusion=phase == "test")
         kwargs.pop("device")
-        return CrowdNavGymEnv(**kwargs)
+        crowdrl._register_gym()
+        return gym.make("crowdrl/CrowdNav-v0", render_mode=render_mode, case_offset=case_offset,
+                        case_stride=case_stride, **kwargs)
+
+    def make_gym_vector_env(self, num_envs: int, *, vectorization_mode: str = "sync",
+                            render_mode: str | None = None, phase: str = "test",
+                            **overrides: Any):
+        """``num_envs`` of :meth:`make_gym_env` as a ``gymnasium.vector`` env ("sync" or
+        "async") that resets a finished sub-env in the same step (SB3's convention: the
+        returned observation starts the next episode, the last one is in
+        ``info["final_obs"]``); in the test phase sub-env ``i`` runs cases ``i, i + num_envs,
+        ...``, so together they run each test case once. Drive it with :meth:`predict`."""
+        import functools
+
+        import gymnasium as gym
+        from gymnasium.vector import AutoresetMode
+
+        if num_envs < 1:
+            raise ValueError(f"num_envs must be >= 1, got {num_envs}")
+        fns = [functools.partial(self.make_gym_env, render_mode, phase=phase, case_offset=i,
+                                 case_stride=num_envs, **overrides) for i in range(num_envs)]
+        same = AutoresetMode.SAME_STEP
+        if vectorization_mode == "sync":
+            return gym.vector.SyncVectorEnv(fns, autoreset_mode=same)
+        if vectorization_mode == "async":
+            return gym.vector.AsyncVectorEnv(fns, autoreset_mode=same)
+        raise ValueError(f"vectorization_mode={vectorization_mode!r} is not one of sync, async")
+
+    @torch.no_grad()
+    def predict(self, obs: dict[str, np.ndarray], state: dict[str, np.ndarray] | None = None,
+                episode_start: np.ndarray | None = None, deterministic: bool = True
+                ) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+        """Stable-Baselines3's ``predict``: the action for a gymnasium observation (one env's,
+        or a ``gymnasium.vector`` env's batch) and the next recurrent state.
+
+        ``state``: what the previous call returned (None: a new episode in every env);
+        ``episode_start``: per env, True where an episode has just begun (SB3 passes the last
+        step's ``dones``); those envs start from the zero state. ``deterministic``: the mean
+        action, else a sample. Returns ``(action [2] or [n, 2], state)``; ``state`` is a dict of
+        arrays with the envs as leading dimension."""
+        td, single = gym_obs_td(obs, self.spec.device)
+        n = td.batch_size[0]
+        if state is None:
+            starts = np.ones(n, dtype=bool)
+        elif episode_start is None:
+            starts = np.zeros(n, dtype=bool)
+        else:
+            starts = np.asarray(episode_start, dtype=bool).reshape(n)
+        dev = self.spec.device
+        rec = self.ac.initial_state(n, device=dev)
+        if state is not None:
+            fresh = torch.as_tensor(starts, device=dev)
+            for k in self.ac.recurrent_keys:
+                old = torch.as_tensor(np.asarray(state[k]), device=dev).to(rec.get(k).dtype)
+                keep = (~fresh).reshape(n, *([1] * (old.dim() - 1)))
+                rec.set(k, torch.where(keep, old, rec.get(k)))
+        td.set("is_init", torch.as_tensor(starts, device=dev).reshape(n, 1))
+        td.update(rec)
+        self.check_layout(td)
+        out = self.ac.act(td, deterministic=deterministic)
+        nxt = out.get("next")
+        new_state = {k: nxt.get(k).cpu().numpy() for k in self.ac.recurrent_keys}
+        action = out.get("action").cpu().numpy()
+        return (action[0] if single else action), new_state
 
     def gym_actor(self) -> GymActor:
         """A callable ``obs -> action`` for the gymnasium adapter that keeps the recurrent
@@ -128,19 +200,30 @@ class GymActor:
 
     @torch.no_grad()
     def __call__(self, obs: dict[str, np.ndarray]) -> np.ndarray:
-        from crowdrl.envs.gym_adapter import OBS_KEYS
-
         dev = self.policy.spec.device
-        td = TensorDict({k: torch.as_tensor(np.asarray(obs[k]))[None] for k in OBS_KEYS},
-                        batch_size=[1], device=dev)
-        td.set("visible_masks", td.get("visible_masks").bool())
-        td.set("detected_human_num", td.get("detected_human_num").reshape(1))
+        td, _ = gym_obs_td(obs, dev)
         first = self._state is None
         td.set("is_init", torch.tensor([[first]], device=dev))
         td.update(self.policy.ac.initial_state(1, device=dev) if first else self._state)
         out = self.policy.step(td)
         self._state = out.get("next").select(*self.policy.ac.recurrent_keys)
         return out.get("action")[0].cpu().numpy()
+
+
+def gym_obs_td(obs: dict[str, np.ndarray], device: str = "cpu") -> tuple[TensorDictBase, bool]:
+    """A gymnasium observation (one env's, or a vector env's with the envs first) as the
+    policy's ``[n]`` TensorDict; and whether it was a single env's."""
+    from crowdrl.envs.gym_adapter import OBS_KEYS
+
+    single = np.asarray(obs["robot_node"]).ndim == 1
+    arrays = {k: torch.as_tensor(np.asarray(obs[k])) for k in OBS_KEYS}
+    if single:
+        arrays = {k: v[None] for k, v in arrays.items()}
+    n = arrays["robot_node"].shape[0]
+    td = TensorDict(arrays, batch_size=[n], device=device)
+    td.set("visible_masks", td.get("visible_masks").bool())
+    td.set("detected_human_num", td.get("detected_human_num").reshape(n))
+    return td, single
 
 
 def _spec_from(record: dict[str, Any], device: str | None) -> RunSpec:

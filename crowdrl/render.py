@@ -8,12 +8,16 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
+import sys
 from pathlib import Path
 from typing import Any
 
 import matplotlib
 
-matplotlib.use("Agg")
+if (not os.environ.get("MPLBACKEND") and sys.platform.startswith("linux")
+        and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))):
+    matplotlib.use("Agg")  # headless: files only (a display keeps a window backend for "human")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import torch  # noqa: E402
@@ -68,13 +72,41 @@ def draw(ax: plt.Axes, snap: dict[str, np.ndarray], cfg: Any, title: str = "") -
 
 
 def frame_rgb(env: Any, i: int = 0) -> np.ndarray:
-    """One frame of env ``i`` as an ``[H, W, 3]`` uint8 array."""
-    fig, ax = plt.subplots(figsize=(5, 5), dpi=80)
-    draw(ax, snapshot(env, i), env.cfg)
-    fig.canvas.draw()
-    img = np.asarray(fig.canvas.buffer_rgba())[..., :3].copy()
-    plt.close(fig)
-    return img
+    """One frame of env ``i`` as an ``[H, W, 3]`` uint8 array (drawn off-screen with Agg
+    whatever the pyplot backend, so no window opens)."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(5, 5), dpi=80)
+    canvas = FigureCanvasAgg(fig)
+    draw(fig.subplots(), snapshot(env, i), env.cfg)
+    canvas.draw()
+    return np.asarray(canvas.buffer_rgba())[..., :3].copy()
+
+
+NON_INTERACTIVE = {"agg", "cairo", "pdf", "pgf", "ps", "svg", "template"}
+
+
+class HumanViewer:
+    """gymnasium's ``render_mode="human"``: a matplotlib window redrawn with env 0's frame at
+    ``fps`` (with a non-interactive backend, e.g. headless, the figure is drawn, not shown)."""
+
+    def __init__(self, fps: float = 4.0) -> None:
+        self.interactive = matplotlib.get_backend().lower() not in NON_INTERACTIVE
+        if self.interactive:
+            plt.ion()
+        self.fig, self.ax = plt.subplots(figsize=(5, 5), dpi=80)
+        self.dt = 1.0 / fps
+
+    def show(self, env: Any) -> None:
+        draw(self.ax, snapshot(env, 0), env.cfg)
+        if self.interactive:
+            plt.pause(self.dt)
+        else:
+            self.fig.canvas.draw()
+
+    def close(self) -> None:
+        plt.close(self.fig)
 
 
 def save_episode(snaps: list[dict[str, np.ndarray]], cfg: Any, out: str | Path,
@@ -121,6 +153,7 @@ def record_episode(env: Any, policy: Any = None, max_steps: int = 200,
     return snaps, outcome
 
 
+OUT_FORMATS = (".gif", ".mp4")  # what save_episode writes (Pillow / ffmpeg)
 # a single run's rendered test episode (written by crowdrl.run, shown by the report)
 EPISODE_GIF = "episode.gif"
 
@@ -139,7 +172,8 @@ def main(argv: list[str] | None = None) -> None:
     from crowdrl.sim.outcome import Outcome
 
     ap = argparse.ArgumentParser(description="Render one simulated crowd-navigation episode.")
-    ap.add_argument("--out", default="results/episode.gif", help=".gif or .mp4")
+    ap.add_argument("--out", default="results/episode.gif",
+                    help="an animation: .gif (Pillow) or .mp4 (needs ffmpeg)")
     ap.add_argument("--humans", default=None,
                     help="orca | sf (default: the run's, else orca)")
     ap.add_argument("--predictor", default="const_vel",
@@ -149,6 +183,9 @@ def main(argv: list[str] | None = None) -> None:
                     help="a trained run dir, model / checkpoint file, or pretrained:<name>")
     ap.add_argument("--fps", type=int, default=8)
     args = ap.parse_args(argv)
+    if Path(args.out).suffix not in OUT_FORMATS:
+        ap.error(f"--out {args.out}: the format is given by the suffix, one of "
+                 f"{', '.join(OUT_FORMATS)}")
     policy = None
     if args.run:
         from crowdrl.policy import load

@@ -11,7 +11,6 @@ from __future__ import annotations
 import argparse
 
 from crowdrl.policy import list_pretrained, load
-from crowdrl.sim.outcome import Outcome
 
 
 def main() -> None:
@@ -29,9 +28,8 @@ def main() -> None:
         while not done:
             obs, reward, terminated, truncated, info = env.step(actor(obs))
             ret, done = ret + reward, terminated or truncated
-        outcome = Outcome(info["outcome"]).name
-        successes += info["outcome"] == Outcome.GOAL
-        print(f"case {case}: {outcome.lower():9s} after {info['time']:5.2f} s, return {ret:6.2f}")
+        successes += info["outcome"] == "goal"
+        print(f"case {case}: {info['outcome']:9s} after {info['time']:5.2f} s, return {ret:6.2f}")
     print(f"{args.policy}: {successes}/{args.cases} reached the goal")
 
 

@@ -14,7 +14,18 @@ def pytest_addoption(parser):
     parser.addoption("--runslow", action="store_true", default=False, help="run slow tests")
 
 
+# `pytest -m quick`: the modules that train nothing (simulator, rewards, metrics, statistics,
+# config, report); a few minutes instead of the suite's ~15
+QUICK_MODULES = {"test_artefacts.py", "test_claims.py", "test_config.py", "test_convergence.py",
+                 "test_imports.py", "test_metrics.py", "test_neutral_report.py",
+                 "test_report.py", "test_restarts.py", "test_rewards.py",
+                 "test_shared_machine.py", "test_sim.py", "test_stats.py"}
+
+
 def pytest_collection_modifyitems(config, items):
+    for item in items:
+        if item.path.name in QUICK_MODULES:
+            item.add_marker(pytest.mark.quick)
     if config.getoption("--runslow"):
         return
     skip = pytest.mark.skip(reason="slow: pass --runslow to run")

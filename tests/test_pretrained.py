@@ -97,6 +97,8 @@ def test_gym_actor_runs_the_evaluated_episode(run_dir):
         while not done:
             obs, _, term, trunc, info = env.step(actor(obs))
             steps, done = steps + 1, term or trunc
-        assert (steps, info["outcome"]) == (ref.loc[case, "steps"], ref.loc[case, "outcome"])
+        assert (steps, info["outcome_code"]) == (ref.loc[case, "steps"],
+                                                 ref.loc[case, "outcome"])
+        assert info["outcome"] == ref.loc[case, "outcome_name"]
     with pytest.raises(ValueError, match="unknown environment override"):
         pol.make_env(1, num_humans=3)

@@ -6,6 +6,20 @@ stream of that seed, so the same seed gives the same episodes. ``reset(options={
 starts case ``k`` of the env's phase: with ``gymnasium.make("crowdrl/CrowdNav-v0", phase="test")``
 that is test case ``k`` of the 500-case protocol, the same episode ``crowdrl.evaluate`` runs.
 
+Without ``case_id``, a test-phase env runs cases ``case_offset``, ``case_offset + case_stride``,
+... on successive resets (`crowdrl.policy.LoadedPolicy.make_gym_vector_env` gives sub-env ``i``
+of ``n`` offset ``i`` and stride ``n``, so together they run the protocol's cases once each);
+a train-phase env follows its seed's stream.
+
+``gymnasium.make("crowdrl/CrowdNav-v0", render_mode=..., phase=..., **CrowdNavEnv options)``:
+``render_mode`` ``"rgb_array"`` (``render()`` returns an ``[H, W, 3]`` frame; what
+``gymnasium.wrappers.RecordVideo`` records) or ``"human"`` (a matplotlib window, redrawn at
+every reset and step); ``phase`` ``"train"`` (default) or ``"test"``; ``case_offset`` /
+``case_stride`` as above; every other keyword is a `CrowdNavEnv` option (``num_humans``,
+``humans``, ``predictor``, ``reward``, ...). ``info``: ``outcome`` (the step's outcome by name:
+"nothing", "danger", "goal", "collision", "timeout"), ``outcome_code`` (its
+`crowdrl.sim.outcome.Outcome` value), ``d_min``, ``time`` and ``case_id``.
+
 Actions: ``Box(-v_pref, v_pref, (2,))``, the robot's (vx, vy) in m/s. Like the reference, the env
 rescales an action longer than ``v_pref`` to that length (the disc inside the box), so a policy
 may also send unbounded values. Episodes end by themselves (the reference's timeout: at most 197
@@ -23,6 +37,7 @@ import torch
 from gymnasium import spaces
 
 from crowdrl.envs.crowdnav import CrowdNavEnv
+from crowdrl.sim.outcome import Outcome
 
 OBS_KEYS = ("robot_node", "temporal_edges", "spatial_edges", "visible_masks",
             "detected_human_num")
@@ -31,12 +46,21 @@ OBS_KEYS = ("robot_node", "temporal_edges", "spatial_edges", "visible_masks",
 class CrowdNavGymEnv(gym.Env):
     """Gymnasium view of one crowd-navigation episode stream."""
 
-    metadata = {"render_modes": ["rgb_array"], "render_fps": 4}
+    metadata = {"render_modes": ["rgb_array", "human"], "render_fps": 4}  # 0.25 s steps
 
-    def __init__(self, render_mode: str | None = None, **env_kwargs: Any) -> None:
+    def __init__(self, render_mode: str | None = None, *, case_offset: int = 0,
+                 case_stride: int = 1, **env_kwargs: Any) -> None:
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(f"render_mode={render_mode!r} is not one of "
+                             f"{self.metadata['render_modes']} (or None)")
+        if case_offset < 0 or case_stride < 1:
+            raise ValueError(f"case_offset must be >= 0 and case_stride >= 1, got "
+                             f"{case_offset} and {case_stride}")
         env_kwargs.setdefault("check_nan", True)
         self.env = CrowdNavEnv(1, device="cpu", **env_kwargs)
         self.render_mode = render_mode
+        self._next_case, self._case_stride = int(case_offset), int(case_stride)
+        self._viewer: Any = None
         n, e = self.env.cfg.num_humans, self.env.edge_dim
         inf = np.float32(np.inf)
         self.observation_space = spaces.Dict({
@@ -71,6 +95,8 @@ class CrowdNavGymEnv(gym.Env):
         case_id = options.pop("case_id", None)
         if options:
             raise ValueError(f"unknown reset option(s) {sorted(options)}; valid: ['case_id']")
+        if case_id is None and self.env.phase == "test":
+            case_id, self._next_case = self._next_case, self._next_case + self._case_stride
         if case_id is None:
             self._td = self.env.reset()
         else:
@@ -80,12 +106,15 @@ class CrowdNavGymEnv(gym.Env):
 
             ids = torch.tensor([int(case_id)], dtype=torch.int64)
             self._td = self.env.reset(TensorDict({"case_id": ids}, batch_size=[1]))
+        self._render_human()
         return self._obs(self._td), self._info(self._td)
 
     def _info(self, td) -> dict[str, Any]:
         info = td.get("info")
-        return {"outcome": int(info["outcome"][0]), "d_min": float(info["d_min"][0]),
-                "time": float(info["time"][0]), "case_id": int(td.get("case_id")[0])}
+        code = int(info["outcome"][0])
+        return {"outcome": Outcome(code).name.lower(), "outcome_code": code,
+                "d_min": float(info["d_min"][0]), "time": float(info["time"][0]),
+                "case_id": int(td.get("case_id")[0])}
 
     def step(self, action):
         a = torch.as_tensor(np.asarray(action, dtype=np.float32).reshape(1, 2))
@@ -93,15 +122,35 @@ class CrowdNavGymEnv(gym.Env):
         nxt = self.env.step(self._td)["next"]
         self._td = nxt
         reward = float(nxt["reward"][0, 0])
+        self._render_human()
         return (self._obs(nxt), reward, bool(nxt["terminated"][0, 0]),
                 bool(nxt["truncated"][0, 0]), self._info(nxt))
 
-    def render(self):
-        if self.render_mode != "rgb_array":
-            return None
-        from crowdrl.render import frame_rgb
+    def render(self) -> np.ndarray | None:
+        """``rgb_array``: the current frame (``[H, W, 3]`` uint8); ``human``: redraw the window
+        (reset and step already do); None without a render mode."""
+        if self.render_mode == "rgb_array":
+            from crowdrl.render import frame_rgb
 
-        return frame_rgb(self.env, 0)
+            return frame_rgb(self.env, 0)
+        if self.render_mode == "human":
+            self._render_human()
+        return None
+
+    def _render_human(self) -> None:
+        if self.render_mode != "human":
+            return
+        from crowdrl.render import HumanViewer
+
+        if self._viewer is None:
+            self._viewer = HumanViewer(fps=self.metadata["render_fps"])
+        self._viewer.show(self.env)
+
+    def close(self) -> None:
+        if self._viewer is not None:
+            self._viewer.close()
+            self._viewer = None
+        super().close()
 
 
 def register() -> None:
