@@ -19,6 +19,7 @@ __all__ = [
     "edges",
     "point_distance",
     "segment_intersection",
+    "wall_normals",
 ]
 
 _EPS = 1e-9  # relative tolerance of the convexity / orientation tests
@@ -101,14 +102,10 @@ def _inside(points: Tensor, a: Tensor, b: Tensor, valid: Tensor, nv: Tensor) -> 
     return left.all(-1) & (nv >= 3).unsqueeze(-2)
 
 
-def closest_points(points: Tensor, obstacles: Tensor,
-                   obstacle_vertices: Tensor) -> tuple[Tensor, Tensor]:
-    """Nearest point of each polygon's boundary to each point, and the distance to the polygon.
-
-    ``points [..., M, 2]`` against a layout ``[..., P, V, 2]`` (leading dimensions broadcast).
-    Returns ``closest [..., M, P, 2]`` (on the boundary, also for a point inside) and ``dist
-    [..., M, P]``: 0 inside a polygon, ``inf`` for padding polygons.
-    """
+def _nearest_boundary(points: Tensor, obstacles: Tensor,
+                      obstacle_vertices: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+    """``closest [..., M, P, 2]`` boundary points, their distance ``[..., M, P]`` (inf for
+    padding polygons) and whether the point is inside ``[..., M, P]``."""
     a, b, valid = edges(obstacles, obstacle_vertices)
     a, b, ev = a.unsqueeze(-4), b.unsqueeze(-4), valid.unsqueeze(-3)  # [..., 1, P, V, 2]
     p = points.unsqueeze(-2).unsqueeze(-2)  # [..., M, 1, 1, 2]
@@ -121,7 +118,37 @@ def closest_points(points: Tensor, obstacles: Tensor,
                            k.unsqueeze(-1).unsqueeze(-1).expand(*k.shape, 1, 2)).squeeze(-2)
     inside = _inside(points, a.squeeze(-4), b.squeeze(-4), valid,
                      obstacle_vertices.to(device=points.device))
-    return closest, torch.where(inside, torch.zeros_like(dmin), dmin)
+    return closest, dmin, inside
+
+
+def closest_points(points: Tensor, obstacles: Tensor,
+                   obstacle_vertices: Tensor) -> tuple[Tensor, Tensor]:
+    """Nearest point of each polygon's boundary to each point, and the distance to the polygon.
+
+    ``points [..., M, 2]`` against a layout ``[..., P, V, 2]`` (leading dimensions broadcast).
+    Returns ``closest [..., M, P, 2]`` (on the boundary, also for a point inside) and ``dist
+    [..., M, P]``: 0 inside a polygon, ``inf`` for padding polygons.
+    """
+    closest, dist, inside = _nearest_boundary(points, obstacles, obstacle_vertices)
+    return closest, torch.where(inside, torch.zeros_like(dist), dist)
+
+
+def wall_normals(points: Tensor, obstacles: Tensor,
+                 obstacle_vertices: Tensor) -> tuple[Tensor, Tensor]:
+    """Outward unit normal and signed distance of each point to each polygon's boundary.
+
+    Returns ``normal [..., M, P, 2]`` (from the nearest boundary point towards the point; out of
+    the polygon for a point inside; zero on the boundary itself and for padding) and ``signed
+    [..., M, P]`` (negative inside, ``inf`` for padding): what a wall force or an obstacle
+    penalty acts along.
+    """
+    closest, dist, inside = _nearest_boundary(points, obstacles, obstacle_vertices)
+    off = points.unsqueeze(-2) - closest
+    sign = 1.0 - 2.0 * inside.to(points.dtype)
+    ok = torch.isfinite(dist) & (dist > 0)
+    scale = torch.where(ok, sign / torch.where(ok, dist, torch.ones_like(dist)),
+                        torch.zeros_like(dist))
+    return off * scale.unsqueeze(-1), dist * sign
 
 
 def point_distance(points: Tensor, obstacles: Tensor, obstacle_vertices: Tensor) -> Tensor:

@@ -1,10 +1,31 @@
-"""The reference's isotropic social force model (CrowdNav++ ``social_force.py``), batched."""
+"""The reference's isotropic social force model (CrowdNav++ ``social_force.py``), batched, with
+the wall term of Helbing & Molnar (1995) / Helbing, Farkas & Vicsek (2000) for static obstacles.
+"""
 
 from __future__ import annotations
 
 import torch
 
 from crowdrl.sim.geometry import clip_norm
+
+WALL_A = 25.0
+"""Wall repulsion strength, m/s^2: Helbing, Farkas & Vicsek (2000)'s ``A_i = 2 x 10^3 N`` for an
+``m_i = 80 kg`` pedestrian (the model here works in accelerations, as the agent term does)."""
+WALL_B = 0.08
+"""Wall repulsion range, m: Helbing, Farkas & Vicsek (2000)'s ``B_i``."""
+
+
+def wall_force(pos: torch.Tensor, radius: torch.Tensor, obstacles: torch.Tensor,
+               obstacle_vertices: torch.Tensor, *, A: float = WALL_A,
+               B: float = WALL_B) -> torch.Tensor:
+    """``sum_W A exp((r_i - d_iW) / B) n_iW`` ``[..., N, 2]``: the wall term of Helbing et al.
+    (2000), against the nearest point of each obstacle polygon (``d_iW`` the distance from the
+    centre, negative inside; ``n_iW`` the outward unit normal; `crowdrl.sim.obstacles`)."""
+    from crowdrl.sim.obstacles import wall_normals
+
+    normal, dist = wall_normals(pos, obstacles, obstacle_vertices)
+    w = A * torch.exp((radius.unsqueeze(-1) - dist) / B)
+    return (w.unsqueeze(-1) * normal).sum(-2)
 
 
 def _native_ok(backend: str | None, *tensors: torch.Tensor) -> bool:
@@ -33,6 +54,10 @@ def social_force_velocities(
     dt: float = 0.25,
     mask: torch.Tensor | None = None,
     active: torch.Tensor | None = None,
+    obstacles: torch.Tensor | None = None,
+    obstacle_vertices: torch.Tensor | None = None,
+    wall_A: float = WALL_A,
+    wall_B: float = WALL_B,
     backend: str | None = None,
 ) -> torch.Tensor:
     """New velocities ``[..., N, 2]`` of agents driven by the social force.
@@ -41,7 +66,9 @@ def social_force_velocities(
     ``v_pref``; ``v_des`` is the unit vector to the goal times ``v_pref``. ``mask`` marks real
     agents (others neither feel nor exert forces and get zero velocity); ``active`` marks the
     agents whose velocity is computed (others, e.g. a visible robot, only exert forces and keep
-    their velocity). ``backend``: "auto" (the C++ kernel of
+    their velocity). With ``obstacles [..., P, V, 2]`` / ``obstacle_vertices [..., P]`` (or one
+    unbatched layout; `crowdrl.sim.obstacles`) the force gains :func:`wall_force` (``wall_A``,
+    ``wall_B``). ``backend``: "auto" (the C++ kernel of
     :mod:`crowdrl.sim.social_force_native` for CPU float tensors when it builds, else torch),
     "torch", "native", or None (default): the process default (``"torch"`` with
     ``CROWDRL_SF_NATIVE=0``, else ``"auto"``).
@@ -50,7 +77,10 @@ def social_force_velocities(
         from crowdrl.sim.social_force_native import social_force_velocities_native
 
         return social_force_velocities_native(pos, vel, goal, radius, v_pref, A=A, B=B, KI=KI,
-                                              dt=dt, mask=mask, active=active)
+                                              dt=dt, mask=mask, active=active,
+                                              obstacles=obstacles,
+                                              obstacle_vertices=obstacle_vertices,
+                                              wall_A=wall_A, wall_B=wall_B)
     to_goal = goal - pos
     dist_goal = torch.linalg.vector_norm(to_goal, dim=-1, keepdim=True)
     v_des = to_goal / dist_goal.clamp_min(1e-12) * v_pref.unsqueeze(-1)
@@ -69,6 +99,8 @@ def social_force_velocities(
     w = torch.exp((radius.unsqueeze(-1) + radius.unsqueeze(-2) - d) / B)
     w = w * (A * pair.to(d.dtype) / d.clamp_min(1e-12))
     f_rep = torch.stack(((w * dx).sum(-1), (w * dy).sum(-1)), -1)
+    if obstacles is not None:
+        f_rep = f_rep + wall_force(pos, radius, obstacles, obstacle_vertices, A=wall_A, B=wall_B)
 
     new_vel = clip_norm(vel + (f_goal + f_rep) * dt, v_pref)
     if active is not None:

@@ -11,6 +11,10 @@
 // op crowdrl_sf::social_force_velocities(pos [S,N,2], vel [S,N,2], goal [S,N,2], radius [S,N],
 //     v_pref [S,N], mask [S,N] bool, active [S,N] bool, float A, float B, float KI, float dt)
 //     -> new_vel [S,N,2]; contiguous CPU tensors of one float dtype (except the masks).
+// op crowdrl_sf::social_force_velocities_obst(the same ..., obstacles [S,P,V,2],
+//     obstacle_vertices [S,P] int64, float wall_A, float wall_B): plus the wall term
+//     sum_W wall_A exp((r_i - d_iW) / wall_B) n_iW against the nearest point of each polygon
+//     (crowdrl.sim.social_force.wall_force; d_iW negative inside, n_iW the outward normal).
 
 #include <ATen/Dispatch.h>
 #include <ATen/Parallel.h>
@@ -24,6 +28,7 @@
 #include <algorithm>
 #include <cmath>
 #include <cstdint>
+#include <limits>
 #include <vector>
 
 #if defined(__GNUC__) && !defined(__clang__) && defined(__x86_64__)
@@ -56,10 +61,48 @@ inline void pairWeights(T px, T py, T ra, const T* pos, const T* radius, const T
   for (int64_t j = 0; j < m; ++j) w[j] *= scale[j];
 }
 
+// Static obstacles of one call (verts == nullptr: none): [S, P, V, 2] vertices, [S, P] counts.
+template <typename T>
+struct Walls {
+  const T* verts = nullptr;
+  const int64_t* counts = nullptr;
+  int64_t p = 0, v = 0;
+  T A = T(0), B = T(1);
+};
+
+// Adds the wall term of the polygon `verts` (nv vertices, counterclockwise; 2: a segment) on
+// the agent at (px, py) with radius ra to (fx, fy).
+template <typename T>
+inline void addWallForce(T px, T py, T ra, const T* verts, int64_t nv, T A, T B, T& fx, T& fy) {
+  T best = std::numeric_limits<T>::infinity(), qx = T(0), qy = T(0);
+  bool inside = nv >= 3;
+  const int64_t edges = nv == 2 ? 1 : nv;
+  for (int64_t e = 0; e < edges; ++e) {
+    const T ax = verts[2 * e], ay = verts[2 * e + 1];
+    const int64_t f = e + 1 < nv ? e + 1 : 0;
+    const T ex = verts[2 * f] - ax, ey = verts[2 * f + 1] - ay;
+    const T lenSq = std::max(ex * ex + ey * ey, std::numeric_limits<T>::min());
+    const T t = std::min(std::max(((px - ax) * ex + (py - ay) * ey) / lenSq, T(0)), T(1));
+    const T cx = ax + t * ex, cy = ay + t * ey;
+    const T d = std::sqrt((px - cx) * (px - cx) + (py - cy) * (py - cy));
+    if (d < best) {
+      best = d;
+      qx = cx;
+      qy = cy;
+    }
+    inside = inside && ex * (py - ay) - ey * (px - ax) >= T(0);
+  }
+  if (!(best > T(0)) || !std::isfinite(best)) return;  // on the boundary: no direction
+  const T sign = inside ? T(-1) : T(1);
+  const T w = A * std::exp((ra - sign * best) / B) * (sign / best);
+  fx += w * (px - qx);
+  fy += w * (py - qy);
+}
+
 template <typename T>
 inline void solveImpl(const T* pos, const T* vel, const T* goal, const T* radius,
                       const T* v_pref, const bool* mask, const bool* active, T A, T B, T KI,
-                      T dt, T* out, int64_t s0, int64_t s1, int64_t n) {
+                      T dt, T* out, int64_t s0, int64_t s1, int64_t n, const Walls<T>& walls) {
   const T tiny = T(1e-12);
   std::vector<T> fx(n), fy(n), keep(n), dxs(n), dys(n);
   std::vector<T> w(n + VT<T>::W), scale(n + VT<T>::W);  // whole vectors for vexp
@@ -102,6 +145,16 @@ inline void solveImpl(const T* pos, const T* vel, const T* goal, const T* radius
         res[1] = vy;
         continue;
       }
+      if (walls.verts != nullptr) {
+        for (int64_t q = 0; q < walls.p; ++q) {
+          const int64_t nv = walls.counts[s * walls.p + q];
+          if (nv > 0) {
+            addWallForce(pos[2 * a], pos[2 * a + 1], radius[a],
+                         walls.verts + 2 * walls.v * (s * walls.p + q), nv, walls.A, walls.B,
+                         fx[i], fy[i]);
+          }
+        }
+      }
       const T gx = goal[2 * a] - pos[2 * a], gy = goal[2 * a + 1] - pos[2 * a + 1];
       const T dg = std::max(std::sqrt(gx * gx + gy * gy), tiny);
       const T fgx = KI * (gx / dg * v_pref[a] - vx);
@@ -122,22 +175,23 @@ inline void solveImpl(const T* pos, const T* vel, const T* goal, const T* radius
 // one entry point per dtype, compiled for AVX-512 / AVX2 / baseline (dispatch at load time)
 SF_CLONES void solve(const float* pos, const float* vel, const float* goal, const float* radius,
                      const float* v_pref, const bool* mask, const bool* active, float A, float B,
-                     float KI, float dt, float* out, int64_t s0, int64_t s1, int64_t n) {
-  solveImpl(pos, vel, goal, radius, v_pref, mask, active, A, B, KI, dt, out, s0, s1, n);
+                     float KI, float dt, float* out, int64_t s0, int64_t s1, int64_t n,
+                     const Walls<float>& walls) {
+  solveImpl(pos, vel, goal, radius, v_pref, mask, active, A, B, KI, dt, out, s0, s1, n, walls);
 }
 
 SF_CLONES void solve(const double* pos, const double* vel, const double* goal,
                      const double* radius, const double* v_pref, const bool* mask,
                      const bool* active, double A, double B, double KI, double dt, double* out,
-                     int64_t s0, int64_t s1, int64_t n) {
-  solveImpl(pos, vel, goal, radius, v_pref, mask, active, A, B, KI, dt, out, s0, s1, n);
+                     int64_t s0, int64_t s1, int64_t n, const Walls<double>& walls) {
+  solveImpl(pos, vel, goal, radius, v_pref, mask, active, A, B, KI, dt, out, s0, s1, n, walls);
 }
 
-at::Tensor socialForceVelocities(const at::Tensor& pos, const at::Tensor& vel,
-                                 const at::Tensor& goal, const at::Tensor& radius,
-                                 const at::Tensor& v_pref, const at::Tensor& mask,
-                                 const at::Tensor& active, double A, double B, double KI,
-                                 double dt) {
+at::Tensor socialForceImpl(const at::Tensor& pos, const at::Tensor& vel, const at::Tensor& goal,
+                           const at::Tensor& radius, const at::Tensor& v_pref,
+                           const at::Tensor& mask, const at::Tensor& active, double A, double B,
+                           double KI, double dt, const at::Tensor& obstacles,
+                           const at::Tensor& counts, double wallA, double wallB) {
   TORCH_CHECK(pos.dim() == 3 && pos.size(2) == 2, "pos must be [S, N, 2]");
   const int64_t S = pos.size(0), n = pos.size(1);
   const auto dtype = pos.scalar_type();
@@ -150,17 +204,48 @@ at::Tensor socialForceVelocities(const at::Tensor& pos, const at::Tensor& vel,
   check(v_pref, "v_pref", {S, n}, dtype);
   check(mask, "mask", {S, n}, at::kBool);
   check(active, "active", {S, n}, at::kBool);
+  if (obstacles.defined()) {
+    TORCH_CHECK(obstacles.dim() == 4, "obstacles must be [S, P, V, 2]");
+    check(obstacles, "obstacles", {S, obstacles.size(1), obstacles.size(2), 2}, dtype);
+    check(counts, "obstacle_vertices", {S, obstacles.size(1)}, at::kLong);
+  }
   at::Tensor out = at::empty_like(pos);
   const int64_t grain = std::max<int64_t>(1, 4096 / std::max<int64_t>(1, n * n));
   AT_DISPATCH_FLOATING_TYPES(dtype, "social_force_velocities", [&] {
+    Walls<scalar_t> walls;
+    if (obstacles.defined()) {
+      walls = Walls<scalar_t>{obstacles.data_ptr<scalar_t>(), counts.data_ptr<int64_t>(),
+                              obstacles.size(1), obstacles.size(2), scalar_t(wallA),
+                              scalar_t(wallB)};
+    }
     at::parallel_for(0, S, grain, [&](int64_t s0, int64_t s1) {
       solve(pos.data_ptr<scalar_t>(), vel.data_ptr<scalar_t>(), goal.data_ptr<scalar_t>(),
             radius.data_ptr<scalar_t>(), v_pref.data_ptr<scalar_t>(), mask.data_ptr<bool>(),
             active.data_ptr<bool>(), scalar_t(A), scalar_t(B), scalar_t(KI), scalar_t(dt),
-            out.data_ptr<scalar_t>(), s0, s1, n);
+            out.data_ptr<scalar_t>(), s0, s1, n, walls);
     });
   });
   return out;
+}
+
+at::Tensor socialForceVelocities(const at::Tensor& pos, const at::Tensor& vel,
+                                 const at::Tensor& goal, const at::Tensor& radius,
+                                 const at::Tensor& v_pref, const at::Tensor& mask,
+                                 const at::Tensor& active, double A, double B, double KI,
+                                 double dt) {
+  return socialForceImpl(pos, vel, goal, radius, v_pref, mask, active, A, B, KI, dt,
+                         at::Tensor(), at::Tensor(), 0.0, 1.0);
+}
+
+at::Tensor socialForceVelocitiesObst(const at::Tensor& pos, const at::Tensor& vel,
+                                     const at::Tensor& goal, const at::Tensor& radius,
+                                     const at::Tensor& v_pref, const at::Tensor& mask,
+                                     const at::Tensor& active, double A, double B, double KI,
+                                     double dt, const at::Tensor& obstacles,
+                                     const at::Tensor& obstacle_vertices, double wall_A,
+                                     double wall_B) {
+  return socialForceImpl(pos, vel, goal, radius, v_pref, mask, active, A, B, KI, dt, obstacles,
+                         obstacle_vertices, wall_A, wall_B);
 }
 
 }  // namespace
@@ -169,8 +254,13 @@ TORCH_LIBRARY(crowdrl_sf, m) {
   m.def(
       "social_force_velocities(Tensor pos, Tensor vel, Tensor goal, Tensor radius, "
       "Tensor v_pref, Tensor mask, Tensor active, float A, float B, float KI, float dt) -> Tensor");
+  m.def(
+      "social_force_velocities_obst(Tensor pos, Tensor vel, Tensor goal, Tensor radius, "
+      "Tensor v_pref, Tensor mask, Tensor active, float A, float B, float KI, float dt, "
+      "Tensor obstacles, Tensor obstacle_vertices, float wall_A, float wall_B) -> Tensor");
 }
 
 TORCH_LIBRARY_IMPL(crowdrl_sf, CPU, m) {
   m.impl("social_force_velocities", &socialForceVelocities);
+  m.impl("social_force_velocities_obst", &socialForceVelocitiesObst);
 }
