@@ -1,0 +1,84 @@
+"""crowdrl.sim.lidar against closed forms: rays on walls and discs, line of sight."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+import torch
+
+from crowdrl.sim.lidar import lidar_scan, line_of_sight, ray_angles
+
+# a wall at x = 2 (y in [-3, 3]) and a unit square centred at (-3, 0)
+OBST = torch.tensor([[[2.0, -3.0], [2.0, 3.0], [0.0, 0.0], [0.0, 0.0]],
+                     [[-3.5, -0.5], [-2.5, -0.5], [-2.5, 0.5], [-3.5, 0.5]]])
+NV = torch.tensor([2, 4])
+
+
+def test_ray_angles():
+    torch.testing.assert_close(ray_angles(4), torch.tensor([0, math.pi / 2, math.pi,
+                                                            3 * math.pi / 2]))
+    torch.testing.assert_close(ray_angles(3, math.pi), torch.tensor([-math.pi / 2, 0,
+                                                                     math.pi / 2]))
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_rays_hit_walls_at_known_distances(dtype):
+    origin = torch.zeros(2, dtype=dtype)
+    r = lidar_scan(origin, OBST.to(dtype), NV, num_rays=8, max_range=10.0)
+    assert r.dtype == dtype and r.shape == (8,)
+    # 0: the wall at 2; 45 deg: 2 sqrt 2; 90 deg: nothing; 180: the square's face at 2.5;
+    # 135 deg: misses the square (|y| > 0.5 at x = -2.5) and hits nothing
+    expected = [2.0, 2 * math.sqrt(2), 10.0, 10.0, 2.5, 10.0, 10.0, 2 * math.sqrt(2)]
+    torch.testing.assert_close(r, torch.tensor(expected, dtype=dtype))
+    # a short range clips; a heading rotates the rays
+    assert lidar_scan(origin, OBST.to(dtype), NV, num_rays=8, max_range=1.5).max() == 1.5
+    turned = lidar_scan(origin, OBST.to(dtype), NV, num_rays=8, max_range=10.0,
+                        heading=torch.tensor(math.pi, dtype=dtype))
+    torch.testing.assert_close(turned, r.roll(4))
+    # inside the square: 0 on every ray
+    inside = lidar_scan(torch.tensor([-3.0, 0.1], dtype=dtype), OBST.to(dtype), NV, num_rays=4,
+                        max_range=10.0)
+    assert (inside == 0).all()
+
+
+def test_rays_hit_human_discs():
+    origin = torch.zeros(1, 2, dtype=torch.float64)  # B = 1
+    humans = torch.tensor([[[1.0, 0.0], [0.0, 3.0], [0.0, -1.0]]], dtype=torch.float64)
+    radius = torch.tensor([[0.5, 1.0, 0.5]], dtype=torch.float64)
+    mask = torch.tensor([[True, True, False]])
+    r = lidar_scan(origin, OBST.double(), NV, num_rays=4, max_range=10.0, human_pos=humans,
+                   human_radius=radius, human_mask=mask)
+    # 0: the disc at (1, 0) before the wall, 0.5; 90 deg: 3 - 1 = 2; 180: the square, 2.5;
+    # 270 deg: the masked disc is ignored
+    torch.testing.assert_close(r, torch.tensor([[0.5, 2.0, 2.5, 10.0]], dtype=torch.float64))
+    # a disc off the ray: the chord formula, first hit at x = 3 - sqrt(1 - 0.6^2) = 2.2
+    off = lidar_scan(origin, None, None, num_rays=1, max_range=10.0,
+                     human_pos=torch.tensor([[[3.0, 0.6]]], dtype=torch.float64),
+                     human_radius=torch.tensor([[1.0]], dtype=torch.float64))
+    torch.testing.assert_close(off, torch.tensor([[2.2]], dtype=torch.float64))
+
+
+def test_batched_layouts():
+    origins = torch.tensor([[0.0, 0.0], [0.0, 1.0]])
+    per_env = lidar_scan(origins, OBST.expand(2, -1, -1, -1), NV.expand(2, -1), num_rays=8,
+                         max_range=10.0)
+    shared = lidar_scan(origins, OBST, NV, num_rays=8, max_range=10.0)
+    torch.testing.assert_close(per_env, shared)
+    # the second env's layout has no wall: ray 0 sees nothing
+    nv = torch.tensor([[2, 4], [0, 4]])
+    r = lidar_scan(origins, OBST.expand(2, -1, -1, -1), nv, num_rays=8, max_range=10.0)
+    assert r[0, 0] == 2.0 and r[1, 0] == 10.0
+
+
+def test_line_of_sight():
+    origin = torch.tensor([0.0, 0.0])
+    targets = torch.tensor([[3.0, 0.0], [1.5, 0.0], [-5.0, 0.0], [-5.0, 3.0], [-3.0, 0.0]])
+    vis = line_of_sight(origin, targets, OBST, NV)
+    # behind the wall, before it, behind the square, beside the square, inside the square
+    assert vis.tolist() == [False, True, False, True, False]
+    batched = line_of_sight(origin.expand(3, 2), targets.expand(3, -1, -1),
+                            OBST.expand(3, -1, -1, -1), torch.tensor([[2, 4], [0, 4], [0, 0]]))
+    assert batched.tolist() == [[False, True, False, True, False],
+                                [True, True, False, True, False],
+                                [True] * 5]
