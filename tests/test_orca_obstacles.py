@@ -203,3 +203,16 @@ def test_invalid_layouts_name_the_field(bad, match):
                         max_neighbors=5, time_horizon=5.0, dt=0.25,
                         obstacles=torch.tensor([verts], dtype=torch.float32),
                         obstacle_vertices=torch.tensor([n]))
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_native_processing_equals_python_reference(rvo2_obst, dtype):
+    """The C++ processObstacles twin builds the same edges, splits and tree, to the bit."""
+    if not orca_native.native_available():
+        pytest.skip(f"native ORCA backend unavailable: {orca_native.native_error}")
+    obst = torch.as_tensor(rvo2_obst["obst"]).to(dtype)
+    nv = _counts(rvo2_obst["obst_nv"], rvo2_obst["n_obst"])
+    ref = process_obstacles(obst, nv, backend="torch")
+    fast = process_obstacles(obst, nv, backend="native")
+    for name, a, b in zip(ref._fields, ref, fast, strict=True):
+        assert a.dtype == b.dtype and torch.equal(a, b), name

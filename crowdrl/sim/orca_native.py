@@ -35,7 +35,8 @@ _SOURCE = Path(__file__).resolve().parent / "csrc" / "orca.cpp"
 _CFLAGS = ["-O3", "-fopenmp", "-ffp-contract=off"]
 
 EXT = NativeExtension(
-    "orca", [_SOURCE], ops_namespace("crowdrl", "orca_velocities", "orca_velocities_obst"),
+    "orca", [_SOURCE], ops_namespace("crowdrl", "orca_velocities", "orca_velocities_obst",
+                           "process_obstacles"),
     extra_cflags=_CFLAGS, extra_ldflags=["-fopenmp"], what="native ORCA backend",
 )
 

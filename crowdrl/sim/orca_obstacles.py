@@ -9,8 +9,9 @@ Two parts, both following RVO2 2.0 (``RVOSimulator::addObstacle``, ``processObst
   each vertex's convexity and unit direction, and RVO2's obstacle kd-tree, whose construction
   *splits* edges that cross a chosen splitting line (each split adds a vertex, convex, on the
   edge). The splits change the neighbour set and so the result; they are reproduced exactly, in
-  the computation dtype. This runs on the host, per batch element, once per layout: pass its
-  result as ``obstacles=`` to skip it on every step.
+  the computation dtype. This runs on the host, per batch element, once per layout (in the
+  native kernel, ~10 us per layout, or the Python reference here, ~2 ms): pass its result as
+  ``obstacles=`` to skip it on every step.
 * :func:`obstacle_lines` builds each agent's obstacle ORCA lines: the neighbour edges (facing
   the agent, within ``(time_horizon_obst * max_speed + radius)``), ordered as RVO2 orders them
   (by squared distance; ties in the kd-tree's traversal order, reproduced from each node's side of
@@ -173,14 +174,18 @@ def _tree_order(edge_i: np.ndarray, root: int, count: int) -> tuple[np.ndarray, 
 
 
 def process_obstacles(obstacles: Tensor, obstacle_vertices: Tensor, *,
-                      dtype: torch.dtype | None = None, check: bool = True) -> RVOObstacles:
+                      dtype: torch.dtype | None = None, check: bool = True,
+                      backend: str | None = None) -> RVOObstacles:
     """RVO2's ``addObstacle`` (each polygon, in order) + ``processObstacles`` per batch element.
 
     ``obstacles [B, P, V, 2]`` / ``obstacle_vertices [B, P]`` (or unbatched ``[P, V, 2]`` /
     ``[P]``: a one-element result that :func:`crowdrl.sim.orca.orca_velocities` broadcasts).
     Computed in ``dtype`` (default: the obstacles' float dtype; use the ORCA computation dtype,
     float32 to match RVO2 bit for bit); the result lives on the obstacles' device. Validates the
-    layout first (`crowdrl.sim.obstacles.check_obstacles`) unless ``check=False``.
+    layout first (`crowdrl.sim.obstacles.check_obstacles`) unless ``check=False``. The work is
+    host-side whatever the device; ``backend`` (`crowdrl._native` conventions, the ORCA
+    extension's): the C++ twin (``"auto"`` where it builds) or the Python reference
+    (``"torch"``); both give identical results.
     """
     if check:
         check_obstacles(obstacles, obstacle_vertices)
@@ -188,6 +193,13 @@ def process_obstacles(obstacles: Tensor, obstacle_vertices: Tensor, *,
     device = obstacles.device
     if obstacles.ndim == 3:
         obstacles, obstacle_vertices = obstacles.unsqueeze(0), obstacle_vertices.unsqueeze(0)
+    from crowdrl.sim import orca_native
+
+    if orca_native.EXT.applies(backend, dtype=dtype, device="cpu"):
+        out = orca_native.EXT.require().process_obstacles(
+            obstacles.detach().to("cpu", dtype).contiguous(),
+            obstacle_vertices.detach().to("cpu", torch.long).contiguous())
+        return RVOObstacles(*(t.to(device) for t in out))
     ft = np.float32 if dtype == torch.float32 else np.float64
     verts = obstacles.detach().to("cpu", dtype).numpy()
     counts = obstacle_vertices.detach().cpu().long().numpy()

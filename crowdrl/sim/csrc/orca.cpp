@@ -15,9 +15,14 @@
 // op crowdrl::orca_velocities_obst(the same ..., time_horizon_obst [S], edge_f [S,E,10],
 //     edge_i [S,E,4] int64, root [S] int64) -> new_vel [S,N,2]: with RVO2's processed
 //     obstacles (layout: crowdrl.sim.orca_obstacles.RVOObstacles).
+// op crowdrl::process_obstacles(vertices [S,P,V,2], counts [S,P] int64) -> (edge_f, edge_i,
+//     root, count, anc, size): RVO2's addObstacle for each polygon then processObstacles (the
+//     obstacle kd-tree with its edge splits), per batch element; the twin of the Python
+//     reference crowdrl.sim.orca_obstacles._process_one.
 
 #include <ATen/Parallel.h>
 #include <ATen/core/Tensor.h>
+#include <ATen/ops/empty.h>
 #include <ATen/ops/empty_like.h>
 #include <torch/library.h>
 
@@ -28,6 +33,7 @@
 #include <cmath>
 #include <cstdint>
 #include <limits>
+#include <tuple>
 #include <vector>
 
 namespace {
@@ -704,6 +710,192 @@ at::Tensor orcaVelocitiesObst(const at::Tensor& pos, const at::Tensor& vel,
                   dt, mask, ObstacleTensors{time_horizon_obst, edge_f, edge_i, root});
 }
 
+// ---- RVO2's processObstacles (addObstacle + buildObstacleTree) ----
+
+// RVO2's obstacle list of one batch element while the tree is built (vertex = edge to next).
+template <typename T>
+struct ObstacleBuild {
+  std::vector<Vec<T>> point, unitDir;
+  std::vector<int64_t> next, prev, left, right;
+  std::vector<uint8_t> convex;
+
+  // RVOSimulator::addObstacle
+  void add(const T* v, int64_t n) {
+    const int64_t base = static_cast<int64_t>(point.size());
+    for (int64_t i = 0; i < n; ++i) {
+      const int64_t j = i + 1 < n ? i + 1 : 0, h = i > 0 ? i - 1 : n - 1;
+      const Vec<T> vi{v[2 * i], v[2 * i + 1]}, vj{v[2 * j], v[2 * j + 1]};
+      const Vec<T> vh{v[2 * h], v[2 * h + 1]};
+      point.push_back(vi);
+      next.push_back(base + j);
+      prev.push_back(base + h);
+      unitDir.push_back(normalize(vj - vi));
+      convex.push_back(n == 2 || leftOf(vh, vi, vj) >= T(0));
+    }
+  }
+
+  // KdTree::buildObstacleTreeRecursive: returns the node (an obstacle id) or -1.
+  int64_t build(const std::vector<int64_t>& ids) {
+    if (ids.empty()) return -1;
+    const int64_t m = static_cast<int64_t>(ids.size());
+    const T eps = kEpsilon<T>;
+    int64_t best = 0;
+    std::pair<int64_t, int64_t> bestKey{m, m};
+    for (int64_t i = 0; i < m; ++i) {
+      const Vec<T> a = point[ids[i]], b = point[next[ids[i]]];
+      int64_t leftSize = 0, rightSize = 0;
+      for (int64_t j = 0; j < m; ++j) {
+        if (i == j) continue;
+        const T l1 = leftOf(a, b, point[ids[j]]), l2 = leftOf(a, b, point[next[ids[j]]]);
+        if (l1 >= -eps && l2 >= -eps) {
+          ++leftSize;
+        } else if (l1 <= eps && l2 <= eps) {
+          ++rightSize;
+        } else {
+          ++leftSize;
+          ++rightSize;
+        }
+      }
+      const std::pair<int64_t, int64_t> key{std::max(leftSize, rightSize),
+                                            std::min(leftSize, rightSize)};
+      if (key < bestKey) {
+        bestKey = key;
+        best = i;
+      }
+    }
+    const int64_t node = ids[best];
+    const Vec<T> a = point[node], b = point[next[node]];
+    std::vector<int64_t> lefts, rights;
+    for (int64_t j = 0; j < m; ++j) {
+      if (j == best) continue;
+      const int64_t oj = ids[j], j2 = next[oj];
+      const Vec<T> p1 = point[oj], p2 = point[j2];
+      const T l1 = leftOf(a, b, p1), l2 = leftOf(a, b, p2);
+      if (l1 >= -eps && l2 >= -eps) {
+        lefts.push_back(oj);
+      } else if (l1 <= eps && l2 <= eps) {
+        rights.push_back(oj);
+      } else {  // split edge j where it crosses the line through the node's edge
+        const T t = det(b - a, p1 - a) / det(b - a, p1 - p2);
+        const int64_t added = static_cast<int64_t>(point.size());
+        point.push_back(p1 + t * (p2 - p1));
+        prev.push_back(oj);
+        next.push_back(j2);
+        convex.push_back(1);
+        unitDir.push_back(unitDir[oj]);
+        next[oj] = added;
+        prev[j2] = added;
+        (l1 > T(0) ? lefts : rights).push_back(oj);
+        (l1 > T(0) ? rights : lefts).push_back(added);
+      }
+    }
+    left.resize(point.size(), -1);
+    right.resize(point.size(), -1);
+    const int64_t l = build(lefts);
+    const int64_t r = build(rights);
+    left.resize(point.size(), -1);
+    right.resize(point.size(), -1);
+    left[node] = l;
+    right[node] = r;
+    return node;
+  }
+
+  // anc[e * E + n] (1: e in n's left subtree, 2: right) and subtree sizes, for the torch twin.
+  int64_t walk(int64_t node, std::vector<std::pair<int64_t, int8_t>>& path, int8_t* anc,
+               int64_t* size, int64_t stride) const {
+    if (node < 0) return 0;
+    for (const auto& [n, side] : path) anc[node * stride + n] = side;
+    path.emplace_back(node, int8_t(1));
+    const int64_t sl = walk(left[node], path, anc, size, stride);
+    path.back().second = 2;
+    const int64_t sr = walk(right[node], path, anc, size, stride);
+    path.pop_back();
+    size[2 * node] = sl;
+    size[2 * node + 1] = sr;
+    return sl + sr + 1;
+  }
+};
+
+// ~5 us per layout: below this many layouts (~1 ms) one thread runs (see orcaKernel).
+constexpr int64_t kProcessGrain = 256;
+
+template <typename T>
+std::vector<at::Tensor> processKernel(const at::Tensor& verts, const at::Tensor& counts) {
+  const int64_t s = verts.size(0), p = verts.size(1), v = verts.size(2);
+  const T* vp = verts.const_data_ptr<T>();
+  const int64_t* cp = counts.const_data_ptr<int64_t>();
+  std::vector<ObstacleBuild<T>> envs(s);
+  std::vector<int64_t> roots(s, -1);
+  at::parallel_for(0, s, kProcessGrain, [&](int64_t s0, int64_t s1) {
+    for (int64_t b = s0; b < s1; ++b) {
+      for (int64_t q = 0; q < p; ++q) {
+        const int64_t n = cp[b * p + q];
+        if (n > 0) envs[b].add(vp + 2 * v * (b * p + q), n);
+      }
+      std::vector<int64_t> ids(envs[b].point.size());
+      for (size_t i = 0; i < ids.size(); ++i) ids[i] = static_cast<int64_t>(i);
+      roots[b] = envs[b].build(ids);
+    }
+  });
+  int64_t e = 1;
+  for (const auto& env : envs) e = std::max<int64_t>(e, env.point.size());
+  const auto fopt = verts.options();
+  const auto lopt = counts.options();
+  // at::empty + a serial fill: at::zeros / at::full fill large tensors on the thread pool,
+  // which costs milliseconds on busy cores
+  at::Tensor edgeF = at::empty({s, e, 10}, fopt);
+  at::Tensor edgeI = at::empty({s, e, 4}, lopt);
+  at::Tensor root = at::empty({s}, lopt), numEdges = at::empty({s}, lopt);
+  at::Tensor anc = at::empty({s, e, e}, lopt.dtype(at::kChar));
+  at::Tensor size = at::empty({s, e, 2}, lopt);
+  T* f = edgeF.mutable_data_ptr<T>();
+  int64_t* ii = edgeI.mutable_data_ptr<int64_t>();
+  int8_t* ap = anc.mutable_data_ptr<int8_t>();
+  int64_t* sp = size.mutable_data_ptr<int64_t>();
+  std::fill(f, f + s * e * 10, T(0));
+  std::fill(ii, ii + s * e * 4, int64_t(-1));
+  std::fill(ap, ap + s * e * e, int8_t(0));
+  std::fill(sp, sp + s * e * 2, int64_t(0));
+  at::parallel_for(0, s, kProcessGrain, [&](int64_t s0, int64_t s1) {
+    for (int64_t b = s0; b < s1; ++b) {
+      const ObstacleBuild<T>& env = envs[b];
+      const int64_t m = static_cast<int64_t>(env.point.size());
+      root.mutable_data_ptr<int64_t>()[b] = roots[b];
+      numEdges.mutable_data_ptr<int64_t>()[b] = m;
+      for (int64_t o = 0; o < e; ++o) {
+        int64_t* row = ii + 4 * (b * e + o);
+        row[0] = row[1] = 0;
+        if (o >= m) continue;
+        const int64_t q = env.next[o];
+        const Vec<T> vals[5] = {env.point[o], env.point[q], env.unitDir[o], env.unitDir[q],
+                                env.unitDir[env.prev[o]]};
+        for (int k = 0; k < 5; ++k) {
+          f[10 * (b * e + o) + 2 * k] = vals[k].x;
+          f[10 * (b * e + o) + 2 * k + 1] = vals[k].y;
+        }
+        row[0] = env.convex[o];
+        row[1] = env.convex[q];
+        row[2] = env.left[o];
+        row[3] = env.right[o];
+      }
+      std::vector<std::pair<int64_t, int8_t>> path;
+      env.walk(roots[b], path, ap + b * e * e, sp + 2 * b * e, e);
+    }
+  });
+  return {edgeF, edgeI, root, numEdges, anc, size};
+}
+
+std::vector<at::Tensor> processObstacles(const at::Tensor& verts, const at::Tensor& counts) {
+  TORCH_CHECK(verts.dim() == 4 && verts.size(3) == 2, "vertices must be [S, P, V, 2]");
+  const auto dtype = verts.scalar_type();
+  TORCH_CHECK(dtype == at::kFloat || dtype == at::kDouble, "float32 or float64 required");
+  crowdrl::checkTensor(verts, "vertices", {verts.size(0), verts.size(1), verts.size(2), 2},
+                       dtype);
+  crowdrl::checkTensor(counts, "counts", {verts.size(0), verts.size(1)}, at::kLong);
+  return dtype == at::kFloat ? processKernel<float>(verts, counts)
+                             : processKernel<double>(verts, counts);
+}
+
 }  // namespace
 
 TORCH_LIBRARY(crowdrl, m) {
@@ -716,9 +908,11 @@ TORCH_LIBRARY(crowdrl, m) {
       "Tensor max_speed, Tensor neighbor_dist, Tensor max_neighbors, Tensor time_horizon, "
       "Tensor dt, Tensor mask, Tensor time_horizon_obst, Tensor edge_f, Tensor edge_i, "
       "Tensor root) -> Tensor");
+  m.def("process_obstacles(Tensor vertices, Tensor counts) -> Tensor[]");
 }
 
 TORCH_LIBRARY_IMPL(crowdrl, CPU, m) {
   m.impl("orca_velocities", &orcaVelocities);
   m.impl("orca_velocities_obst", &orcaVelocitiesObst);
+  m.impl("process_obstacles", &processObstacles);
 }
