@@ -423,12 +423,8 @@ def train(spec: RunSpec, cfg: TrainConfig, run_dir: str | Path, *,
     env = make_env(spec, cfg.num_envs)
     ac = make_actor_critic(spec, cfg.net_size)
     collect_env = with_recurrent_state(env, ac)
-    loss_module = make_loss(ac, cfg)
     params = list(ac.parameters())
-    # foreach: ~2x faster than the per-tensor loop CPU Adam runs by default. Not fused: the fused
-    # kernel does not bump the parameters' version counters, which the policies' weight caches
-    # (HH Attn fused_weights) use to notice an update (caught by the resume test)
-    optim = torch.optim.Adam(params, lr=cfg.lr, eps=cfg.adam_eps, foreach=True)
+    optim = make_optimizer(params, cfg)
     stats = EpisodeStats(cfg.num_envs, env.reward_fn.term_names, device)
     if env.reward_fn.pred_zeroed:
         notice(f"method {spec.method!r} has no predictions: r_pred of reward "
@@ -482,7 +478,7 @@ def train(spec: RunSpec, cfg: TrainConfig, run_dir: str | Path, *,
             batch, td, t_sim = rollout(collect_env, ac, td, cfg, stats)
             t_pred = env.predict_seconds - p0
             t1 = time.perf_counter()
-            losses, t_update = ppo_update(batch, ac, loss_module, optim, params, cfg)
+            losses, t_update = ppo_update(batch, ac, optim, params, cfg)
             update += 1
             frames += cfg.frames_per_update
             stats.flush()
@@ -532,23 +528,35 @@ def train(spec: RunSpec, cfg: TrainConfig, run_dir: str | Path, *,
 def rollout(env: TransformedEnv, ac, td: TensorDictBase, cfg: TrainConfig,
             stats: EpisodeStats) -> tuple[TensorDictBase, TensorDictBase, float]:
     """Collect ``rollout_len`` steps from every env of ``env`` (see `with_recurrent_state`);
-    returns the ``[B, T]`` batch with ``advantage`` and ``value_target``, the next root
-    TensorDict and the simulator time."""
-    steps, boot = [], []
+    returns the ``[B, T]`` batch of what the update reads (`UPDATE_KEYS`, ``advantage`` and
+    ``value_target``), the next root TensorDict and the simulator time.
+
+    Each step is ``ac.step`` (the actor's sample and the value in one trunk pass) and
+    `CrowdNavEnv.step_and_reset` (TorchRL's ``step_and_maybe_reset`` without its generic
+    machinery; the same TensorDicts bit for bit) where `fast_stepper` finds it applies.
+    """
+    fast = fast_stepper(env, ac)
+    keys = (*UPDATE_KEYS, *ac.trunk.in_keys)
+    records: dict[Any, list[torch.Tensor]] = {k: [] for k in (*keys, *_NEXT_KEYS)}
+    boot = []
     t_sim = 0.0
     with torch.no_grad():
         for _ in range(cfg.rollout_len):
-            td = ac.critic(ac.actor(td))
+            td = ac.step(td)
             ts = time.perf_counter()
-            stepped, nxt = env.step_and_maybe_reset(td)
+            stepped, nxt = (fast[0].step_and_reset(td, fast[1]) if fast is not None
+                            else env.step_and_maybe_reset(td))
             t_sim += time.perf_counter() - ts
             stats.update(stepped, stepped["next"])
             if cfg.timeout == "bootstrap":
                 boot.append(ac.critic(stepped["next"].clone())["state_value"])
-            steps.append(stepped.exclude(*_bulky_keys(stepped)))
+            for k, v in records.items():
+                v.append(stepped.get(k))
             td = nxt
-        last_value = ac.critic(td.clone())["state_value"]
-        batch = torch.stack(steps, dim=1)
+        last_value = ac.heads(td.copy())[1]  # a shallow copy: td keeps no trunk outputs
+        batch = TensorDict({}, batch_size=[cfg.num_envs, cfg.rollout_len], device=td.device)
+        for k, v in records.items():
+            batch.set(k, torch.stack(v, 1))
         value = batch["state_value"]
         next_value = torch.cat((value[:, 1:], last_value[:, None]), 1)
         done = batch["next", "done"]
@@ -568,21 +576,103 @@ def rollout(env: TransformedEnv, ac, td: TensorDictBase, cfg: TrainConfig,
     return batch, td, t_sim
 
 
-def _bulky_keys(td: TensorDictBase) -> list:
-    """Keys the update does not need (the next observation is only read for reward/done)."""
-    keep_next = {"reward", "done", "terminated", "truncated"}
-    return [("next", k) for k in td["next"].keys() if k not in keep_next]
+# what the PPO update reads of a rollout besides the trunk's inputs (ac.trunk.in_keys)
+UPDATE_KEYS = ("action", "action_log_prob", "state_value")
+_NEXT_KEYS = (("next", "reward"), ("next", "done"), ("next", "terminated"),
+              ("next", "truncated"))
 
 
-def ppo_update(batch: TensorDictBase, ac, loss_module: ClipPPOLoss, optim, params,
-               cfg: TrainConfig) -> tuple[dict[str, float], dict[str, float]]:
-    """``epochs`` passes over ``minibatches`` groups of whole env sequences.
+def fast_stepper(env: TransformedEnv, ac) -> tuple[Any, tuple] | None:
+    """``(CrowdNavEnv, carried keys)`` when ``env`` is a `CrowdNavEnv`, bare or with the
+    zero-filling recurrent-state primer of `with_recurrent_state`, so that
+    `CrowdNavEnv.step_and_reset` computes what ``env.step_and_maybe_reset`` does; else None
+    (the generic TorchRL path)."""
+    from torchrl.envs import TensorDictPrimer
+
+    from crowdrl.envs import CrowdNavEnv
+
+    if isinstance(env, CrowdNavEnv):
+        return env, ()
+    base = getattr(env, "base_env", None)
+    t = getattr(env, "transform", None)
+    if not isinstance(base, CrowdNavEnv) or not isinstance(t, TensorDictPrimer) or t.random:
+        return None
+    keys = set(t.primers.keys(include_nested=True, leaves_only=True))
+    defaults = t.default_value if isinstance(t.default_value, dict) else {}
+    if keys != set(ac.recurrent_keys) or any(defaults.get(k, None) != 0 for k in keys):
+        return None
+    return base, tuple(ac.recurrent_keys)
+
+
+def ppo_loss(ac, mb: TensorDictBase, cfg: TrainConfig) -> dict[str, torch.Tensor]:
+    """`make_loss`'s ClipPPOLoss terms on a ``[M, T]`` minibatch, computed directly: one trunk
+    pass for both heads, then plain tensor ops, without the loss module's TensorDict and
+    functional-parameter machinery. The same function, op for op (tests/test_train.py compares
+    it with ClipPPOLoss): with ``w = log pi(a) - log pi_old(a)`` clamped to
+    ``[log(1 - clip), log(1 + clip)]`` for the clipped ratio,
+
+    * ``loss_objective = -mean(min(exp(w) A, exp(w_clip) A))``;
+    * ``loss_critic = mean(0.5 value_coef max((R - v)^2, (R - v_clip)^2))``, ``v_clip = v_old +
+      clamp(v - v_old, -clip, clip)`` (without value clipping the first square only);
+    * ``loss_entropy = mean(-entropy_coef H)`` (if ``entropy_coef > 0``);
+
+    and the logged ``kl_approx``, ``clip_fraction`` and ``entropy``."""
+    dist, value = ac.heads(mb)
+    log_prob = dist.log_prob(mb.get("action"))
+    old_log_prob = mb.get("action_log_prob")
+    adv = mb.get("advantage")
+    eps = torch.tensor(cfg.clip, device=adv.device)  # ClipPPOLoss's buffer: float32 bounds
+    log_weight = (log_prob - old_log_prob).unsqueeze(-1)
+    clipped = log_weight.clamp((-eps).log1p(), eps.log1p())
+    gain = torch.stack([log_weight.exp() * adv, clipped.exp() * adv], -1).min(dim=-1).values
+    out = {"loss_objective": (-gain).mean(),
+           "clip_fraction": (clipped != log_weight).to(log_weight.dtype).mean(),
+           "kl_approx": (old_log_prob - log_prob).unsqueeze(-1).detach().mean()}
+    target = mb.get("value_target")
+    loss_value = torch.nn.functional.mse_loss(target, value, reduction="none")
+    if cfg.clip_value:
+        old_value = mb.get("state_value")
+        delta = (value - old_value).clamp(-eps, eps)
+        loss_value = torch.maximum(loss_value, torch.nn.functional.mse_loss(
+            target, old_value + delta, reduction="none"))
+    coef = torch.tensor(0.5 * cfg.value_coef, device=adv.device)
+    out["loss_critic"] = (coef * loss_value).mean()
+    if cfg.entropy_coef > 0:
+        entropy = dist.entropy().unsqueeze(-1)
+        out["entropy"] = entropy.detach().mean()
+        coef = torch.tensor(cfg.entropy_coef, device=adv.device)
+        out["loss_entropy"] = (-coef * entropy).mean()
+    return out
+
+
+def make_optimizer(params: list[torch.nn.Parameter], cfg: TrainConfig) -> torch.optim.Adam:
+    """Adam with its fused kernel: one pass over each parameter instead of ~10 (the foreach
+    form on the CPU runs one kernel per tensor and op: ~10x slower for the paper net). The
+    fused kernel rounds differently (~1e-7 relative) and does not bump the parameters' version
+    counters, which the policies' weight caches read: `optimizer_step` bumps them."""
+    return torch.optim.Adam(params, lr=cfg.lr, eps=cfg.adam_eps, fused=True)
+
+
+def optimizer_step(optim: torch.optim.Optimizer, params: list[torch.nn.Parameter]) -> None:
+    """``optim.step()``, then the parameters' version counters bumped as an unfused step does
+    (the HH Attn composed-weight cache and the trunk's feature reuse key on them)."""
+    optim.step()
+    torch.autograd.graph.increment_version(params)
+
+
+LOGGED_LOSSES = ("loss_objective", "loss_critic", "loss_entropy", "entropy", "kl_approx",
+                 "clip_fraction")
+
+
+def ppo_update(batch: TensorDictBase, ac, optim, params, cfg: TrainConfig
+               ) -> tuple[dict[str, float], dict[str, float]]:
+    """``epochs`` passes over ``minibatches`` groups of whole env sequences (`ppo_loss`).
 
     Returns the mean losses / statistics and the seconds spent in the loss forward passes and in
     backward + optimiser steps (``update_forward_s``, ``update_backward_s``; host time on CUDA).
+    The logged values stay on the device until the end (one host sync per update).
     """
-    totals: dict[str, float] = {}
-    n = 0
+    logged: dict[str, list[torch.Tensor]] = {}
     t_fwd = t_bwd = 0.0
     b = batch.shape[0]
     for _ in range(cfg.epochs):
@@ -590,24 +680,25 @@ def ppo_update(batch: TensorDictBase, ac, loss_module: ClipPPOLoss, optim, param
         for idx in perm.chunk(cfg.minibatches):
             mb = batch[idx.to(batch.device)]
             ta = time.perf_counter()
-            out = loss_module(mb)
+            out = ppo_loss(ac, mb, cfg)
             loss = out["loss_objective"] + out["loss_critic"]
-            if "loss_entropy" in out.keys():
+            if "loss_entropy" in out:
                 loss = loss + out["loss_entropy"]
             tb = time.perf_counter()
             optim.zero_grad(set_to_none=True)
             loss.backward()
             gn = torch.nn.utils.clip_grad_norm_(params, cfg.max_grad_norm)
-            optim.step()
+            optimizer_step(optim, params)
             t_fwd, t_bwd = t_fwd + tb - ta, t_bwd + time.perf_counter() - tb
-            for k in ("loss_objective", "loss_critic", "loss_entropy", "entropy", "kl_approx",
-                      "clip_fraction"):
-                if k in out.keys():
-                    totals[k] = totals.get(k, 0.0) + float(out[k].detach().mean())
-            totals["grad_norm"] = totals.get("grad_norm", 0.0) + float(gn)
-            n += 1
-    return ({k: v / n for k, v in totals.items()},
-            {"update_forward_s": t_fwd, "update_backward_s": t_bwd})
+            for k in LOGGED_LOSSES:
+                if k in out:
+                    logged.setdefault(k, []).append(out[k].detach())
+            logged.setdefault("grad_norm", []).append(gn.detach())
+    means = {}
+    for k, v in logged.items():  # summed in Python doubles in minibatch order, as logged before
+        values = torch.stack(v).tolist()
+        means[k] = sum(values) / len(values)
+    return means, {"update_forward_s": t_fwd, "update_backward_s": t_bwd}
 
 
 def preset(name: str, **overrides: Any) -> TrainConfig:

@@ -378,3 +378,38 @@ def test_spawn_clearance_follows_the_reward(reward, override, clearance):
     assert robot.min() >= clearance - 1e-5 and hh.min() >= clearance - 1e-5
     assert hh.min() < clearance + 0.05  # binding: some pair sits close to it
     assert CrowdNavEnv(1, reward=reward, config=env.cfg).cfg.spawn_clearance == clearance
+
+
+@pytest.mark.parametrize("method,envs", [("constvel", 3), ("dsrnn", 1), ("gst", 2)])
+def test_step_and_reset_is_torchrls_step_and_maybe_reset(method, envs):
+    """The training loop's `CrowdNavEnv.step_and_reset` gives the (stepped, next root) pair
+    of TorchRL's generic ``step_and_maybe_reset`` on the env with the recurrent-state primer,
+    key for key and bit for bit, over partial and whole-batch resets (a 3 s time limit makes
+    episodes end together)."""
+    from crowdrl.train import RunSpec, make_actor_critic, make_env, with_recurrent_state
+
+    spec = RunSpec(method=method, humans="sf", seed=2,
+                   env_overrides={"num_humans": 5, "time_limit": 4.0})
+
+    def run(fast: bool) -> list:
+        torch.manual_seed(0)
+        env = make_env(spec, envs)
+        ac = make_actor_critic(spec, "small")
+        wrapped = with_recurrent_state(env, ac)
+        env.set_seed(spec.seed)
+        td, out = wrapped.reset(), []
+        for _ in range(30):
+            td = ac.step(td)
+            stepped, td = (env.step_and_reset(td, tuple(ac.recurrent_keys)) if fast
+                           else wrapped.step_and_maybe_reset(td))
+            out.append((stepped.clone(), td.clone()))
+        return out
+
+    resets = 0
+    for (s1, r1), (s2, r2) in zip(run(False), run(True), strict=True):
+        for a, b in ((s1, s2), (r1, r2)):
+            assert set(a.keys(True, True)) == set(b.keys(True, True))
+            for k in a.keys(True, True):
+                assert a[k].dtype == b[k].dtype and torch.equal(a[k], b[k]), k
+        resets += int(s1["next", "done"].sum())
+    assert resets >= 2 * envs  # every env restarted at least twice

@@ -522,3 +522,23 @@ def test_rollout_with_primer_and_shifted_gae(policy: str) -> None:
     torch.testing.assert_close(
         data["next", "state_value"][live], v_next[live], atol=1e-5, rtol=1e-4
     )
+
+
+@pytest.mark.parametrize("policy", ["hh_attn", "dsrnn"])
+def test_step_is_critic_of_actor(policy: str) -> None:
+    """``ActorCritic.step`` (the rollout's one trunk pass) writes the keys and numbers of
+    ``critic(actor(td))``, with the same random draws."""
+    e = 12 if policy == "hh_attn" else 2
+    torch.manual_seed(0)
+    ac = build_actor_critic(policy, size="small", num_humans=N, edge_dim=e)
+    td = make_obs((6,), e=e, p_init=0.3)
+    td.update(ac.initial_state(6).apply(torch.randn_like))
+    a, b = td.clone(), td.clone()
+    with torch.no_grad():
+        torch.manual_seed(1)
+        a = ac.critic(ac.actor(a))
+    torch.manual_seed(1)
+    b = ac.step(b)
+    assert set(a.keys(True, True)) == set(b.keys(True, True))
+    for k in a.keys(True, True):
+        assert torch.equal(a[k], b[k]), k

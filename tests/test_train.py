@@ -276,3 +276,70 @@ def test_velocity_option_reaches_the_predictor():
     assert make_env(RunSpec(method="constvel"), 1).predictor.velocity == "previous"
     env = make_env(RunSpec(method="constvel", method_options={"velocity": "latest"}), 1)
     assert env.predictor.velocity == "latest" and "seen_vel" not in env.state
+
+
+def _rollout_batch(method: str, **cfg_kw):
+    from crowdrl.train import EpisodeStats, make_actor_critic, make_env, rollout
+    from crowdrl.train import with_recurrent_state as wrs
+
+    spec, cfg = _spec(method), _cfg(rollout_len=8, num_envs=6, **cfg_kw)
+    torch.manual_seed(0)
+    env = make_env(spec, cfg.num_envs)
+    ac = make_actor_critic(spec, "small")
+    wrapped = wrs(env, ac)
+    env.set_seed(0)
+    stats = EpisodeStats(cfg.num_envs, env.reward_fn.term_names, torch.device("cpu"))
+    batch, _, _ = rollout(wrapped, ac, wrapped.reset(), cfg, stats)
+    with torch.no_grad():  # away from the rollout's policy, so that some ratios are clipped
+        for p in ac.parameters():
+            p.add_(0.05 * torch.randn_like(p))
+    return ac, cfg, batch
+
+
+@pytest.mark.parametrize("method,cfg_kw", [("constvel", {}), ("dsrnn", {}),
+                                           ("constvel", {"entropy_coef": 0.01,
+                                                         "clip_value": False})])
+def test_ppo_loss_is_clip_ppo_loss(method, cfg_kw):
+    """`ppo_loss` (the update's direct form) gives ClipPPOLoss's (`make_loss`) terms and the
+    same parameter gradients on the same minibatch (bit for bit here; the same ops)."""
+    from crowdrl.train import make_loss, ppo_loss
+
+    ac, cfg, batch = _rollout_batch(method, **cfg_kw)
+    mb = batch[torch.tensor([0, 2, 5])]
+    params = list(ac.parameters())
+    ref = make_loss(ac, cfg)(mb.clone())
+    out = ppo_loss(ac, mb.clone(), cfg)
+    assert 0 < float(out["clip_fraction"]) < 1
+    terms = [k for k in ("loss_objective", "loss_critic", "loss_entropy") if k in out]
+    assert terms == [k for k in ("loss_objective", "loss_critic", "loss_entropy")
+                     if k in ref.keys()]
+    for k in (*terms, "clip_fraction", "kl_approx", *(("entropy",) if "entropy" in out else ())):
+        torch.testing.assert_close(out[k], ref[k], rtol=1e-6, atol=1e-7)
+    grads_ref = torch.autograd.grad(sum(ref[k] for k in terms), params)
+    grads = torch.autograd.grad(sum(out[k] for k in terms), params)
+    for a, b in zip(grads, grads_ref, strict=True):
+        torch.testing.assert_close(a, b, rtol=1e-6, atol=1e-7)
+
+
+def test_fused_adam_step_bumps_versions_and_matches_foreach():
+    """`optimizer_step` runs the fused Adam and bumps the parameters' version counters (the
+    HH Attn weight cache keys on them); 3 steps land within float rounding of foreach Adam."""
+    from crowdrl.train import make_actor_critic, make_optimizer, optimizer_step
+
+    torch.manual_seed(0)
+    ac = make_actor_critic(_spec(), "small")
+    params = list(ac.parameters())
+    twins = [p.detach().clone().requires_grad_() for p in params]
+    cfg = _cfg()
+    fused, ref = make_optimizer(params, cfg), torch.optim.Adam(twins, lr=cfg.lr,
+                                                               eps=cfg.adam_eps, foreach=True)
+    for _ in range(3):
+        for p, q in zip(params, twins, strict=True):
+            p.grad = torch.randn_like(p)
+            q.grad = p.grad.clone()
+        versions = [p._version for p in params]
+        optimizer_step(fused, params)
+        ref.step()
+        assert all(p._version > v for p, v in zip(params, versions, strict=True))
+    for p, q in zip(params, twins, strict=True):
+        torch.testing.assert_close(p.detach(), q.detach(), rtol=1e-6, atol=1e-6)

@@ -272,6 +272,47 @@ class CrowdNavEnv(EnvBase):
         out[idx] = sub
         return out
 
+    def step_and_reset(self, td: TensorDictBase, carry: tuple = ()
+                       ) -> tuple[TensorDictBase, TensorDictBase]:
+        """TorchRL's ``step_and_maybe_reset`` for this env, without its generic machinery (spec
+        checks, ``step_mdp``, a ``where`` over every key at a partial reset): the same
+        ``(stepped, next root)`` pair, key for key and bit for bit (tests/test_env.py).
+
+        ``carry``: nested keys the caller's ``("next", *key)`` entries hold (a policy's
+        recurrent state); they move to the root and are zeroed where an episode restarts, as a
+        zero-valued ``TensorDictPrimer`` does. Envs whose episode ended start their next case
+        (``case_id`` is not read from ``td``) and only they are observed.
+        """
+        nxt = self._step(td)
+        for key in carry:
+            nxt.set(key, td.get(("next", *key)))
+        td.set("next", nxt)
+        # the next root: the step's entries (in TensorDicts of its own, so that writing the
+        # resets into it leaves ``td["next"]`` as it is), then the rest of ``td`` (action, ...)
+        root = nxt.exclude("reward").clone(recurse=False)
+        for key in td.keys():
+            if key != "next" and key not in root.keys():
+                root.set(key, td.get(key))
+        done = nxt.get("done").reshape(self.num_envs)
+        if not bool(done.any()):  # one host sync per step, as step_and_maybe_reset
+            return td, root
+        idx = torch.nonzero(done).squeeze(-1)
+        self._reset_envs(idx, None)
+        sub = self._observe(is_init=torch.ones_like(idx, dtype=torch.bool), envs=idx)
+        # the reset envs' entries, as TorchRL's merge leaves them: their new observation, zeros
+        # for the carried state and the done flags, and zeros for the rest (the policy's
+        # outputs) unless every env restarted; out of place, so that the step's tensors stay
+        # as they were in ``td["next"]``
+        observed = set(sub.keys(include_nested=True, leaves_only=True))
+        zeroed = {*carry, "done", "terminated", "truncated"}
+        every = idx.numel() == self.num_envs
+        for key in list(root.keys(include_nested=True, leaves_only=True)):
+            if key in observed:
+                root.set(key, root.get(key).index_put((idx,), sub.get(key)))
+            elif key in zeroed or not every:
+                root.set(key, root.get(key).index_fill(0, idx, 0))
+        return td, root
+
     def _reset_envs(self, idx: torch.Tensor, case_ids: torch.Tensor | None) -> None:
         """Start new episodes in envs ``idx`` (vectorised over them)."""
         cfg, s = self.cfg, self.state

@@ -404,6 +404,28 @@ class ActorCritic(nn.Module):
         """Root keys of the hidden states, e.g. ``[("recurrent_state", "h_node")]``."""
         return list(self.trunk.state_keys)
 
+    def heads(self, td: TensorDictBase) -> tuple[DiagNormal, Tensor]:
+        """One trunk pass on ``td`` (either mode; the trunk's outputs are written into it), then
+        both heads: the action distribution and the value ``[..., 1]``. What ``actor`` and
+        ``critic`` compute, without their TensorDict-module machinery (the training hot path)."""
+        self.trunk(td)
+        feats = td.get(FEATURES_KEY)
+        loc, scale = self.actor_head(feats)
+        return DiagNormal(loc, scale), self.critic_head(feats)
+
+    @torch.no_grad()
+    def step(self, td: TensorDictBase) -> TensorDictBase:
+        """Rollout step: writes a sampled ``action`` with ``loc``, ``scale``, its log-prob and
+        ``state_value`` into ``td``: the keys, numbers and RNG draws of ``critic(actor(td))``."""
+        dist, value = self.heads(td)
+        action = dist.sample()
+        td.set(LOC_KEY, dist.base_dist.loc)
+        td.set(SCALE_KEY, dist.base_dist.scale)
+        td.set(ACTION_KEY, action)
+        td.set(LOG_PROB_KEY, dist.log_prob(action))
+        td.set(VALUE_KEY, value)
+        return td
+
     def act(self, td: TensorDictBase, deterministic: bool = True) -> TensorDictBase:
         """Evaluation step (no grad): the mean action if `deterministic`, else a sample."""
         from torchrl.envs.utils import ExplorationType, set_exploration_type
