@@ -44,15 +44,17 @@ class RVOObstacles(NamedTuple):
     direction. ``edge_i [B, E, 4]`` int64: ``o``'s and ``next``'s convexity (0 / 1) and the
     edge's left / right child in the obstacle kd-tree (-1: none). ``root [B]``, ``count [B]``: the
     tree root (-1: no obstacles) and the number of edges. For the torch twin's neighbour order:
-    ``anc [B, E, E]`` int8 (``anc[b, e, n]`` = 1 if edge ``e`` is in the left subtree of node
-    ``n``, 2 in its right subtree, else 0) and ``size [B, E, 2]`` (left / right subtree sizes).
+    each edge's ancestors from the root, ``path [B, E, D]`` (node indices) with ``side [B, E,
+    D]`` int8 (1: the edge is in that node's left subtree, 2: its right one, 0: padding), and
+    ``size [B, E, 2]`` (left / right subtree sizes).
     """
 
     edge_f: Tensor
     edge_i: Tensor
     root: Tensor
     count: Tensor
-    anc: Tensor
+    path: Tensor
+    side: Tensor
     size: Tensor
 
     def expand(self, b: int) -> RVOObstacles:
@@ -152,17 +154,16 @@ def _process_one(polygons: list[np.ndarray], ft: type) -> tuple[list, list]:
     return rows, root
 
 
-def _tree_order(edge_i: np.ndarray, root: int, count: int) -> tuple[np.ndarray, np.ndarray]:
-    """``anc [E, E]`` (1: in the left subtree of, 2: in the right) and subtree sizes ``[E, 2]``."""
-    e = edge_i.shape[0]
-    anc = np.zeros((e, e), dtype=np.int8)
-    size = np.zeros((e, 2), dtype=np.int64)
+def _tree_order(edge_i: np.ndarray, root: int, count: int) -> tuple[list, np.ndarray]:
+    """Each node's ancestors from the root (``(node, 1 | 2)``: via its left / right subtree)
+    and the subtree sizes ``[E, 2]``."""
+    paths: list[list[tuple[int, int]]] = [[] for _ in range(edge_i.shape[0])]
+    size = np.zeros((edge_i.shape[0], 2), dtype=np.int64)
 
     def walk(node: int, path: list[tuple[int, int]]) -> int:
         if node < 0:
             return 0
-        for n, side in path:
-            anc[node, n] = side
+        paths[node] = path
         sl = walk(int(edge_i[node, 2]), [*path, (node, 1)])
         sr = walk(int(edge_i[node, 3]), [*path, (node, 2)])
         size[node] = (sl, sr)
@@ -170,7 +171,7 @@ def _tree_order(edge_i: np.ndarray, root: int, count: int) -> tuple[np.ndarray, 
 
     if walk(root, []) != count:  # pragma: no cover - every edge is one tree node
         raise AssertionError("obstacle tree does not hold every edge")
-    return anc, size
+    return paths, size
 
 
 def process_obstacles(obstacles: Tensor, obstacle_vertices: Tensor, *,
@@ -212,19 +213,29 @@ def process_obstacles(obstacles: Tensor, obstacle_vertices: Tensor, *,
     edge_f = np.zeros((b_n, e, _F), dtype=ft)
     edge_i = np.full((b_n, e, _I), -1, dtype=np.int64)
     edge_i[..., :2] = 0
-    anc = np.zeros((b_n, e, e), dtype=np.int8)
     size = np.zeros((b_n, e, 2), dtype=np.int64)
     root = np.full(b_n, -1, dtype=np.int64)
     count = np.zeros(b_n, dtype=np.int64)
+    paths = []
     for b, (rows, r) in enumerate(per_env):
         count[b], root[b] = len(rows), r
         for k, (f, i) in enumerate(rows):
             edge_f[b, k], edge_i[b, k] = f, i
         if rows:
-            anc[b], size[b] = _tree_order(edge_i[b], r, len(rows))
+            p, size[b] = _tree_order(edge_i[b], r, len(rows))
+            paths.append(p)
+        else:
+            paths.append([])
+    depth = max([1] + [len(q) for p in paths for q in p])
+    path = np.zeros((b_n, e, depth), dtype=np.int64)
+    side = np.zeros((b_n, e, depth), dtype=np.int8)
+    for b, p in enumerate(paths):
+        for k, q in enumerate(p):
+            for d, (node, sd) in enumerate(q):
+                path[b, k, d], side[b, k, d] = node, sd
     as_t = lambda a: torch.from_numpy(a).to(device)  # noqa: E731
     return RVOObstacles(as_t(edge_f).to(dtype), as_t(edge_i), as_t(root), as_t(count),
-                        as_t(anc), as_t(size))
+                        as_t(path), as_t(side), as_t(size))
 
 
 def _neighbor_order(pos: Tensor, radius: Tensor, max_speed: Tensor, mask: Tensor,
@@ -255,15 +266,22 @@ def _neighbor_order(pos: Tensor, radius: Tensor, max_speed: Tensor, mask: Tensor
     e = obst.edge_f.shape[1]
     valid = (torch.arange(e, device=pos.device) < obst.count.unsqueeze(1)).unsqueeze(1)
     near_left = left_of >= 0.0  # the traversal visits the left subtree first
-    anc = obst.anc.unsqueeze(1)  # [B, 1, E (edge), E (node)]
-    nl = near_left.unsqueeze(2)
-    far = ((anc == 1) & ~nl) | ((anc == 2) & nl)
-    reached = ~(far & ~(dist_sq_line < range_sq).unsqueeze(2)).any(-1)
+    b, n, e = left_of.shape
+    d = obst.path.shape[-1]
+    node = obst.path.reshape(b, 1, e * d).expand(b, n, e * d)  # each edge's ancestors
+
+    def at_ancestors(t: Tensor) -> Tensor:  # [B, N, E] per node -> [B, N, E (edge), D]
+        return t.gather(-1, node).view(b, n, e, d)
+
+    side = obst.side.unsqueeze(1)  # [B, 1, E, D]
+    nl = at_ancestors(near_left)
+    far = ((side == 1) & ~nl) | ((side == 2) & nl)  # the edge is on the ancestor's far side
+    reached = ~(far & ~at_ancestors(dist_sq_line < range_sq)).any(-1)
     cand = valid & mask.unsqueeze(-1) & (left_of < 0.0) & (dist_sq_line < range_sq)
     cand &= reached & (dist_sq < range_sq)
     size = obst.size.unsqueeze(1)  # [B, 1, E, 2]
     near_size = torch.where(near_left, size[..., 0], size[..., 1])  # [B, N, E]
-    rank = (far * (near_size + 1).unsqueeze(2)).sum(-1) + near_size
+    rank = (far * (at_ancestors(near_size) + 1)).sum(-1) + near_size
     by_rank = torch.argsort(rank, dim=-1)
     key = dist_sq.masked_fill(~cand, float("inf")).gather(-1, by_rank)
     key, idx = torch.sort(key, dim=-1, stable=True)

@@ -16,7 +16,7 @@
 //     edge_i [S,E,4] int64, root [S] int64) -> new_vel [S,N,2]: with RVO2's processed
 //     obstacles (layout: crowdrl.sim.orca_obstacles.RVOObstacles).
 // op crowdrl::process_obstacles(vertices [S,P,V,2], counts [S,P] int64) -> (edge_f, edge_i,
-//     root, count, anc, size): RVO2's addObstacle for each polygon then processObstacles (the
+//     root, count, path, side, size): RVO2's addObstacle for each polygon then processObstacles (the
 //     obstacle kd-tree with its edge splits), per batch element; the twin of the Python
 //     reference crowdrl.sim.orca_obstacles._process_one.
 
@@ -800,18 +800,20 @@ struct ObstacleBuild {
     return node;
   }
 
-  // anc[e * E + n] (1: e in n's left subtree, 2: right) and subtree sizes, for the torch twin.
-  int64_t walk(int64_t node, std::vector<std::pair<int64_t, int8_t>>& path, int8_t* anc,
-               int64_t* size, int64_t stride) const {
+  // For the torch twin: each node's ancestors from the root (node, 1: via its left subtree,
+  // 2: right) and its subtree sizes.
+  std::vector<std::vector<std::pair<int64_t, int8_t>>> paths;
+  std::vector<std::pair<int64_t, int64_t>> sizes;
+
+  int64_t walk(int64_t node, std::vector<std::pair<int64_t, int8_t>>& path) {
     if (node < 0) return 0;
-    for (const auto& [n, side] : path) anc[node * stride + n] = side;
+    paths[node] = path;
     path.emplace_back(node, int8_t(1));
-    const int64_t sl = walk(left[node], path, anc, size, stride);
+    const int64_t sl = walk(left[node], path);
     path.back().second = 2;
-    const int64_t sr = walk(right[node], path, anc, size, stride);
+    const int64_t sr = walk(right[node], path);
     path.pop_back();
-    size[2 * node] = sl;
-    size[2 * node + 1] = sr;
+    sizes[node] = {sl, sr};
     return sl + sr + 1;
   }
 };
@@ -835,10 +837,17 @@ std::vector<at::Tensor> processKernel(const at::Tensor& verts, const at::Tensor&
       std::vector<int64_t> ids(envs[b].point.size());
       for (size_t i = 0; i < ids.size(); ++i) ids[i] = static_cast<int64_t>(i);
       roots[b] = envs[b].build(ids);
+      envs[b].paths.resize(envs[b].point.size());
+      envs[b].sizes.resize(envs[b].point.size());
+      std::vector<std::pair<int64_t, int8_t>> path;
+      envs[b].walk(roots[b], path);
     }
   });
-  int64_t e = 1;
-  for (const auto& env : envs) e = std::max<int64_t>(e, env.point.size());
+  int64_t e = 1, depth = 1;
+  for (const auto& env : envs) {
+    e = std::max<int64_t>(e, env.point.size());
+    for (const auto& path : env.paths) depth = std::max<int64_t>(depth, path.size());
+  }
   const auto fopt = verts.options();
   const auto lopt = counts.options();
   // at::empty + a serial fill: at::zeros / at::full fill large tensors on the thread pool,
@@ -846,15 +855,18 @@ std::vector<at::Tensor> processKernel(const at::Tensor& verts, const at::Tensor&
   at::Tensor edgeF = at::empty({s, e, 10}, fopt);
   at::Tensor edgeI = at::empty({s, e, 4}, lopt);
   at::Tensor root = at::empty({s}, lopt), numEdges = at::empty({s}, lopt);
-  at::Tensor anc = at::empty({s, e, e}, lopt.dtype(at::kChar));
+  at::Tensor pathT = at::empty({s, e, depth}, lopt);
+  at::Tensor sideT = at::empty({s, e, depth}, lopt.dtype(at::kChar));
   at::Tensor size = at::empty({s, e, 2}, lopt);
   T* f = edgeF.mutable_data_ptr<T>();
   int64_t* ii = edgeI.mutable_data_ptr<int64_t>();
-  int8_t* ap = anc.mutable_data_ptr<int8_t>();
+  int64_t* pp = pathT.mutable_data_ptr<int64_t>();
+  int8_t* sdp = sideT.mutable_data_ptr<int8_t>();
   int64_t* sp = size.mutable_data_ptr<int64_t>();
   std::fill(f, f + s * e * 10, T(0));
   std::fill(ii, ii + s * e * 4, int64_t(-1));
-  std::fill(ap, ap + s * e * e, int8_t(0));
+  std::fill(pp, pp + s * e * depth, int64_t(0));
+  std::fill(sdp, sdp + s * e * depth, int8_t(0));
   std::fill(sp, sp + s * e * 2, int64_t(0));
   at::parallel_for(0, s, kProcessGrain, [&](int64_t s0, int64_t s1) {
     for (int64_t b = s0; b < s1; ++b) {
@@ -877,12 +889,16 @@ std::vector<at::Tensor> processKernel(const at::Tensor& verts, const at::Tensor&
         row[1] = env.convex[q];
         row[2] = env.left[o];
         row[3] = env.right[o];
+        for (size_t d = 0; d < env.paths[o].size(); ++d) {
+          pp[(b * e + o) * depth + d] = env.paths[o][d].first;
+          sdp[(b * e + o) * depth + d] = env.paths[o][d].second;
+        }
+        sp[2 * (b * e + o)] = env.sizes[o].first;
+        sp[2 * (b * e + o) + 1] = env.sizes[o].second;
       }
-      std::vector<std::pair<int64_t, int8_t>> path;
-      env.walk(roots[b], path, ap + b * e * e, sp + 2 * b * e, e);
     }
   });
-  return {edgeF, edgeI, root, numEdges, anc, size};
+  return {edgeF, edgeI, root, numEdges, pathT, sideT, size};
 }
 
 std::vector<at::Tensor> processObstacles(const at::Tensor& verts, const at::Tensor& counts) {
