@@ -712,8 +712,10 @@ def _processed_obstacles(obstacles: Tensor | RVOObstacles, obstacle_vertices: Te
     if isinstance(obstacles, RVOObstacles):
         if obstacle_vertices is not None:
             raise ValueError("obstacle_vertices must be None with processed obstacles")
-        return obstacles._replace(edge_f=obstacles.edge_f.to(pos.dtype)) if (
-            obstacles.edge_f.dtype != pos.dtype) else obstacles
+        if obstacles.edge_f.device != pos.device:
+            obstacles = RVOObstacles(*(t.to(pos.device) for t in obstacles))
+        # (processed in another dtype, the splits are that dtype's: not RVO2's bit for bit)
+        return obstacles._replace(edge_f=obstacles.edge_f.to(pos.dtype))
     if obstacle_vertices is None:
         raise ValueError("obstacle_vertices is required with obstacles (vertex counts [..., P])")
     if obstacles.ndim > 4:

@@ -451,7 +451,7 @@ def obstacle_lines(pos: Tensor, vel: Tensor, radius: Tensor, max_speed: Tensor, 
     px, py = pos[..., 0].reshape(a), pos[..., 1].reshape(a)
     vx, vy = vel[..., 0].reshape(a), vel[..., 1].reshape(a)
     rad = radius.reshape(a)
-    inv = (1.0 / time_horizon_obst).repeat_interleave(n)
+    inv = (1.0 / time_horizon_obst).unsqueeze(1).expand(b, n).reshape(a)
     n_cand = n_cand.reshape(a)
     cols = torch.arange(k, device=dev)
     ri = inv * rad
