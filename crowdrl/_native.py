@@ -51,6 +51,7 @@ def check_backend(backend: str | None, what: str = "backend") -> None:
 # where each extension is declared (importing the module registers it)
 _MODULES = {"orca": "crowdrl.sim.orca_native", "sf": "crowdrl.sim.social_force_native",
             "scenario": "crowdrl.sim.scenario_native", "gst": "crowdrl.predict.gst_native",
+            "lidar": "crowdrl.sim.lidar_native",
             "attn": "crowdrl.policies.attention", "gru": "crowdrl.policies.common"}
 _REGISTRY: dict[str, NativeExtension] = {}
 

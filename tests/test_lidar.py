@@ -2,17 +2,24 @@
 
 from __future__ import annotations
 
+import functools
 import math
 
 import pytest
 import torch
 
-from crowdrl.sim.lidar import lidar_scan, line_of_sight, ray_angles
+from crowdrl.sim import lidar_native
+from crowdrl.sim.lidar import lidar_scan as lidar
+from crowdrl.sim.lidar import line_of_sight, ray_angles
 
 # a wall at x = 2 (y in [-3, 3]) and a unit square centred at (-3, 0)
 OBST = torch.tensor([[[2.0, -3.0], [2.0, 3.0], [0.0, 0.0], [0.0, 0.0]],
                      [[-3.5, -0.5], [-2.5, -0.5], [-2.5, 0.5], [-3.5, 0.5]]])
 NV = torch.tensor([2, 4])
+
+
+def _backends() -> list[str]:
+    return ["torch", "native"] if lidar_native.native_available() else ["torch"]
 
 
 def test_ray_angles():
@@ -22,9 +29,11 @@ def test_ray_angles():
                                                                      math.pi / 2]))
 
 
+@pytest.mark.parametrize("backend", _backends())
 @pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
-def test_rays_hit_walls_at_known_distances(dtype):
+def test_rays_hit_walls_at_known_distances(dtype, backend):
     origin = torch.zeros(2, dtype=dtype)
+    lidar_scan = functools.partial(lidar, backend=backend)
     r = lidar_scan(origin, OBST.to(dtype), NV, num_rays=8, max_range=10.0)
     assert r.dtype == dtype and r.shape == (8,)
     # 0: the wall at 2; 45 deg: 2 sqrt 2; 90 deg: nothing; 180: the square's face at 2.5;
@@ -42,7 +51,9 @@ def test_rays_hit_walls_at_known_distances(dtype):
     assert (inside == 0).all()
 
 
-def test_rays_hit_human_discs():
+@pytest.mark.parametrize("backend", _backends())
+def test_rays_hit_human_discs(backend):
+    lidar_scan = functools.partial(lidar, backend=backend)
     origin = torch.zeros(1, 2, dtype=torch.float64)  # B = 1
     humans = torch.tensor([[[1.0, 0.0], [0.0, 3.0], [0.0, -1.0]]], dtype=torch.float64)
     radius = torch.tensor([[0.5, 1.0, 0.5]], dtype=torch.float64)
@@ -59,7 +70,9 @@ def test_rays_hit_human_discs():
     torch.testing.assert_close(off, torch.tensor([[2.2]], dtype=torch.float64))
 
 
-def test_batched_layouts():
+@pytest.mark.parametrize("backend", _backends())
+def test_batched_layouts(backend):
+    lidar_scan = functools.partial(lidar, backend=backend)
     origins = torch.tensor([[0.0, 0.0], [0.0, 1.0]])
     per_env = lidar_scan(origins, OBST.expand(2, -1, -1, -1), NV.expand(2, -1), num_rays=8,
                          max_range=10.0)
@@ -82,3 +95,29 @@ def test_line_of_sight():
     assert batched.tolist() == [[False, True, False, True, False],
                                 [True, True, False, True, False],
                                 [True] * 5]
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_native_agrees_with_torch(dtype):
+    """Random scenes (boxes, walls, humans, headings, a partial FOV): the two backends agree."""
+    if not lidar_native.native_available():
+        pytest.skip(f"native lidar unavailable: {lidar_native.native_error}")
+    g = torch.Generator().manual_seed(0)
+    b = 64
+    centre = torch.rand(b, 3, 1, 2, generator=g, dtype=dtype) * 8 - 4
+    half = 0.2 + torch.rand(b, 3, 1, 1, generator=g, dtype=dtype)
+    square = torch.tensor([[-1.0, -1.0], [1.0, -1.0], [1.0, 1.0], [-1.0, 1.0]], dtype=dtype)
+    obst = centre + half * square  # [B, 3, 4, 2]
+    obst[:, 2, 2:] = 0.0  # the third polygon a wall segment
+    nv = torch.tensor([4, 4, 2]).expand(b, 3).clone()
+    nv[::3, 1] = 0  # some padding
+    kw = dict(num_rays=16, max_range=6.0, fov=4.0,
+              heading=torch.rand(b, generator=g, dtype=dtype) * 6.3,
+              human_pos=torch.rand(b, 5, 2, generator=g, dtype=dtype) * 8 - 4,
+              human_radius=0.2 + 0.3 * torch.rand(b, 5, generator=g, dtype=dtype),
+              human_mask=torch.rand(b, 5, generator=g) < 0.8)
+    origin = torch.rand(b, 2, generator=g, dtype=dtype) * 8 - 4
+    a = lidar(origin, obst, nv, backend="torch", **kw)
+    n = lidar(origin, obst, nv, backend="native", **kw)
+    assert ((a > 0) & (a < 6.0)).float().mean() > 0.2  # the scenes are not empty (26% hits)
+    torch.testing.assert_close(n, a, rtol=0, atol=1e-5 if dtype == torch.float32 else 1e-12)

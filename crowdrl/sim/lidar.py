@@ -2,7 +2,8 @@
 
 Layouts are `crowdrl.sim.obstacles`'s ``obstacles [..., P, V, 2]`` / ``obstacle_vertices
 [..., P]`` (or one unbatched layout for all); everything broadcasts over the leading dimensions
-and stays on the inputs' device and dtype.
+and stays on the inputs' device and dtype. :func:`lidar_scan` has a native CPU twin
+(:mod:`crowdrl.sim.lidar_native`, the ``backend`` keyword as everywhere in crowdrl).
 """
 
 from __future__ import annotations
@@ -54,6 +55,7 @@ def lidar_scan(
     human_pos: Tensor | None = None,
     human_radius: Tensor | None = None,
     human_mask: Tensor | None = None,
+    backend: str | None = None,
 ) -> Tensor:
     """Ranges ``[..., num_rays]`` of a 2-D lidar at ``origin [..., 2]``.
 
@@ -61,6 +63,8 @@ def lidar_scan(
     distance to the first obstacle edge they hit (0 when the origin is inside a polygon) and,
     with ``human_pos [..., N, 2]`` / ``human_radius [..., N]`` (``human_mask`` marks the real
     ones), to the first human disc; ``max_range`` where nothing is hit within it.
+    ``backend``: "auto" (the C++ kernel for CPU float tensors when it builds), "torch",
+    "native", or None: the process default (``"torch"`` with ``CROWDRL_LIDAR_NATIVE=0``).
     """
     dtype, dev = origin.dtype, origin.device
     ang = ray_angles(num_rays, fov, dtype=dtype, device=dev)
@@ -68,6 +72,12 @@ def lidar_scan(
         ang = heading.to(dtype).unsqueeze(-1) + ang
     u = torch.stack((torch.cos(ang), torch.sin(ang)), -1)  # [(...), R, 2]
     u = u.expand(*origin.shape[:-1], num_rays, 2)
+    from crowdrl.sim import lidar_native  # lazy: builds the extension on first use
+
+    tensors = [t for t in (origin, obstacles, human_pos, human_radius) if t is not None]
+    if lidar_native.EXT.applies(backend, *tensors, dtype=dtype):
+        return lidar_native.lidar_scan_native(origin, u, obstacles, obstacle_vertices, human_pos,
+                                              human_radius, human_mask, max_range)
     best = torch.full(u.shape[:-1], float(max_range), dtype=dtype, device=dev)
     if obstacles is not None:
         a, b, valid = edges(obstacles.to(dtype), obstacle_vertices)
