@@ -15,7 +15,9 @@ from crowdrl.run import COMPLETE
 from crowdrl.train import RunSpec, make_env, preset, train
 
 # the campaign's seed-0 runs behind them; gst-tgrf-orca / gst-tgrf-sf join when theirs finish
-REQUIRED = ("constvel-tgrf-orca", "gst-tgrf-orca", "constvel-tgrf-sf", "gst-tgrf-sf")
+REQUIRED = ("constvel-tgrf-orca", "gst-tgrf-orca", "constvel-tgrf-sf", "gst-tgrf-sf",
+            # Table I's [13] row and its TGRF partner at the same preset and seed (issue #32)
+            "constvel-liu-orca-s3", "constvel-tgrf-orca-s3")
 
 
 def test_required_policies_are_shipped():
@@ -63,8 +65,9 @@ def test_pretrained_policy_reproduces_its_episodes(name):
     assert pretrained_path(name).stat().st_size <= 1_000_000
     assert info["eval"]["num_cases"] == 500
     pol = load(f"pretrained:{name}")
-    method, _, humans = name.split("-")
-    assert (pol.spec.method, pol.spec.humans) == (method, humans)
+    method, reward, humans, *seed = name.split("-")  # <method>-<reward>-<humans>[-s<seed>]
+    assert (pol.spec.method, pol.spec.reward, pol.spec.humans) == (method, reward, humans)
+    assert seed in ([], [f"s{pol.spec.seed}"])  # a seed in the name is the run's
     _check_episodes(pol, info["episodes"])
 
 
