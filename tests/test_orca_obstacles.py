@@ -1,7 +1,9 @@
-"""ORCA with static obstacles against the original RVO2 library (``orca_rvo2_obstacles.npz``).
+"""ORCA with static obstacles against the original RVO2 library.
 
-Both backends (the torch twin and the native kernel) on the 400 single-step cases and the 20
-twenty-step rollouts, plus the obstacle processing (RVO2's kd-tree splits) and the API.
+Both backends (the torch twin and the native kernel) on the shared fixture's 400 single-step
+cases and 20 twenty-step rollouts (``orca_rvo2_obstacles.npz``), on 300 cases whose agents touch,
+overlap or sit inside obstacles (``orca_rvo2_obstacle_collisions.npz``, made by
+``tests/data/rvo2_oracle/``), plus the obstacle processing (RVO2's kd-tree splits) and the API.
 """
 
 from __future__ import annotations
@@ -48,6 +50,15 @@ def _counts(nv: np.ndarray, used: np.ndarray) -> torch.Tensor:
     return torch.as_tensor(nv) * (torch.arange(nv.shape[-1]) < torch.as_tensor(used)[:, None])
 
 
+@pytest.fixture(scope="module")
+def rvo2_collisions(fixtures_dir) -> dict[str, np.ndarray]:
+    path = fixtures_dir / "orca_rvo2_obstacle_collisions.npz"
+    if not path.exists():
+        pytest.fail(f"missing fixture {path}")
+    with np.load(path) as data:
+        return {k: data[k] for k in data.files}
+
+
 def _case_inputs(d: dict[str, np.ndarray], dtype: torch.dtype) -> dict:
     def t(key: str) -> torch.Tensor:
         return torch.as_tensor(d[key]).to(dtype)
@@ -56,14 +67,14 @@ def _case_inputs(d: dict[str, np.ndarray], dtype: torch.dtype) -> dict:
         pos=t("pos"), vel=t("vel"), pref_vel=t("pref"), radius=t("radius"),
         max_speed=t("max_speed"), neighbor_dist=t("neighbor_dist"),
         max_neighbors=torch.as_tensor(d["max_neighbors"]), time_horizon=t("time_horizon"),
-        dt=t("dt"), mask=torch.arange(N_PAD) < torch.as_tensor(d["n"]).unsqueeze(1),
+        dt=t("dt"), mask=torch.arange(d["pos"].shape[1]) < torch.as_tensor(d["n"]).unsqueeze(1),
         obstacles=t("obst"), obstacle_vertices=_counts(d["obst_nv"], d["n_obst"]),
         time_horizon_obst=t("time_horizon_obst"),
     )
 
 
 def _errors(d: dict[str, np.ndarray], out: torch.Tensor) -> np.ndarray:
-    mask = np.arange(N_PAD)[None] < d["n"][:, None]
+    mask = np.arange(d["pos"].shape[1])[None] < d["n"][:, None]
     return np.linalg.norm(out.double().numpy() - d["new_vel"], axis=-1)[mask]
 
 
@@ -86,6 +97,28 @@ def test_single_step_matches_rvo2_float32_bit_identical(rvo2_obst, backend):
     print(f"\nORCA + obstacles float32 ({backend}): {float((err == 0).mean()):.5f} bit-identical")
     # Measured on CPU: all 5234 agents identical to RVO2's float32 to the last bit.
     assert err.max() == 0.0
+
+
+@pytest.mark.parametrize("backend", _backends())
+def test_collision_branches_match_rvo2(rvo2_collisions, backend):
+    """Agents on, across or inside obstacles: every collision branch of the obstacle lines."""
+    from crowdrl.sim.obstacles import point_distance
+
+    d = rvo2_collisions
+    mask = np.arange(d["pos"].shape[1])[None] < d["n"][:, None]
+    dist = point_distance(torch.as_tensor(d["pos"]), torch.as_tensor(d["obst"]),
+                          torch.as_tensor(d["obst_nv"])).numpy()
+    assert (dist < d["radius"])[mask].mean() > 0.5  # measured: 65% overlap, 15% inside
+    # float32: all 2716 agents bit-identical to RVO2 (stored with 9 digits: exact as float32)
+    out32 = _call(backend)(**_case_inputs(d, torch.float32)).numpy()
+    assert np.abs(out32 - d["new_vel"].astype(np.float32))[mask].max() == 0.0
+    err = _errors(d, _call(backend)(**_case_inputs(d, torch.float64)))
+    frac = {tol: float((err < tol).mean()) for tol in (1e-4, 1e-2)}
+    print(f"\nORCA obstacle collisions float64 ({backend}), {err.size} agents: {frac}")
+    # Measured: 0.9956 (torch) / 0.9959 (native) within 1e-4, 0.998 within 1e-2: near-degenerate
+    # programs (agents inside polygons) that float32 and float64 decide differently.
+    assert frac[1e-4] >= 0.985
+    assert frac[1e-2] >= 0.995
 
 
 def _rollout(d: dict[str, np.ndarray], dtype: torch.dtype, backend: str) -> np.ndarray:
