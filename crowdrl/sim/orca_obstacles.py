@@ -413,16 +413,31 @@ def _edge_line(f: Tensor, c1: Tensor, c2: Tensor, px: Tensor, py: Tensor, vx: Te
     return lpx, lpy, dx, dy, has
 
 
-def _beyond(lines: list[Tensor], qx: Tensor, qy: Tensor, px: Tensor, py: Tensor, inv: Tensor,
-            ri: Tensor) -> Tensor:
-    """RVO2's coverage test of vertex ``q`` against every line so far, ``[M, K]``:
-    ``det(inv * (q - position) - point, direction) - inv * radius >= -RVO_EPSILON``."""
+def _covers(lines: tuple[Tensor, ...], f: Tensor, real: Tensor, px: Tensor, py: Tensor,
+            inv: Tensor, ri: Tensor) -> Tensor:
+    """RVO2's ``alreadyCovered`` test of each real slot's edge against the lines of the slots
+    before it: ``[M, K (edge), K (line)]`` bool, True where both edge vertices ``q`` satisfy
+    ``det(inv * (q - position) - point, direction) - inv * radius >= -RVO_EPSILON``. Evaluated
+    on the ``(slot, earlier slot)`` pairs only (a ragged set, ~n^2 / 2 per agent)."""
     from crowdrl.sim.orca import RVO_EPSILON
 
-    bpx, bpy, bdx, bdy = lines
-    wx = (inv * (qx - px)).unsqueeze(1) - bpx
-    wy = (inv * (qy - py)).unsqueeze(1) - bpy
-    return (wx * bdy - wy * bdx) - ri.unsqueeze(1) >= -RVO_EPSILON
+    m, k = real.shape
+    cols = torch.arange(k, device=real.device)
+    pairs = (real.unsqueeze(2) & (cols < cols.unsqueeze(1))).view(-1).nonzero().squeeze(1)
+    agent = pairs // (k * k)
+    edge = pairs // k  # agent * K + slot
+    line = agent * k + pairs % k  # agent * K + earlier slot
+    lpx, lpy, ldx, ldy = (t.reshape(-1).index_select(0, line) for t in lines)
+    px, py, inv, ri = (t.index_select(0, agent) for t in (px, py, inv, ri))
+    fe = f.view(m * k, -1).index_select(0, edge)
+    ok = None
+    for qx, qy in ((fe[:, 0], fe[:, 1]), (fe[:, 2], fe[:, 3])):
+        wx = inv * (qx - px) - lpx
+        wy = inv * (qy - py) - lpy
+        test = (wx * ldy - wy * ldx) - ri >= -RVO_EPSILON
+        ok = test if ok is None else ok & test
+    out = torch.zeros(m * k * k, dtype=torch.bool, device=real.device)
+    return out.index_copy(0, pairs, ok).view(m, k, k)
 
 
 def obstacle_lines(pos: Tensor, vel: Tensor, radius: Tensor, max_speed: Tensor, mask: Tensor,
@@ -431,41 +446,48 @@ def obstacle_lines(pos: Tensor, vel: Tensor, radius: Tensor, max_speed: Tensor, 
     their number ``count [B * N]`` (the lines are the first ``count`` columns).
 
     ``pos, vel [B, N, 2]``, ``radius, max_speed, mask [B, N]``, ``obst`` for ``B`` elements,
-    ``time_horizon_obst [B]``. One vectorised step per neighbour slot: an edge whose velocity
-    obstacle the lines so far already cover (both cut-off vertices beyond a line by the scaled
-    radius, RVO2's test) adds nothing.
+    ``time_horizon_obst [B]``. RVO2 visits the neighbour edges in order and skips one whose
+    velocity obstacle the lines added so far already cover; a line does not depend on the lines
+    before it, so every slot's candidate line and every (edge, line) coverage test are computed
+    at once, and only the choice of which lines are added runs slot by slot (a few small
+    kernels each), before the added lines are packed to the front.
     """
     b, n = mask.shape
     a = b * n
     order, n_cand = _neighbor_order(pos, radius, max_speed, mask, obst, time_horizon_obst)
     k = int(n_cand.max()) if a > 0 else 0
     dev, dt = pos.device, pos.dtype
-    out = [torch.zeros(a, k, dtype=dt, device=dev) for _ in range(4)]
-    out[2] += 1.0  # padding directions: harmless unit vectors
-    count = torch.zeros(a, dtype=torch.long, device=dev)
     if k == 0:
-        return (*out, count)
+        zero = torch.zeros(a, 0, dtype=dt, device=dev)
+        return zero, zero, zero, zero, torch.zeros(a, dtype=torch.long, device=dev)
     sel = order[..., :k].reshape(b, n * k)
     f = obst.edge_f.gather(1, sel.unsqueeze(-1).expand(-1, -1, _F)).view(a, k, _F)
     ci = obst.edge_i.gather(1, sel.unsqueeze(-1).expand(-1, -1, _I)).view(a, k, _I)
+
+    real = torch.arange(k, device=dev) < n_cand.reshape(a, 1)  # [A, K]
+    flat = real.reshape(-1).nonzero().squeeze(1)  # only the real (agent, slot) pairs
+    agent = flat // k
+
+    def per_slot(t: Tensor) -> Tensor:  # [B, N] -> one value per real pair
+        return t.reshape(a).index_select(0, agent)
+
     px, py = pos[..., 0].reshape(a), pos[..., 1].reshape(a)
-    vx, vy = vel[..., 0].reshape(a), vel[..., 1].reshape(a)
-    rad = radius.reshape(a)
     inv = (1.0 / time_horizon_obst).unsqueeze(1).expand(b, n).reshape(a)
-    n_cand = n_cand.reshape(a)
-    cols = torch.arange(k, device=dev)
-    ri = inv * rad
-    for slot in range(k):
-        fs = f[:, slot]
-        lpx, lpy, ldx, ldy, has = _edge_line(fs, ci[:, slot, 0] > 0, ci[:, slot, 1] > 0, px, py,
-                                             vx, vy, rad, inv)
-        # alreadyCovered: det(inv * relPos - point, direction) - inv * radius >= -eps, both ends
-        prior = cols < count.unsqueeze(1)
-        covered = (prior & _beyond(out, fs[:, 0], fs[:, 1], px, py, inv, ri)
-                   & _beyond(out, fs[:, 2], fs[:, 3], px, py, inv, ri)).any(1)
-        add = (slot < n_cand) & ~covered & has
-        put = (cols == count.unsqueeze(1)) & add.unsqueeze(1)
-        out = [torch.where(put, v.unsqueeze(1), o) for v, o in zip((lpx, lpy, ldx, ldy), out,
-                                                                    strict=True)]
-        count = count + add.long()
+    cf = ci.view(a * k, _I).index_select(0, flat)
+    *vals, has = _edge_line(f.view(a * k, _F).index_select(0, flat), cf[:, 0] > 0, cf[:, 1] > 0,
+                            per_slot(px), per_slot(py), per_slot(vel[..., 0]),
+                            per_slot(vel[..., 1]), per_slot(radius), per_slot(inv))
+    fill = (0.0, 0.0, 1.0, 0.0)  # padding: harmless finite lines
+    lines = tuple(torch.full((a * k,), v, dtype=dt, device=dev).index_copy(0, flat, t).view(a, k)
+                  for t, v in zip(vals, fill, strict=True))
+    cover = _covers(lines, f, real, px, py, inv, inv * radius.reshape(a))  # [A, K, K]
+    added = torch.zeros(a * k, dtype=torch.bool, device=dev).index_copy(0, flat, has).view(a, k)
+    for slot in range(1, k):  # (slot 0: nothing to be covered by)
+        covered = (cover[:, slot, :slot] & added[:, :slot]).any(1)
+        added[:, slot] &= ~covered
+    # pack the added lines to the front, in slot order
+    idx = torch.sort((~added).to(torch.uint8), dim=1, stable=True)[1]
+    count = added.sum(1)
+    keep = torch.arange(k, device=dev) < count.unsqueeze(1)
+    out = [t.gather(1, idx).masked_fill(~keep, v) for t, v in zip(lines, fill, strict=True)]
     return (*out, count)
