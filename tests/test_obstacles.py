@@ -10,9 +10,11 @@ import torch
 
 from crowdrl.sim import social_force_native
 from crowdrl.sim.obstacles import (
+    box,
     check_obstacles,
     circles_clear,
     closest_points,
+    make_layout,
     point_distance,
     segment_intersection,
     wall_normals,
@@ -162,3 +164,21 @@ def test_no_obstacles_is_unchanged(backend):
     if backend == "native":
         torch.testing.assert_close(walls, social_force_velocities(
             *args, obstacles=obst, obstacle_vertices=nv, backend="torch"))
+
+
+def test_make_layout_and_box():
+    square = box(0.0, 0.0, 2.0, 2.0)
+    assert square == [(-1.0, -1.0), (1.0, -1.0), (1.0, 1.0), (-1.0, 1.0)]
+    turned = box(1.0, 2.0, 2.0, 1.0, angle=math.pi / 2)  # counterclockwise still
+    obst, nv = make_layout([turned, [(2.0, -3.0), (2.0, 3.0)]], num_polygons=3, max_vertices=5,
+                           dtype=torch.float64)
+    assert obst.shape == (3, 5, 2) and nv.tolist() == [4, 2, 0]
+    torch.testing.assert_close(obst[0, :4], torch.tensor(
+        [[1.5, 1.0], [1.5, 3.0], [0.5, 3.0], [0.5, 1.0]], dtype=torch.float64))
+    # from (3, 2): the wall at x = 2 (1.0) is nearer than the turned box (x in [0.5, 1.5], 1.5)
+    torch.testing.assert_close(point_distance(torch.tensor([[3.0, 2.0]], dtype=torch.float64),
+                                              obst, nv), torch.tensor([1.0], dtype=torch.float64))
+    with pytest.raises(ValueError, match="^obstacles: polygon \\(0,\\) .*clockwise"):
+        make_layout([square[::-1]])
+    with pytest.raises(ValueError, match="do not fit"):
+        make_layout([square], max_vertices=3)

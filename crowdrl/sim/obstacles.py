@@ -9,14 +9,19 @@ torch, on the inputs' device and in their float dtype, and broadcasts over leadi
 
 from __future__ import annotations
 
+import math
+from collections.abc import Sequence
+
 import torch
 from torch import Tensor
 
 __all__ = [
+    "box",
     "check_obstacles",
     "circles_clear",
     "closest_points",
     "edges",
+    "make_layout",
     "point_distance",
     "segment_intersection",
     "wall_normals",
@@ -27,6 +32,39 @@ _EPS = 1e-9  # relative tolerance of the convexity / orientation tests
 
 def _cross(ax: Tensor, ay: Tensor, bx: Tensor, by: Tensor) -> Tensor:
     return ax * by - ay * bx
+
+
+def box(cx: float, cy: float, width: float, height: float,
+        angle: float = 0.0) -> list[tuple[float, float]]:
+    """The four corners of a ``width x height`` rectangle centred at ``(cx, cy)`` and turned by
+    ``angle`` radians, counterclockwise (a polygon for :func:`make_layout`)."""
+    c, s = math.cos(angle), math.sin(angle)
+    half = ((-width / 2, -height / 2), (width / 2, -height / 2), (width / 2, height / 2),
+            (-width / 2, height / 2))
+    return [(cx + c * x - s * y, cy + s * x + c * y) for x, y in half]
+
+
+def make_layout(polygons: Sequence[Sequence[Sequence[float]]], *, num_polygons: int | None = None,
+                max_vertices: int | None = None, dtype: torch.dtype = torch.float32,
+                device: torch.device | str | None = None) -> tuple[Tensor, Tensor]:
+    """One layout ``([P, V, 2], [P])`` from polygons given as vertex lists (counterclockwise; two
+    vertices: a wall segment), padded to ``num_polygons`` x ``max_vertices`` (default: just
+    enough); validated by :func:`check_obstacles`. Stack layouts of one padding for ``[B, ...]``.
+    """
+    p = len(polygons) if num_polygons is None else num_polygons
+    v = max([2] + [len(q) for q in polygons]) if max_vertices is None else max_vertices
+    if len(polygons) > p or any(len(q) > v for q in polygons):
+        raise ValueError(f"obstacles: {len(polygons)} polygons of up to "
+                         f"{max((len(q) for q in polygons), default=0)} vertices do not fit "
+                         f"num_polygons={p}, max_vertices={v}")
+    verts = torch.zeros(p, v, 2, dtype=dtype, device=device)
+    counts = torch.zeros(p, dtype=torch.long, device=device)
+    for i, q in enumerate(polygons):
+        if len(q):
+            verts[i, : len(q)] = torch.as_tensor(q, dtype=dtype, device=device).view(-1, 2)
+        counts[i] = len(q)
+    check_obstacles(verts, counts)
+    return verts, counts
 
 
 def check_obstacles(obstacles: Tensor, obstacle_vertices: Tensor,
