@@ -265,8 +265,7 @@ def resolve(cfg: DictConfig) -> ResolvedRun:
     factor = data["method"]["budget_factor"]
     train.total_env_steps = round(train.total_env_steps * factor)
     train.checkpoint_series_at = round(train.checkpoint_series_at * factor)
-    if method.policy == "dsrnn" and data["reward"].get("use_pred"):
-        notice(f"method {method.name} has no predictions: r_pred is zeroed")
+    # (a method without predictions zeroes r_pred: crowdrl.train says so once, on stderr)
     if method.predictor == "gst":
         from crowdrl.predict.gst_predictor import gst_weights_path
 

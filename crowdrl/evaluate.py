@@ -13,6 +13,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -247,6 +248,39 @@ def reference_path_length(df: pd.DataFrame, next_starts: torch.Tensor) -> pd.Ser
 
 
 # ---------------------------------------------------------------------------- protocol
+class _EtaEstimate:
+    """Time left of an evaluation from its env-steps: the expected total is ``num_cases`` x
+    the mean length of the finished episodes (before any: the time limit's steps, an upper
+    bound), the rate is the env-steps per second so far. Unlike a rate of finished episodes it
+    is there from the first steps, when a batch of envs has finished none."""
+
+    def __init__(self, num_cases: int, max_steps: int,
+                 clock: Callable[[], float] = time.perf_counter) -> None:
+        self.num_cases, self.max_steps = num_cases, max(1, max_steps)
+        self.clock = clock
+        self.t0 = clock()
+        self.steps = 0  # batch steps
+        self.env_steps = 0  # env-steps on live cases
+        self.lengths: list[float] = []
+
+    def step(self, n_active: int) -> None:
+        self.steps += 1
+        self.env_steps += n_active
+
+    def finished(self, rows: dict[str, torch.Tensor]) -> None:
+        steps = rows.get("steps")
+        if steps is not None:
+            self.lengths += [float(v) for v in steps.reshape(-1).tolist()]
+
+    def seconds(self) -> float:
+        elapsed = self.clock() - self.t0
+        if not self.env_steps or elapsed <= 0:
+            return math.nan
+        mean_len = sum(self.lengths) / len(self.lengths) if self.lengths else self.max_steps
+        total = max(self.env_steps, self.num_cases * mean_len)
+        return elapsed * (total - self.env_steps) / self.env_steps
+
+
 def evaluate(
     policy: Policy,
     make_env: Callable[[int], Any],
@@ -284,16 +318,20 @@ def evaluate(
     next_case, end = b, int(num_cases)
     records: list[dict[str, torch.Tensor]] = []
     bar = None
-    if progress:
-        from tqdm.auto import tqdm
+    if progress:  # a bar on a terminal, else a line now and then; with an ETA
+        from crowdrl.progress import Progress
 
-        bar = tqdm(total=num_cases, desc="evaluate", unit="ep")
+        bar = Progress(num_cases, desc="evaluate", unit="ep")
+    eta = _EtaEstimate(int(num_cases), max_steps=round(float(env.cfg.time_limit) / dt))
     with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
         n_active = b
         while n_active > 0:
             td = policy(td) if dev == env_dev else policy(td.to(dev)).to(env_dev)
             td = env.step(td)
             acc.update(td, dt)
+            eta.step(n_active)
+            if bar is not None and eta.steps % 10 == 0:
+                bar.refresh(eta=eta.seconds())
             nxt = td.get("next")
             done = nxt.get("done").reshape(-1)
             if not bool(done.any()):
@@ -302,8 +340,9 @@ def evaluate(
             finished = (done & active).nonzero().squeeze(-1)
             if finished.numel():
                 records.append(acc.rows(finished, nxt))
+                eta.finished(records[-1])
                 if bar is not None:
-                    bar.update(int(finished.numel()))
+                    bar.update(int(finished.numel()), eta=eta.seconds())
             # hand out the next cases to the done envs, in env order
             done_idx = done.nonzero().squeeze(-1)
             new = next_case + torch.arange(done_idx.numel(), device=env_dev)
@@ -381,9 +420,12 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         pol = load(args.run, device=args.device)
     except (ValueError, FileNotFoundError) as e:
         ap.exit(2, f"python -m crowdrl.evaluate: error: {e}\n")
-    res = evaluate(pol.step, lambda n: pol.make_env(n), num_cases=args.cases,
-                   batch_size=args.batch, case_offset=args.case_offset, device=args.device,
-                   progress=not args.no_progress, out_dir=args.out)
+    try:
+        res = evaluate(pol.step, lambda n: pol.make_env(n), num_cases=args.cases,
+                       batch_size=args.batch, case_offset=args.case_offset, device=args.device,
+                       progress=not args.no_progress, out_dir=args.out)
+    except KeyboardInterrupt:
+        ap.exit(130, "python -m crowdrl.evaluate: interrupted, nothing written\n")
     keys = ("num_cases", "SR", "CR", "TR", "NT", "PL", "ITR", "SD")
     print(json.dumps({k: res.summary[k] for k in keys if k in res.summary}, indent=2))
     return res.summary

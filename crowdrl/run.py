@@ -119,8 +119,8 @@ def execute(run: ResolvedRun) -> dict[str, Any]:
     with exclusive_lock(run.run_dir / LOCK, f"run {run.run_dir}"):
         if (run.run_dir / COMPLETE).exists():  # finished while this process waited to start
             return json.loads((run.run_dir / COMPLETE).read_text())
-        if status == "resume":
-            print(f"[crowdrl] {run.run_dir}: resuming")
+        if status == "resume" and not (run.run_dir / "checkpoints" / "last.pt").exists():
+            print(f"[crowdrl] {run.run_dir}: resuming (no checkpoint yet: from update 0)")
         return _train_and_evaluate(run)
 
 
@@ -149,7 +149,7 @@ def _train_and_evaluate(run: ResolvedRun) -> dict[str, Any]:
     t_series = time.time()
     series = evaluate_series(run, ev.summary)
     t_series = time.time() - t_series
-    log_series(run, series)
+    log_series(run, series, ev.summary)
     marker = {"run": run.run_dir.name, "finished": time.strftime("%Y-%m-%dT%H:%M:%S"),
               "wall_s": time.time() - t0, "train_wall_s": result.wall_s,
               "series_eval_wall_s": t_series,
@@ -212,18 +212,50 @@ def evaluate_series(run: ResolvedRun, final: dict[str, Any]) -> list[dict[str, A
     return [rows[u] for u in sorted(rows)]
 
 
-def log_series(run: ResolvedRun, rows: list[dict[str, Any]]) -> None:
-    """Send the checkpoint evaluations to the run's experiment tracker (none for csv)."""
+def log_series(run: ResolvedRun, rows: list[dict[str, Any]],
+               final: dict[str, Any] | None = None) -> None:
+    """Send the checkpoint evaluations, and the run's config as hyperparameters with its
+    ``final`` test metrics, to the run's experiment tracker (none for csv)."""
     from crowdrl.train import close_tracker, make_tracker
 
-    tracker = make_tracker(run.logger, run.run_dir)
-    if tracker is None:
+    if run.logger == "csv":
         return
+    tracker = make_tracker(run.logger, run.run_dir)
     for r in rows:
         for k in SERIES_COLUMNS[3:]:
             if isinstance(r.get(k), int | float):
                 tracker.log_scalar(f"checkpoints/{k}", float(r[k]), step=int(r["frames"]))
+    log_hparams(tracker, run.record, final or {})
     close_tracker(tracker)
+
+
+def _flat(record: dict[str, Any], prefix: str = "") -> dict[str, Any]:
+    """``{"train.lr": 0.001, ...}``: scalars as they are, anything else as its text."""
+    out: dict[str, Any] = {}
+    for k, v in record.items():
+        if isinstance(v, dict):
+            out.update(_flat(v, f"{prefix}{k}."))
+        else:
+            out[f"{prefix}{k}"] = v if isinstance(v, bool | int | float | str) else str(v)
+    return out
+
+
+def log_hparams(tracker: Any, record: dict[str, Any], final: dict[str, Any]) -> None:
+    """The run's config as hyperparameters beside its final test metrics (``final/SR``, ...):
+    TensorBoard's HParams tab, in the tracker's own event file; other trackers' log_hparams."""
+    hp = _flat(record)
+    metrics = {f"final/{k}": float(final[k]) for k in ("SR", "CR", "TR", "NT", "PL", "ITR")
+               if isinstance(final.get(k), int | float)}
+    writer = getattr(tracker, "experiment", None)
+    if writer is not None and hasattr(writer, "file_writer"):  # a tensorboard SummaryWriter
+        from torch.utils.tensorboard.summary import hparams
+
+        for summary in hparams(hp, metrics):
+            writer.file_writer.add_summary(summary)
+        for k, v in metrics.items():
+            writer.add_scalar(k, v)
+    else:
+        tracker.log_hparams({**hp, **metrics})
 
 
 def _write_series(path: Path, rows: dict[int, dict[str, Any]]) -> None:
@@ -239,11 +271,42 @@ def _write_series(path: Path, rows: dict[int, dict[str, Any]]) -> None:
     write_text_atomic(path, buf.getvalue())
 
 
+# runs of this process's multirun that stopped with a one-line error (basic launcher: the
+# jobs run in this process); the sweep exits 2 when there are any
+FAILED_RUNS: list[str] = []
+
+
+def _threads_for_launcher(run: ResolvedRun, launcher: Any) -> None:
+    """``train.threads=0`` (torch's default: every core) under a launcher that runs several
+    jobs at once on this machine (joblib): the cores split between them instead, since N
+    runs each asking for every core slow to a crawl."""
+    from crowdrl.io import notice
+    from crowdrl.machine import parallel_threads
+
+    target = str(launcher.get("_target_", "")) if launcher is not None else ""
+    if run.train.threads or "joblib" not in target.lower():
+        return
+    run.train.threads = parallel_threads(int(launcher.get("n_jobs", -1)))
+    notice(f"train.threads=0 under the joblib launcher: {run.train.threads} torch thread(s) "
+           "per run (the cores split between its jobs; set train.threads to choose)")
+
+
 class ReportCallback(Callback):
     """After a multirun, rebuild the sweep's report unless ``report=false`` (failures are
-    reported, not raised)."""
+    reported, not raised), then exit 2 if some runs stopped with an error."""
 
     def on_multirun_end(self, config: DictConfig, **kwargs: Any) -> None:
+        try:
+            self._report(config)
+        finally:
+            if FAILED_RUNS:
+                import sys
+
+                print(f"crowdrl.run: {len(FAILED_RUNS)} run(s) of the sweep stopped with an "
+                      "error (the lines above); the others ran", file=sys.stderr, flush=True)
+                sys.exit(2)
+
+    def _report(self, config: DictConfig) -> None:
         if not config.get("report", True):
             return
         sweep_dir = Path(config.results_dir) / config.sweep
@@ -256,6 +319,31 @@ class ReportCallback(Callback):
             print(f"[crowdrl] report of {sweep_dir} failed: {e}; rerun crowdrl-report {sweep_dir}")
 
 
+def _import_cli_plugins(argv: list[str]) -> None:
+    """Import the ``plugins=[...]`` of the command line before Hydra composes the config, so
+    that the methods and reward presets they register (`crowdrl.methods.register_method`,
+    ``crowdrl.rewards.PRESETS[name] = ...``) are config options with no YAML of their own."""
+    import sys
+
+    from crowdrl.experiment import import_plugins
+
+    for arg in argv[1:]:
+        key, eq, value = arg.lstrip("+~").partition("=")
+        if key != "plugins" or not eq:
+            continue
+        try:
+            import_plugins([n.strip() for n in value.strip("[]").split(",") if n.strip()])
+        except ValueError as e:
+            if os.environ.get("HYDRA_FULL_ERROR") == "1" or os.environ.get("CROWDRL_DEBUG"):
+                raise
+            print(f"crowdrl.run: error: {e}", file=sys.stderr)
+            sys.exit(2)
+
+
+if __name__ == "__main__":
+    import sys as _sys
+
+    _import_cli_plugins(_sys.argv)
 register_configs()
 
 
@@ -288,21 +376,32 @@ def main(cfg: DictConfig) -> None:
 
     from hydra.core.hydra_config import HydraConfig
 
+    multirun = HydraConfig.get().mode.name == "MULTIRUN"
     try:
         run = resolve(cfg)
+        if multirun:
+            _threads_for_launcher(run, HydraConfig.get().launcher)
         execute(run)
     except (ConfigError, UnreadableFile, PermissionError, LockHeld) as e:
         # a bad config, a damaged checkpoint, a run folder made by another config, not writable
         # or in use by another process: one line saying what and what to do, no traceback
         # (HYDRA_FULL_ERROR=1 or CROWDRL_DEBUG=1 keep it); in a multirun the other runs go on
-        # (Hydra records the failure)
+        # and the sweep exits 2 at its end (ReportCallback)
         if _debug():
             raise
-        print(f"crowdrl.run: error: {e}", file=sys.stderr)
-        if HydraConfig.get().mode.name != "MULTIRUN":
+        print(f"crowdrl.run: error: {e}", file=sys.stderr, flush=True)
+        if not multirun:
             sys.exit(2)
-        raise
-    multirun = HydraConfig.get().mode.name == "MULTIRUN"
+        # the callback reads the list of the imported module (this one may run as __main__)
+        from crowdrl import run as this_module
+
+        this_module.FAILED_RUNS.append(str(e))
+        return
+    except KeyboardInterrupt:
+        # Ctrl-C: one line, no traceback; checkpoints/last.pt resumes the run
+        print("crowdrl.run: interrupted; run the same command again to resume",
+              file=sys.stderr, flush=True)
+        sys.exit(130)
     if cfg.report and not multirun:
         from crowdrl.report.cli import build_report
 

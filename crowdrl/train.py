@@ -45,6 +45,7 @@ from crowdrl.io import (
     save_torch_atomic,
     truncate_csv,
 )
+from crowdrl.machine import warn_if_oversubscribed
 from crowdrl.methods import get_method
 from crowdrl.sim.outcome import Outcome
 
@@ -417,6 +418,7 @@ def train(spec: RunSpec, cfg: TrainConfig, run_dir: str | Path, *,
         check_resume_compatible(saved["config"], spec, cfg)
     if cfg.threads:
         torch.set_num_threads(cfg.threads)
+    warn_if_oversubscribed()
     torch.manual_seed(spec.seed)
     device = torch.device(spec.device)
 
@@ -439,6 +441,8 @@ def train(spec: RunSpec, cfg: TrainConfig, run_dir: str | Path, *,
         torch.set_rng_state(saved["torch_rng"])
         td = TensorDict(saved["td"], batch_size=[cfg.num_envs]).to(device)
         update, frames, wall0 = saved["update"], saved["frames"], saved["wall_s"]
+        print(f"[crowdrl] {run_dir}: resuming from update {update} of {cfg.num_updates} "
+              f"({frames:,} env-steps, {ckpt_path.name})", flush=True)
         truncate_csv(run_dir / "progress.csv", update)
         truncate_csv(run_dir / "curve.csv", update)
     else:
@@ -460,11 +464,11 @@ def train(spec: RunSpec, cfg: TrainConfig, run_dir: str | Path, *,
     series = set(cfg.series_updates)
     tracker = make_tracker(logger, run_dir)
     pbar = None
-    if cfg.progress:
-        from tqdm import tqdm
+    if cfg.progress:  # a tqdm bar on a terminal, else a line every ~5% (crowdrl.progress)
+        from crowdrl.progress import Progress
 
-        pbar = tqdm(total=cfg.num_updates, initial=update, desc=f"{spec.method}-{spec.reward}",
-                    unit="upd", dynamic_ncols=True)
+        pbar = Progress(cfg.num_updates, initial=update, desc=f"{spec.method}-{spec.reward}",
+                        unit="upd")
     t_start = time.perf_counter()
     interrupted = False
     last: dict[str, float] = {}
@@ -503,11 +507,10 @@ def train(spec: RunSpec, cfg: TrainConfig, run_dir: str | Path, *,
             if update in series:
                 copy_atomic(ckpt_path, series_path(run_dir, update))
             if pbar is not None:
-                pbar.update(1)
                 s = stats.summary()
-                pbar.set_postfix(fps=f"{cfg.frames_per_update / (t2 - t0):.0f}",
-                                 SR=f"{s.get('SR', float('nan')):.2f}",
-                                 ret=f"{s.get('episode_return', float('nan')):.1f}")
+                pbar.update(1, fps=f"{cfg.frames_per_update / (t2 - t0):.0f}",
+                            SR=f"{s.get('SR', float('nan')):.2f}",
+                            ret=f"{s.get('episode_return', float('nan')):.1f}")
     except KeyboardInterrupt:
         interrupted = True
         checkpoint()

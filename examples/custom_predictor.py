@@ -12,6 +12,7 @@ predictor name, one more a method (policy + predictor) that `crowdrl.train` can 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import tempfile
 
 import torch
@@ -61,16 +62,22 @@ register_method(Method("dampedvel", "Damped vel + HH Attn", "hh_attn", "damped_v
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--smoke", action="store_true", help="a seconds-long budget (tests)")
-    ap.add_argument("--out", default=None, help="run directory (default: a temporary one)")
+    ap.add_argument("--out", default=None,
+                    help="run directory to keep (default: a temporary one, removed at the end)")
     args = ap.parse_args()
     cfg = preset("smoke" if args.smoke else "cpu", progress=not args.smoke)
-    out = args.out or tempfile.mkdtemp(prefix="dampedvel-")
+    with contextlib.ExitStack() as stack:  # no --out: a temporary folder, removed at the end
+        out = args.out or stack.enter_context(tempfile.TemporaryDirectory(prefix="dampedvel-"))
+        run(args, cfg, out)
+
+
+def run(args: argparse.Namespace, cfg, out: str) -> None:
     train(RunSpec(method="dampedvel", reward="tgrf", seed=0), cfg, out)
     policy = load(out)
     res = evaluate(policy.step, policy.make_env, num_cases=10 if args.smoke else 500,
                    batch_size=10 if args.smoke else 100, progress=False)
     print(f"dampedvel: SR {res.summary['SR']:.3f} on {res.summary['num_cases']} test cases "
-          f"(run in {out})")
+          f"(run in {out}{'' if args.out else ', removed'})")
 
 
 if __name__ == "__main__":

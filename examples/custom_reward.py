@@ -8,22 +8,28 @@ config entry (``extra_terms`` + ``term_params``); the term is logged like the bu
     python examples/custom_reward.py             # the cpu preset: a real run (about an hour)
     python examples/custom_reward.py --smoke     # seconds: the wiring only
 
-The same term in a Hydra grid (this file imported as a plugin in every process):
+The same term in a Hydra grid (this file imported as a plugin in every process); it also
+registers the reward preset ``tgrf_heading`` (TGRF + this term), an option with no YAML:
 
     PYTHONPATH=examples python -m crowdrl.run -m plugins=[custom_reward] \\
-        reward.extra_terms=[r_heading] +reward.term_params.heading_weight=0.05 seed=0,1,2
+        reward=tgrf,tgrf_heading seed=0,1,2
+
+``examples/compare_rewards.py`` runs that grid and compares it with TGRF (``crowdrl-report
+--baseline reward=tgrf``).
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import tempfile
+from dataclasses import replace
 
 import torch
 
 from crowdrl.evaluate import evaluate
 from crowdrl.policy import load
-from crowdrl.rewards import register_term
+from crowdrl.rewards import PRESETS, register_term
 from crowdrl.train import RunSpec, preset, train
 
 
@@ -38,14 +44,26 @@ def r_heading(state, reward):
     return -reward.config.term_params["heading_weight"] * (1.0 - cos)
 
 
+# TGRF + r_heading as a reward preset: `reward=tgrf_heading` in a grid, no YAML needed
+PRESETS["tgrf_heading"] = replace(PRESETS["tgrf"], extra_terms=["r_heading"],
+                                  term_params={"heading_weight": 0.05},
+                                  provenance="examples/custom_reward.py: TGRF + r_heading")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--smoke", action="store_true", help="a seconds-long budget (tests)")
-    ap.add_argument("--out", default=None, help="run directory (default: a temporary one)")
+    ap.add_argument("--out", default=None,
+                    help="run directory to keep (default: a temporary one, removed at the end)")
     ap.add_argument("--weight", type=float, default=0.05, help="heading_weight")
     args = ap.parse_args()
     cfg = preset("smoke" if args.smoke else "cpu", progress=not args.smoke)
-    out = args.out or tempfile.mkdtemp(prefix="heading-")
+    with contextlib.ExitStack() as stack:  # no --out: a temporary folder, removed at the end
+        out = args.out or stack.enter_context(tempfile.TemporaryDirectory(prefix="heading-"))
+        run(args, cfg, out)
+
+
+def run(args: argparse.Namespace, cfg, out: str) -> None:
     spec = RunSpec(method="constvel", reward="tgrf", seed=0, plugins=["custom_reward"],
                    reward_overrides={"extra_terms": ["r_heading"],
                                      "term_params": {"heading_weight": args.weight}})

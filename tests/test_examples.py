@@ -21,7 +21,8 @@ def _run(cmd: list[str], **env: str) -> str:
 
 
 def test_every_example_has_a_test():
-    tested = {"custom_predictor.py", "custom_reward.py", "gym_pretrained.py", "slurm_grid.sh"}
+    tested = {"compare_rewards.py", "custom_predictor.py", "custom_reward.py",
+              "gym_pretrained.py", "slurm_grid.sh"}
     assert {p.name for p in EXAMPLES.iterdir() if p.suffix in (".py", ".sh")} == tested
 
 
@@ -80,3 +81,27 @@ def test_slurm_grid_locally(tmp_path):
          LAUNCHER="submitit_local")
     run = tmp_path / "table1" / "constvel-tgrf-orca-s0"
     assert (run / "COMPLETE").exists() and (run / "eval.json").exists()
+
+
+def test_compare_rewards_grid_and_baseline_report(tmp_path):
+    """The researcher's workflow: own reward term in a grid (no YAML), --baseline report."""
+    import pandas as pd
+
+    out = _run([sys.executable, str(EXAMPLES / "compare_rewards.py"), "--smoke",
+                "--out", str(tmp_path / "res")])
+    assert "Δ SR % [95% CI]" in out and "tgrf_heading" in out
+    tables = tmp_path / "res" / "compare" / "report" / "tables"
+    cmp = pd.read_csv(tables / "comparison.csv")
+    sr = cmp[cmp["metric"] == "SR"]
+    assert sr["reward"].tolist() == ["tgrf_heading"] and sr["n"].tolist() == [2]
+    assert "r_heading_per_step" in pd.read_csv(tables / "reward_balance.csv").columns
+    md = (tmp_path / "res" / "compare" / "report" / "report.md").read_text()
+    assert "Table I" not in md and "The paper's claims" not in md
+
+
+def test_examples_leave_no_temporary_folder(tmp_path):
+    tmp = tmp_path / "tmp"
+    tmp.mkdir()
+    out = _run([sys.executable, str(EXAMPLES / "custom_predictor.py"), "--smoke"],
+               TMPDIR=str(tmp))
+    assert "removed" in out and not list(tmp.glob("dampedvel-*"))

@@ -169,3 +169,32 @@ def test_a_policy_is_sized_from_its_spec(monkeypatch):
     monkeypatch.setattr(P, "make_env", no_env)
     policy = P.load("pretrained:constvel-tgrf-orca")
     assert policy.edges_shape == (20, 12)
+
+
+def test_a_plugins_method_and_reward_preset_need_no_yaml(tmp_path):
+    """plugins=[...] on the command line is imported before Hydra composes the config: the
+    method and the reward preset the plugin registers are options without a --config-dir."""
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    (tmp_path / "my_preset.py").write_text(
+        "from dataclasses import replace\n"
+        "import crowdrl_toy  # noqa: F401  (the method staymean and the term r_alive)\n"
+        "from crowdrl.rewards import PRESETS\n"
+        "PRESETS['tgrf_alive'] = replace(PRESETS['tgrf'], extra_terms=['r_alive'],\n"
+        "                                term_params={'alive': -0.01})\n")
+    root = Path(__file__).resolve().parents[1]
+    path = os.pathsep.join([str(tmp_path), str(root / "tests" / "plugins")])
+    out = subprocess.run([sys.executable, "-m", "crowdrl.run", "plugins=[my_preset]",
+                          "method=staymean", "reward=tgrf_alive", "--cfg", "job"], cwd=root,
+                         env={**os.environ, "PYTHONPATH": path}, capture_output=True,
+                         text=True, timeout=300)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert "name: staymean" in out.stdout and "name: tgrf_alive" in out.stdout
+    assert "- r_alive" in out.stdout and "alive: -0.01" in out.stdout
+    bad = subprocess.run([sys.executable, "-m", "crowdrl.run", "plugins=[no_such_plugin]"],
+                         cwd=root, capture_output=True, text=True, timeout=300)
+    assert bad.returncode == 2 and "Traceback" not in bad.stderr
+    assert "plugins: cannot import 'no_such_plugin'" in bad.stderr

@@ -100,8 +100,10 @@ def test_multirun_builds_the_report(grid):
     sweep, out = grid
     report = sweep / "report" / "report.md"
     assert report.exists()
-    table = (sweep / "report" / "tables" / "table1_orca.csv").read_text()
-    assert "Const vel + HH Attn" in table and "No pred + HH Attn" in table
+    # a grid of one's own: the neutral report (a summary per group), not the paper's tables
+    table = (sweep / "report" / "tables" / "summary.csv").read_text()
+    assert "constvel" in table and "nopred" in table
+    assert not (sweep / "report" / "tables" / "table1_orca.csv").exists()
 
 
 def test_rerun_skips_finished_runs(grid):
@@ -250,20 +252,28 @@ def test_evaluate_cli_errors_are_one_line(tmp_path):
 def test_tensorboard_logger_writes_event_files(tmp_path):
     """logger=tensorboard: progress, curve and checkpoint-series scalars in TensorBoard event
     files (offline), stepped by env-steps; the CSV files are written as always."""
+    import contextlib
+
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
     _run(*FAST, "train.checkpoint_series=2", "logger=tensorboard", f"results_dir={tmp_path}",
          "report=false")
     d = tmp_path / "default" / "constvel-tgrf-orca-s0"
     assert (d / "progress.csv").exists() and (d / "checkpoint_evals.csv").exists()
-    tags, steps = set(), {}
+    tags, steps, hparams = set(), {}, {}
     for f in (d / "tensorboard").rglob("events.out.tfevents.*"):
         acc = EventAccumulator(str(f))
         acc.Reload()
+        assert acc.Tags()["scalars"], f"{f.name} is an empty event file"
         for t in acc.Tags()["scalars"]:
             tags.add(t)
             steps.setdefault(t, []).extend(e.step for e in acc.Scalars(t))
+        with contextlib.suppress(KeyError):  # only the file with the hyperparameters has it
+            hparams.update(acc.PluginTagToContent("hparams"))
     assert {"train/SR", "train/loss_critic", "eval/SR", "checkpoints/SR"} <= tags
+    # the run's config as hyperparameters, with its final test metrics
+    assert "final/SR" in tags and "_hparams_/session_start_info" in hparams
+    assert b"train.lr" in hparams["_hparams_/session_start_info"]
     assert sorted(steps["train/SR"]) == [80, 160, 240]  # env-steps of updates 1, 2, 3
     assert sorted(steps["checkpoints/SR"]) == [160, 240]  # updates round(1.5) = 2 and 3
     out = _run("logger=neptune", f"results_dir={tmp_path}", check=False)
@@ -299,3 +309,26 @@ def test_code_commit_ignores_results_but_not_code(tmp_path: Path) -> None:
     assert commit() == clean
     (pkg / "io.py").write_text((pkg / "io.py").read_text() + "\n# changed\n")
     assert commit() == clean + "+dirty"
+
+
+def test_multirun_meeting_a_held_run_folder_says_one_line_and_goes_on(tmp_path):
+    """In a grid, a run folder held by another live process is one line on stderr (no Hydra
+    traceback), the other runs train, and the sweep exits 2."""
+    import socket
+
+    held = tmp_path / "g" / "nopred-tgrf-orca-s0"
+    held.mkdir(parents=True)
+    holder = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(600)"])
+    try:
+        (held / ".lock").write_text(f"{socket.gethostname()} {holder.pid}")
+        out = _run("-m", "method=nopred,constvel", "seed=0", *FAST, f"results_dir={tmp_path}",
+                   "sweep=g", "report=false", check=False)
+    finally:
+        holder.kill()
+        holder.wait()
+    assert out.returncode == 2 and "Traceback" not in out.stderr
+    errors = [ln for ln in out.stderr.splitlines() if ln.startswith("crowdrl.run: error")]
+    assert len(errors) == 1 and f"is being run by process {holder.pid}" in errors[0]
+    assert "1 run(s) of the sweep stopped with an error" in out.stderr
+    assert (tmp_path / "g" / "constvel-tgrf-orca-s0" / "COMPLETE").exists()
+    assert not (held / "COMPLETE").exists()

@@ -121,7 +121,8 @@ def test_bootstrap_timeout_option_runs(tmp_path):
 
 def test_no_pred_method_zeroes_r_pred(tmp_path, capsys):
     train(_spec("nopred"), _cfg(total_env_steps=24), tmp_path / "n")
-    assert "r_pred of reward 'tgrf' is zeroed" in capsys.readouterr().err
+    cap = capsys.readouterr()
+    assert cap.err.count("r_pred of reward 'tgrf' is zeroed") == 1 and "zeroed" not in cap.out
     rows = _rows(tmp_path / "n" / "progress.csv")
     vals = [float(r["r_pred_per_step"]) for r in rows]
     assert all(v == 0.0 or math.isnan(v) for v in vals)  # NaN: no episode finished yet
