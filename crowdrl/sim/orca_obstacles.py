@@ -16,8 +16,9 @@ Two parts, both following RVO2 2.0 (``RVOSimulator::addObstacle``, ``processObst
   the agent, within ``(time_horizon_obst * max_speed + radius)``), ordered as RVO2 orders them
   (by squared distance; ties in the kd-tree's traversal order, reproduced from each node's side of
   the agent and its subtree sizes), then each edge's line in that order, skipping an edge whose
-  velocity obstacle earlier lines already cover. The per-edge loop is sequential in RVO2 (the
-  coverage test reads the lines so far), so it runs as one vectorised step per neighbour slot.
+  velocity obstacle earlier lines already cover. A line does not depend on the ones before it,
+  so every slot's line and coverage test are computed at once; only RVO2's sequential choice of
+  which lines to add runs slot by slot.
 """
 
 from __future__ import annotations
