@@ -24,6 +24,7 @@ import torch  # noqa: E402
 from matplotlib.patches import Circle  # noqa: E402
 
 from crowdrl.io import atomic_write
+from crowdrl.sim.scenario import get_scenario  # noqa: E402
 
 
 def snapshot(env: Any, i: int = 0) -> dict[str, np.ndarray]:
@@ -45,8 +46,7 @@ def draw(ax: plt.Axes, snap: dict[str, np.ndarray], cfg: Any, title: str = "") -
     """Robot (yellow), goal (red star), visible (blue) / undetected (red) humans, sensor circle,
     and predicted positions (orange) when present."""
     ax.clear()
-    lim = max(cfg.arena_size, cfg.circle_radius if cfg.scenario == "circle_crossing"
-              else cfg.square_width / 2) + 1.0
+    lim = get_scenario(cfg.scenario).extent(cfg) + 1.0
     ax.set_xlim(-lim, lim)
     ax.set_ylim(-lim, lim)
     ax.set_aspect("equal")

@@ -325,6 +325,8 @@ class CrowdNavEnv(EnvBase):
         s["robot_vel"][idx] = 0.0
         s["robot_v"][idx] = 0.0
         for k, v in humans.items():
+            if k not in s:  # a scenario's own per-human key (e.g. human_start_time)
+                s[k] = v.new_zeros((self.num_envs, *v.shape[1:]))
             s[k][idx] = v
         s["neighbor_dist"][idx] = neighbor_dist_draw(self.rng, idx, cfg, self.dtype)
         s["time"][idx] = 0.0

@@ -10,7 +10,6 @@ import math
 from dataclasses import dataclass, fields, replace
 from typing import Any
 
-SCENARIOS = ("circle_crossing", "square_crossing")
 KINEMATICS = ("holonomic", "unicycle")
 STEP_ORDERS = ("reference", "post_move")
 TIMEOUTS = ("reference", "exact")
@@ -24,7 +23,7 @@ class SimConfig:
     """All parameters of the crowd simulator (reference defaults)."""
 
     # scenario
-    scenario: str = "circle_crossing"
+    scenario: str = "circle_crossing"  # a registered one (crowdrl.sim.scenario.SCENARIOS)
     num_humans: int = 20
     arena_size: float = 6.0  # robot start/goal uniform in [-a, a]^2
     circle_radius: float = 6.0 * math.sqrt(2.0)  # circle crossing: humans start on this circle
@@ -114,9 +113,11 @@ class SimConfig:
     def validate(self) -> SimConfig:
         """Raise ``ValueError`` naming the first invalid field."""
         from crowdrl.sim.humans import HUMAN_MODELS
+        from crowdrl.sim.scenario import scenario_names
 
         choices = {
-            "scenario": SCENARIOS, "human_model": tuple(HUMAN_MODELS), "kinematics": KINEMATICS,
+            "scenario": scenario_names(), "human_model": tuple(HUMAN_MODELS),
+            "kinematics": KINEMATICS,
             "step_order": STEP_ORDERS, "timeout": TIMEOUTS, "start_noise": START_NOISES,
             "arrival": ARRIVALS,
         }

@@ -22,7 +22,7 @@ from crowdrl.sim.geometry import (
 from crowdrl.sim.humans import get_human_model
 from crowdrl.sim.outcome import Outcome
 from crowdrl.sim.rng import BatchRNG
-from crowdrl.sim.scenario import goal_change_draw, resample_humans
+from crowdrl.sim.scenario import arrive_humans, get_scenario, goal_change_draw, resample_humans
 
 
 class SimState(TypedDict):
@@ -64,8 +64,20 @@ STATE_KEYS = tuple(SimState.__annotations__)
 
 def human_velocities(state: State, cfg: SimConfig) -> torch.Tensor:
     """New human velocities ``[B, N, 2]`` from the current state: the config's human model
-    (`crowdrl.sim.humans`)."""
-    return get_human_model(cfg.human_model)(state, cfg)
+    (`crowdrl.sim.humans`).
+
+    A scenario with waiting humans (a ``human_start_time [B, N]`` state key, e.g. delayed
+    circular crossing) holds each of them still until ``time`` reaches its start time: the model
+    sees it as an agent standing at its goal, and its velocity is 0. Without the key (every
+    other scenario) this is the model alone.
+    """
+    model = get_human_model(cfg.human_model)
+    start = state.get("human_start_time")
+    if start is None:
+        return model(state, cfg)
+    waiting = (state["time"][:, None] < start)[..., None]
+    held = dict(state, human_goal=torch.where(waiting, state["human_pos"], state["human_goal"]))
+    return torch.where(waiting, torch.zeros_like(state["human_vel"]), model(held, cfg))
 
 
 def human_future(state: State, cfg: SimConfig, steps: int) -> torch.Tensor:
@@ -77,12 +89,16 @@ def human_future(state: State, cfg: SimConfig, steps: int) -> torch.Tensor:
     s = {k: state[k] for k in ("human_pos", "human_vel", "human_goal", "human_radius",
                                "human_v_pref", "neighbor_dist", "robot_pos", "robot_vel",
                                "robot_goal")}
+    if "human_start_time" in state:  # waiting humans start inside the horizon on time
+        s["human_start_time"], s["time"] = state["human_start_time"], state["time"]
     out = []
     for _ in range(steps):
         v = human_velocities(s, cfg)
         s["human_vel"] = v
         s["human_pos"] = s["human_pos"] + v * cfg.dt
         s["robot_pos"] = s["robot_pos"] + s["robot_vel"] * cfg.dt
+        if "time" in s:
+            s["time"] = s["time"] + cfg.dt
         out.append(s["human_pos"])
     return torch.stack(out, dim=2)
 
@@ -146,16 +162,16 @@ def assess(state: State, cfg: SimConfig) -> tuple[torch.Tensor, torch.Tensor, to
 
 
 def step_humans_events(state: State, rng: BatchRNG, cfg: SimConfig) -> None:
-    """In place, after the move: random goal changes every 5 s, then arrivals (respawn or new
-    goal)."""
-    if cfg.random_goal_changing and cfg.goal_change_chance > 0:
+    """In place, after the move: random goal changes every 5 s (scenarios that have them), then
+    arrivals (``‖goal - pos‖ < radius``), handled as the scenario says (respawn, new goal...)."""
+    if cfg.random_goal_changing and cfg.goal_change_chance > 0 and get_scenario(
+            cfg.scenario).goal_changes:
         due = (state["step_count"] % cfg.goal_change_every) == 0
         change = goal_change_draw(rng, cfg, state["human_pos"].dtype) & due[:, None]
         resample_humans(rng, state, change, cfg, mode="goal")
     arrived = torch.linalg.vector_norm(state["human_goal"] - state["human_pos"],
                                        dim=-1) < state["human_radius"]
-    resample_humans(rng, state, arrived, cfg,
-                    mode="respawn" if cfg.arrival_mode == "respawn" else "goal")
+    arrive_humans(rng, state, arrived, cfg)
 
 
 def check_finite(state: State) -> None:

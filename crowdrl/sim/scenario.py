@@ -11,14 +11,24 @@ On CPU (float32 / float64) :func:`sample_attributes`, :func:`sample_robot` and
 :func:`place_humans` run the C++ port of this code (:mod:`crowdrl.sim.scenario_native`: the same
 draws and decisions, differing from the torch code here only by the last ulp of sin / cos); the
 torch code is the CUDA path and runs everywhere with ``CROWDRL_SCENARIO_NATIVE=0``.
+
+**Scenario registry.** ``cfg.scenario`` names a :class:`Scenario` of :data:`SCENARIOS`: its robot
+sampler, its human spawner, what happens when a human reaches its goal, whether CN++'s random
+goal changes apply, and its drawing extent. The two crossings above are registered at the end of
+this file; the field's named scenarios are one file each in :mod:`crowdrl.sim.scenarios`, and a
+plugin adds one with ``register_scenario(Scenario("my_scene", ...))``. The env and the simulator
+call only :func:`sample_robot`, :func:`spawn_humans` and :func:`arrive_humans`, which dispatch.
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
+from dataclasses import dataclass
 
 import torch
 
+from crowdrl.registry import add, lookup
 from crowdrl.sim import scenario_native
 from crowdrl.sim.config import SimConfig
 from crowdrl.sim.rng import BatchRNG
@@ -69,10 +79,10 @@ def sample_attributes(
     return r0 + (r1 - r0) * u[..., 0], v0 + (v1 - v0) * u[..., 1]
 
 
-def sample_robot(
+def _crossing_robot(
     rng: BatchRNG, idx: torch.Tensor, cfg: SimConfig, dtype: torch.dtype
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """Robot start, goal ``[b, 2]`` and heading ``[b]``.
+    """Robot start, goal ``[b, 2]`` and heading ``[b]`` of circle / square crossing.
 
     Holonomic: start and goal uniform in the arena square, at least ``robot_goal_min_dist`` apart,
     heading pi/2. Unicycle: start on the arena circle, goal in the square at least
@@ -288,7 +298,7 @@ def _place_humans_torch(
     return pos, goal
 
 
-def spawn_humans(
+def _crossing_spawn(
     rng: BatchRNG, idx: torch.Tensor, cfg: SimConfig, robot_pos: torch.Tensor,
     robot_goal: torch.Tensor, dtype: torch.dtype,
 ) -> dict[str, torch.Tensor]:
@@ -349,6 +359,19 @@ def resample_humans(
         state[k][env_idx] = v
 
 
+def _crossing_arrive(rng: BatchRNG, state: dict[str, torch.Tensor], which: torch.Tensor,
+                     cfg: SimConfig) -> None:
+    """Arrivals of circle / square crossing: respawn or a new goal (``cfg.arrival_mode``)."""
+    resample_humans(rng, state, which, cfg,
+                    mode="respawn" if cfg.arrival_mode == "respawn" else "goal")
+
+
+def _crossing_extent(cfg: SimConfig) -> float:
+    """Half-width of the area circle / square crossing use (for drawing)."""
+    return max(cfg.arena_size, cfg.circle_radius if cfg.scenario == "circle_crossing"
+               else cfg.square_width / 2)
+
+
 def goal_change_draw(rng: BatchRNG, cfg: SimConfig, dtype: torch.dtype) -> torch.Tensor:
     """Which humans change goal this step (each independently with ``goal_change_chance``)."""
     u = rng.uniform(None, (cfg.num_humans,), SLOT_GOAL_CHANCE, dtype)
@@ -363,3 +386,82 @@ def neighbor_dist_draw(
         return torch.full((idx.shape[0],), cfg.orca_neighbor_dist, dtype=dtype, device=idx.device)
     lo, hi = cfg.orca_neighbor_dist_range
     return lo + (hi - lo) * rng.uniform(idx, (1,), SLOT_NEIGHBOR, dtype)[:, 0]
+
+
+# ---------------------------------------------------------------------------- the registry
+RobotSampler = Callable[[BatchRNG, torch.Tensor, SimConfig, torch.dtype],
+                        tuple[torch.Tensor, torch.Tensor, torch.Tensor]]
+HumanSpawner = Callable[[BatchRNG, torch.Tensor, SimConfig, torch.Tensor, torch.Tensor,
+                         torch.dtype], dict[str, torch.Tensor]]
+ArrivalRule = Callable[[BatchRNG, dict[str, torch.Tensor], torch.Tensor, SimConfig], None]
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """One scenario: where the robot and the humans start and go.
+
+    ``robot(rng, idx, cfg, dtype) -> (start [b, 2], goal [b, 2], heading [b])``;
+    ``spawn(rng, idx, cfg, robot_pos, robot_goal, dtype) -> {"human_pos", "human_goal",
+    "human_vel", "human_radius", "human_v_pref", ...}`` (``[b, N, ...]``; a scenario may add a
+    per-human key of its own, e.g. ``human_start_time``, which the env then keeps in its state);
+    ``arrive(rng, state, which [B, N], cfg)`` changes in place the humans ``which`` that reached
+    their goal; ``goal_changes``: whether CN++'s random goal changes (``random_goal_changing``)
+    apply; ``extent(cfg)``: half-width of the square that holds the scene (drawing). Every draw
+    must come from ``rng`` with slot numbers of the scenario's own, so test case ``k`` is the
+    same scene in every run.
+    """
+
+    name: str
+    robot: RobotSampler
+    spawn: HumanSpawner
+    arrive: ArrivalRule
+    extent: Callable[[SimConfig], float]
+    goal_changes: bool = True
+
+
+SCENARIOS: dict[str, Scenario] = {}
+
+
+def register_scenario(scenario: Scenario, *, replace: bool = False) -> Scenario:
+    """Register ``scenario`` under ``scenario.name`` (ValueError if another holds the name)."""
+    return add(SCENARIOS, scenario.name, scenario, kind="scenario", replace=replace)
+
+
+def scenario_names() -> tuple[str, ...]:
+    """The registered scenario names (the built-in ones imported first)."""
+    import crowdrl.sim.scenarios  # noqa: F401  (registers the named scenarios)
+
+    return tuple(SCENARIOS)
+
+
+def get_scenario(name: str) -> Scenario:
+    """The registered scenario ``name`` (ValueError naming the registered ones)."""
+    if name not in SCENARIOS:
+        scenario_names()
+    return lookup(SCENARIOS, name, kind="scenario", adder="register_scenario")
+
+
+def sample_robot(
+    rng: BatchRNG, idx: torch.Tensor, cfg: SimConfig, dtype: torch.dtype
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Robot start, goal ``[b, 2]`` and heading ``[b]`` of the envs ``idx`` (``cfg.scenario``)."""
+    return get_scenario(cfg.scenario).robot(rng, idx, cfg, dtype)
+
+
+def spawn_humans(
+    rng: BatchRNG, idx: torch.Tensor, cfg: SimConfig, robot_pos: torch.Tensor,
+    robot_goal: torch.Tensor, dtype: torch.dtype,
+) -> dict[str, torch.Tensor]:
+    """All humans of the envs ``idx`` (``cfg.scenario``): attributes, starts, goals."""
+    return get_scenario(cfg.scenario).spawn(rng, idx, cfg, robot_pos, robot_goal, dtype)
+
+
+def arrive_humans(rng: BatchRNG, state: dict[str, torch.Tensor], which: torch.Tensor,
+                  cfg: SimConfig) -> None:
+    """In place: what ``cfg.scenario`` does with the humans ``which [B, N]`` at their goal."""
+    get_scenario(cfg.scenario).arrive(rng, state, which, cfg)
+
+
+for _name in ("circle_crossing", "square_crossing"):
+    register_scenario(Scenario(_name, _crossing_robot, _crossing_spawn, _crossing_arrive,
+                               _crossing_extent))
