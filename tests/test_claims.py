@@ -180,9 +180,14 @@ def test_comparison_table_lists_every_paper_row(synthetic: pd.DataFrame):
     row = shown[(shown["Reward"] == "With TGRF (Ours)") & (shown["Method"] == "GST + HH Attn")]
     assert row.iloc[0]["Mean(σ) of SR: paper"] == "94.1 (2.8)"
     assert row.iloc[0]["SR (%): crowdrl, seed mean"].startswith("95.0 [")
+    # the paper-comparable Mean(σ) (from 0.96 M env-steps) beside the whole-curve one
+    assert list(shown.columns[2:5]) == [
+        "Mean(σ) of SR: paper",
+        "Mean(σ) of SR: crowdrl, from 0.96 M env-steps (paper-comparable)",
+        "Mean(σ) of SR: crowdrl, whole learning curve"]
     compact = format_comparison(cmp, ())
-    assert list(compact.columns) == list(shown.columns[:7])
-    assert compact.equals(shown.iloc[:, :7])
+    assert list(compact.columns) == list(shown.columns[:8])
+    assert compact.equals(shown.iloc[:, :8])
 
 
 def test_report_has_claims_and_paper_side_by_side(tmp_path: Path):
