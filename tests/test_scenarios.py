@@ -261,3 +261,19 @@ def test_crowd_navigation_goals_ahead_in_the_disc():
     changed = (st["human_goal"] != g).any(-1)
     assert torch.equal(changed, which)
     assert abs(turn(p[3, 4], st["human_goal"][3, 4]).item()) <= math.pi / 4 + 1e-4
+
+
+@pytest.mark.parametrize("scenario", NAMED)
+def test_named_scenarios_face_the_goal_and_run_unicycle_and_float64(scenario):
+    env = CrowdNavEnv(3, scenario=scenario, num_humans=5, phase="test", kinematics="unicycle",
+                      reward="liu", dtype=torch.float64)
+    td = env.reset()
+    s = env.state
+    d = s["robot_goal"] - s["robot_pos"]
+    torch.testing.assert_close(s["robot_theta"], torch.atan2(d[:, 1], d[:, 0]))
+    assert s["human_pos"].dtype == torch.float64
+    for _ in range(5):
+        td.set("action", torch.tensor([[0.05, 0.0]] * 3, dtype=torch.float64))
+        _, td = env.step_and_reset(td)
+    assert bool(torch.isfinite(env.state["human_pos"]).all())
+    assert bool(torch.isfinite(env.state["robot_pos"]).all())
