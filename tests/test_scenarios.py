@@ -277,3 +277,12 @@ def test_named_scenarios_face_the_goal_and_run_unicycle_and_float64(scenario):
         _, td = env.step_and_reset(td)
     assert bool(torch.isfinite(env.state["human_pos"]).all())
     assert bool(torch.isfinite(env.state["robot_pos"]).all())
+
+
+def test_scenario_state_keys_survive_a_checkpoint():
+    env, _ = _env("delayed_circular_crossing", n=4, b=2)
+    saved = env.get_state()
+    fresh = CrowdNavEnv(2, scenario="delayed_circular_crossing", num_humans=4, phase="test")
+    fresh.set_state(saved)  # a resumed run: a new env, no reset
+    assert torch.equal(fresh.state["human_start_time"], env.state["human_start_time"])
+    assert "human_start_time" not in CrowdNavEnv(2, num_humans=4).state

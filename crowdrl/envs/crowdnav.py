@@ -28,7 +28,7 @@ from crowdrl.sim import core
 from crowdrl.sim.config import SimConfig
 from crowdrl.sim.core import Outcome
 from crowdrl.sim.rng import BatchRNG, derive_key
-from crowdrl.sim.scenario import neighbor_dist_draw, sample_robot, spawn_humans
+from crowdrl.sim.scenario import get_scenario, neighbor_dist_draw, sample_robot, spawn_humans
 from crowdrl.sim.sensing import robot_node, spatial_edges, visibility
 
 PHASES = {"train": 2, "test": 1, "val": 0}
@@ -153,6 +153,8 @@ class CrowdNavEnv(EnvBase):
             "pos_hist": torch.zeros(b, self.M, n, 2, dtype=dt, device=dev),
             "vis_hist": torch.zeros(b, self.M, n, dtype=torch.bool, device=dev),
         }
+        for k in get_scenario(self.cfg.scenario).human_keys:  # e.g. human_start_time
+            s[k] = torch.zeros(b, n, dtype=dt, device=dev)
         if self.predictor is not None and self.predictor.needs_velocity:
             s["seen_vel"] = zn2.clone()  # each human's last observed velocity (0: never seen)
         if self.K:
@@ -325,8 +327,6 @@ class CrowdNavEnv(EnvBase):
         s["robot_vel"][idx] = 0.0
         s["robot_v"][idx] = 0.0
         for k, v in humans.items():
-            if k not in s:  # a scenario's own per-human key (e.g. human_start_time)
-                s[k] = v.new_zeros((self.num_envs, *v.shape[1:]))
             s[k][idx] = v
         s["neighbor_dist"][idx] = neighbor_dist_draw(self.rng, idx, cfg, self.dtype)
         s["time"][idx] = 0.0

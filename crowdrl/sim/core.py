@@ -56,6 +56,7 @@ class EnvState(SimState, total=False):
     seen_vel: Tensor  # [B, N, 2] last observed velocities (const_vel predictors)
     pred_pos: Tensor  # [B, N, K, 2] the last predictions (methods with a predictor)
     pred_mask: Tensor  # [B, N] bool
+    human_start_time: Tensor  # [B, N] a scenario's key (delayed circular crossing): wait until
 
 
 State = SimState

@@ -402,8 +402,9 @@ class Scenario:
 
     ``robot(rng, idx, cfg, dtype) -> (start [b, 2], goal [b, 2], heading [b])``;
     ``spawn(rng, idx, cfg, robot_pos, robot_goal, dtype) -> {"human_pos", "human_goal",
-    "human_vel", "human_radius", "human_v_pref", ...}`` (``[b, N, ...]``; a scenario may add a
-    per-human key of its own, e.g. ``human_start_time``, which the env then keeps in its state);
+    "human_vel", "human_radius", "human_v_pref", *human_keys}`` (``[b, N, ...]``);
+    ``human_keys``: the scenario's own per-human state keys (``[B, N]`` floats, e.g.
+    ``human_start_time``; the env allocates them, checkpoints keep them);
     ``arrive(rng, state, which [B, N], cfg)`` changes in place the humans ``which`` that reached
     their goal; ``goal_changes``: whether CN++'s random goal changes (``random_goal_changing``)
     apply; ``extent(cfg)``: half-width of the square that holds the scene (drawing). Every draw
@@ -417,6 +418,7 @@ class Scenario:
     arrive: ArrivalRule
     extent: Callable[[SimConfig], float]
     goal_changes: bool = True
+    human_keys: tuple[str, ...] = ()
 
 
 SCENARIOS: dict[str, Scenario] = {}

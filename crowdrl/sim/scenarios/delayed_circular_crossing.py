@@ -65,4 +65,5 @@ def turn_back(rng: BatchRNG, state: dict[str, Tensor], which: Tensor, cfg: SimCo
 
 
 register_scenario(Scenario("delayed_circular_crossing", robot, spawn, turn_back,
-                           lambda cfg: radius(cfg) + 1.0, goal_changes=False))
+                           lambda cfg: radius(cfg) + 1.0, goal_changes=False,
+                           human_keys=("human_start_time",)))
