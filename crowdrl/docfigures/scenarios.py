@@ -47,7 +47,7 @@ def figure(out: Path, steps: int = 6) -> Path:
     names = scenario_names()
     cols = 4
     rows = -(-len(names) // cols)
-    fig, axes = plt.subplots(rows, cols, figsize=(3.2 * cols, 3.3 * rows))
+    fig, axes = plt.subplots(rows, cols, figsize=(3.0 * cols, 3.1 * rows))
     for ax, name in zip(axes.flat, names, strict=False):
         env = _env(name, 1)
         td = env.reset(TensorDict({"case_id": torch.zeros(1, dtype=torch.int64)}, batch_size=[1]))
@@ -66,6 +66,8 @@ def figure(out: Path, steps: int = 6) -> Path:
         lim = min(get_scenario(name).extent(env.cfg), VIEW) + 1.0  # traffic streams: cut off
         ax.set_xlim(-lim, lim)
         ax.set_ylim(-lim, lim)
+        for text in ax.texts:  # labels of humans beyond the view stay out of the layout
+            text.set_clip_on(True)
         ax.title.set_fontsize(8)
         ax.tick_params(labelsize=6)
     for ax in list(axes.flat)[len(names):]:
