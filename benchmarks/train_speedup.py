@@ -56,29 +56,32 @@ def main() -> None:
     ap.add_argument("--json", type=Path, default=None)
     args = ap.parse_args()
     trees = {"new": HERE, "base": args.base.resolve()}
-    commits = {k: commit_of(t) for k, t in trees.items()}
-    results = []
+    doc = {"benchmark": "train_speedup", "method": args.method, "updates_timed": args.updates,
+           "results": [], "commits": {k: commit_of(t) for k, t in trees.items()},
+           "cpu": cpu_model(), "threads": args.threads, "torch": torch.__version__,
+           "note": args.note}
     for size in args.sizes:
-        rounds = []
+        res: dict = {"size": size, "rounds": []}
+        doc["results"].append(res)
         for r in range(args.rounds):
             for name, tree in trees.items():
                 row = run_tree(tree, size, args.updates, args.threads, args.method)
-                rounds.append({"round": r, "code": name, "env_steps_per_s": row["env_steps_per_s"],
-                               "seconds_per_update": row["seconds_per_update"]})
+                res["rounds"].append({"round": r, "code": name,
+                                      "env_steps_per_s": row["env_steps_per_s"],
+                                      "seconds_per_update": row["seconds_per_update"]})
                 print(f"[train_speedup] {size} round {r} {name}: "
                       f"{row['env_steps_per_s']:.0f} env-steps/s", file=sys.stderr, flush=True)
-        mean = {k: statistics.mean(x["env_steps_per_s"] for x in rounds if x["code"] == k)
-                for k in trees}
-        results.append({"size": size, "rounds": rounds, "mean_env_steps_per_s": mean,
-                        "ratio_new_over_base": mean["new"] / mean["base"]})
-    doc = {"benchmark": "train_speedup", "method": args.method, "updates_timed": args.updates,
-           "results": results, "commits": commits, "cpu": cpu_model(), "threads": args.threads,
-           "torch": torch.__version__, "note": args.note}
-    text = json.dumps(doc, indent=2)
-    print(text)
-    if args.json is not None:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(text + "\n")
+            done = {k: [x["env_steps_per_s"] for x in res["rounds"] if x["code"] == k]
+                    for k in trees}
+            res["mean_env_steps_per_s"] = {k: statistics.mean(v) for k, v in done.items()}
+            res["ratio_new_over_base"] = (res["mean_env_steps_per_s"]["new"]
+                                          / res["mean_env_steps_per_s"]["base"])
+            # per round (each pair ran back to back): the spread the machine's load gives
+            res["round_ratios"] = [n / b for n, b in zip(done["new"], done["base"], strict=True)]
+            if args.json is not None:  # written after every round: a cut-off run keeps them
+                args.json.parent.mkdir(parents=True, exist_ok=True)
+                args.json.write_text(json.dumps(doc, indent=2) + "\n")
+    print(json.dumps(doc, indent=2))
 
 
 if __name__ == "__main__":
