@@ -286,3 +286,14 @@ def test_scenario_state_keys_survive_a_checkpoint():
     fresh.set_state(saved)  # a resumed run: a new env, no reset
     assert torch.equal(fresh.state["human_start_time"], env.state["human_start_time"])
     assert "human_start_time" not in CrowdNavEnv(2, num_humans=4).state
+
+
+@pytest.mark.slow
+def test_docfigures_scenarios_draws_and_tabulates_every_scenario(tmp_path):
+    from crowdrl.docfigures.scenarios import baseline, figure
+
+    assert figure(tmp_path / "s.png").stat().st_size > 10_000
+    text = baseline(3, tmp_path / "b.md", batch_size=3).read_text()
+    rows = [line for line in text.splitlines() if line.startswith("| ") and "SR" not in line]
+    assert [r.split("|")[1].strip() for r in rows] == list(S.scenario_names())
+    assert "Command: `nice -n 10 python -m crowdrl.docfigures.scenarios baseline --cases 3`" in text
