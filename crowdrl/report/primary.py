@@ -180,8 +180,10 @@ def evaluate(s: pd.DataFrame, c: Contrast) -> dict[str, Any]:
         n_a, n_b, paired = a.size, 0, {}
     else:
         w = stratified_welch([(list(va.values()), list(vb.values())) for va, vb in pairs])
-        strata = ", ".join(f"{method_label(a.method)} {len(va)}/{len(vb)}"
-                           for (a, _), (va, vb) in zip(c.strata, pairs, strict=True))
+        strata = ", ".join(
+            f"{method_label(a.method)} {len(va)}/{len(vb)}" if a.method == b.method else
+            f"{method_label(a.method)} {len(va)} / {method_label(b.method)} {len(vb)}"
+            for (a, b), (va, vb) in zip(c.strata, pairs, strict=True))
         n_a, n_b = sum(len(va) for va, _ in pairs), sum(len(vb) for _, vb in pairs)
         paired = _paired(pairs)
     return {"id": c.id, "claim": c.claim, "humans": c.humans, "contrast": c.text,
