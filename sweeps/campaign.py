@@ -36,8 +36,9 @@ in a snapshot, and `next` says so).
 Order: the runs behind the shipped policies, then seed 0 of Tables I and II, then seeds 1 and 2,
 then Fig. 8 and the [13]-constants sensitivity; then the labelled extras (`EXTRA`): the
 SF-trained GST row and Truth with the fork's [13] constants. Last the follow-up
-(`FOLLOWUP`, docs/analysis-plan.md): seeds 3-7 of the eight Tier-1 groups, one seed at a time
-over all eight (so a contrast's arms at a seed tend to share a sitting and its machine), then
+(`FOLLOWUP`, docs/analysis-plan.md): first a DS-RNN policy to ship (`shipped`), then seeds 3-7
+of the eight Tier-1 groups, one seed at a time over all eight (so a contrast's arms at a seed
+tend to share a sitting and its machine), then
 the fair tuning of Const vel + HH Attn (`results/tuning/`), seed by seed, then claim 1 at 8 M
 env-steps (`budget8m`, preset `cpu8m`) and claim 3 under the paper's profile (`claim3_paper`,
 preset `paper`): these two grids fix their own preset (`FIXED_TRAIN`). The follow-up belongs
@@ -70,14 +71,15 @@ SNAPSHOTS = ".campaign"  # under ROOT: the launched lanes' code snapshots (git w
 RESULTS = ROOT / "results"
 TRAIN = "cpu"  # the default training preset
 GRIDS = ("table1", "table2", "fig8", "table1_fork", "table2_sfgst", "table1_fork_truth",
-         "seeds8", "seeds8_sf", "tune_lr1e-3", "tune_lr5e-4", "tune_lr2e-3", "budget8m",
-         "claim3_paper")
+         "shipped", "seeds8", "seeds8_sf", "tune_lr1e-3", "tune_lr5e-4", "tune_lr2e-3",
+         "budget8m", "claim3_paper")
 EXTRA = ("table2_sfgst", "table1_fork_truth")  # labelled extra rows: run last, not in the 66
 # the decisive-verdicts follow-up (docs/analysis-plan.md): seeds 3-7, then the fair tuning
 SEEDS8 = ("seeds8", "seeds8_sf")
+SHIPPED = ("shipped",)  # a policy to ship (results/shipped/, not a campaign row): run first
 TUNING = ("tune_lr1e-3", "tune_lr5e-4", "tune_lr2e-3")
 BUDGET = ("budget8m", "claim3_paper")  # budget and profile (docs/analysis-plan.md section 2)
-FOLLOWUP = SEEDS8 + TUNING + BUDGET
+FOLLOWUP = SHIPPED + SEEDS8 + TUNING + BUDGET
 FIXED_TRAIN = {"budget8m": "cpu8m", "claim3_paper": "paper"}  # grids with a preset of their own
 # default minutes relative to the cpu preset's, until a finished run gives measured ones
 # (cpu8m: 4x the env-steps; paper: ~7x, its small batches at one busy thread)
@@ -173,7 +175,8 @@ def campaign(train: str = TRAIN) -> list[Run]:
         seed = int(r.name.rsplit("-s", 1)[1])
         first = r.name in PRETRAINED and r.grid in ("table1", "table2")
         phase = (4 + BUDGET.index(r.grid) if r.grid in BUDGET else 3 if r.grid in TUNING
-                 else 2 if r.grid in SEEDS8 else int(r.grid in EXTRA))
+                 else 2 if r.grid in SEEDS8 else 1.5 if r.grid in SHIPPED
+                 else int(r.grid in EXTRA))
         return (not first, phase, r.grid not in FOLLOWUP and GRIDS.index(r.grid) >= 2, seed,
                 GRIDS.index(r.grid))
 
