@@ -74,7 +74,7 @@ def test_write_files(runs, tmp_path):
     assert set(s["metrics"]) == set(METRIC_DOCS)
     metric_keys = set(s) - {"schema_version", "num_cases", "case_offset", "env", "metrics",
                             "episode_columns", "native"}
-    assert set(s["native"]) == {"attn", "gru", "gst", "orca", "scenario", "sf"}
+    assert set(s["native"]) == {"attn", "gru", "gst", "lidar", "orca", "scenario", "sf"}
     assert metric_keys <= set(s["metrics"])  # every metric is documented
     df = pd.read_csv(tmp_path / "episodes.csv")
     assert len(df) == 12 and df["case_id"].tolist() == list(range(12))

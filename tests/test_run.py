@@ -55,7 +55,7 @@ def test_multirun_writes_every_run(grid):
         assert int(last["update"]) == 3 and int(last["cases"]) == 6
         assert float(last["SR"]) == ev["SR"] and float(last["PL_ref"]) == ev["PL_ref"]
         marker = json.loads((d / "COMPLETE").read_text())
-        assert set(marker["native"]) == {"attn", "gru", "gst", "orca", "scenario", "sf"}
+        assert set(marker["native"]) == {"attn", "gru", "gst", "lidar", "orca", "scenario", "sf"}
 
 
 def test_the_in_memory_evaluation_is_model_pt_s(grid):
