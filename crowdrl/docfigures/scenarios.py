@@ -23,6 +23,7 @@ import matplotlib
 import torch
 
 from crowdrl.docfigures import save
+from crowdrl.machine import cpu_model
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402  (after selecting the Agg backend)
@@ -75,16 +76,6 @@ def figure(out: Path, steps: int = 6) -> Path:
     return save(fig, out)
 
 
-def _cpu() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown"
-
-
 def baseline(cases: int, out: Path, batch_size: int = 100) -> Path:
     """The ORCA robot's SR / CR / NT on ``cases`` test cases of every scenario, as Markdown."""
     from crowdrl.baselines import OrcaRobotPolicy
@@ -109,7 +100,7 @@ def baseline(cases: int, out: Path, batch_size: int = 100) -> Path:
         "other options at their defaults. SR / CR: success / collision rate; NT: mean time (s) "
         "of the successful episodes.".format(cases - 1),
         "",
-        f"CPU: {_cpu()} ({platform.machine()}), 2 cores shared with other jobs, `nice -n 10`.",
+        f"CPU: {cpu_model()} ({platform.machine()}), 2 cores shared with other jobs, `nice -n 10`.",
         f"Command: `nice -n 10 python -m crowdrl.docfigures.scenarios baseline --cases {cases}`",
         "",
         "| scenario | SR | CR | NT (s) | wall (s) |",
