@@ -4,8 +4,9 @@
 (``_reset`` + ``case_id``) to the next unassigned test case, until every case has run once.
 Envs without work left re-run their last case and their results are ignored. All per-step
 bookkeeping is vectorised over the batch (:class:`_Accumulators`); the only Python work per
-finished episode is gathering its row. See ``docs/evaluation.md`` for the metric definitions and
-the ``eval.json`` schema.
+finished episode is gathering its row. A robot-free rollout of the same humans runs in
+lockstep (:class:`_HumansAlone`) for what the robot costs them (the ``human_*`` columns). See
+``docs/evaluation.md`` for the metric definitions and the ``eval.json`` schema.
 """
 
 from __future__ import annotations
@@ -30,6 +31,8 @@ from crowdrl.metrics import (
     MOVE_EPS,
     PERSONAL_SPACE,
     heading_change,
+    human_costs,
+    human_episode_costs,
     summarize,
     third_difference,
     time_to_collision,
@@ -64,6 +67,15 @@ EPISODE_COLUMNS: dict[str, str] = {
     "jerk": "mean norm of the third difference of the position / dt^3 (m/s^3), NaN if < 3 steps",
     "spl": "success * start_goal_dist / max(start_goal_dist, path_length)",
     "return": "sum of reward",
+    "human_delay": "mean over the counted humans of the delay to the first goal, robot vs "
+                   "robot-free rollout (s; a non-arrival counts as the episode's end; humans "
+                   "arriving in neither excluded), NaN if none is counted",
+    "human_delay_max": "largest such delay (s), NaN if none is counted",
+    "human_delay_n": "number of humans counted in human_delay",
+    "human_extra_path": "mean over the humans of the walked distance with the robot minus "
+                        "without it over the episode (m)",
+    "human_closest": "mean over the humans of each one's closest surface distance to the "
+                     "robot over the assessed states (m)",
 }
 
 
@@ -178,6 +190,92 @@ class _Accumulators:
             "return": s["return"][idx],
             **{f"term_{n}": s[f"term_{n}"][idx] for n in self.terms},
         }
+        return {k: v.detach().cpu() for k, v in rec.items()}
+
+
+class _HumansAlone:
+    """The paired robot-free rollout: the env's humans stepped in lockstep with it, the robot
+    removed from what they react to (``robot_visible=False``).
+
+    Each env slot starts as a copy of the env's freshly reset state and RNG stream, so the
+    humans, their goal changes and respawns are drawn from the same per-case stream; the robot
+    is only carried along at the env's positions, for the clearance of goal and respawn
+    placement. With an invisible robot it is therefore the env's own human rollout, bit for bit.
+    The env's state and RNG are only read.
+    """
+
+    def __init__(self, env: Any) -> None:
+        from crowdrl.sim import core
+        from crowdrl.sim.rng import BatchRNG
+        from crowdrl.sim.scenario import get_scenario
+
+        self.env, self.core = env, core
+        self.cfg = env.cfg.replace(robot_visible=False)
+        keys = (*core.STATE_KEYS, *get_scenario(env.cfg.scenario).human_keys)
+        self.state = {k: env.state[k].clone() for k in keys}
+        self.rng = BatchRNG(env.num_envs, env.device, backend=env.rng.backend)
+        self.rng.key, self.rng.counter = env.rng.key.clone(), env.rng.counter.clone()
+
+    def start(self, mask: torch.Tensor) -> None:
+        """Copy the env's state and RNG streams of the (just reset) envs in ``mask``."""
+        src = self.env.state
+        for k, v in self.state.items():
+            self.state[k] = torch.where(mask.reshape(-1, *[1] * (v.dim() - 1)), src[k], v)
+        self.rng.key = torch.where(mask, self.env.rng.key, self.rng.key)
+        self.rng.counter = torch.where(mask, self.env.rng.counter, self.rng.counter)
+
+    def step(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """One step of the humans alone, after the env's; returns ``(moved (m), arrived)``."""
+        c, s = self.core, self.state
+        vel = c.human_velocities(s, self.cfg)
+        zero = torch.zeros_like(s["robot_v"])
+        new = c.move(s, s["robot_vel"], zero, zero, vel, self.cfg)
+        new["robot_pos"] = self.env.state["robot_pos"].clone()
+        moved = torch.linalg.vector_norm(vel, dim=-1) * self.cfg.dt
+        arrived = c.step_humans_events(new, self.rng, self.cfg)
+        self.rng.advance()
+        self.state = new
+        return moved, arrived
+
+
+class _HumanAccumulators:
+    """Per-env, per-human running records of both rollouts (``[B, N]`` tensors)."""
+
+    def __init__(self, b: int, n: int, device: torch.device) -> None:
+        z = dict(device=device)
+        self.steps = torch.zeros(b, dtype=torch.int64, **z)
+        self.first = {k: torch.zeros(b, n, dtype=torch.int64, **z) for k in ("with", "alone")}
+        self.path = {k: torch.zeros(b, n, dtype=torch.float64, **z) for k in ("with", "alone")}
+        self.closest = torch.full((b, n), math.inf, dtype=torch.float64, **z)
+
+    def start(self, mask: torch.Tensor) -> None:
+        """Zero the envs in ``mask``."""
+        m2 = mask[:, None]
+        self.steps = torch.where(mask, 0, self.steps)
+        for k in ("with", "alone"):
+            self.first[k] = torch.where(m2, 0, self.first[k])
+            self.path[k] = torch.where(m2, 0.0, self.path[k])
+        self.closest = torch.where(m2, math.inf, self.closest)
+
+    def update(self, td: TensorDictBase, with_robot: tuple[torch.Tensor, torch.Tensor],
+               alone: tuple[torch.Tensor, torch.Tensor]) -> None:
+        """Add one step: ``td``'s assessed state, each rollout's ``(moved, arrived)``."""
+        self.steps = self.steps + 1
+        for k, (moved, arrived) in (("with", with_robot), ("alone", alone)):
+            self.path[k] = self.path[k] + moved.double()
+            new = arrived & (self.first[k] == 0)
+            self.first[k] = torch.where(new, self.steps[:, None], self.first[k])
+        rel = td.get("human_pos").double() - td.get("robot_pos").double()[:, None]
+        d = (torch.linalg.vector_norm(rel, dim=-1) - td.get("human_radius").double()
+             - td.get("robot_node")[:, 2:3].double())
+        self.closest = torch.minimum(self.closest, d)
+
+    def rows(self, idx: torch.Tensor, dt: float) -> dict[str, torch.Tensor]:
+        """The per-episode human columns of the finished envs ``idx`` (CPU tensors)."""
+        delay, extra = human_costs(self.first["with"][idx], self.first["alone"][idx],
+                                   self.steps[idx], self.path["with"][idx],
+                                   self.path["alone"][idx], dt)
+        rec = human_episode_costs(delay, extra, self.closest[idx])
         return {k: v.detach().cpu() for k, v in rec.items()}
 
 
@@ -315,6 +413,9 @@ def evaluate(
     td = env.reset(TensorDict({"case_id": first + case_offset}, batch_size=[b], device=env_dev))
     active = torch.ones(b, dtype=torch.bool, device=env_dev)
     acc.start(active, td)
+    sim = getattr(env, "base_env", env)  # the CrowdNavEnv under a policy's TransformedEnv
+    alone = _HumansAlone(sim)
+    hum = _HumanAccumulators(b, int(env.cfg.num_humans), env_dev)
     next_case, end = b, int(num_cases)
     records: list[dict[str, torch.Tensor]] = []
     bar = None
@@ -329,6 +430,7 @@ def evaluate(
             td = policy(td) if dev == env_dev else policy(td.to(dev)).to(env_dev)
             td = env.step(td)
             acc.update(td, dt)
+            hum.update(td, sim.last_human_step, alone.step())
             eta.step(n_active)
             if bar is not None and eta.steps % 10 == 0:
                 bar.refresh(eta=eta.seconds())
@@ -339,7 +441,7 @@ def evaluate(
                 continue
             finished = (done & active).nonzero().squeeze(-1)
             if finished.numel():
-                records.append(acc.rows(finished, nxt))
+                records.append({**acc.rows(finished, nxt), **hum.rows(finished, dt)})
                 eta.finished(records[-1])
                 if bar is not None:
                     bar.update(int(finished.numel()), eta=eta.seconds())
@@ -359,6 +461,8 @@ def evaluate(
             td.set("_reset", done.reshape(b, 1))
             td = env.reset(td)
             acc.start(done, td)
+            alone.start(done)
+            hum.start(done)
     if bar is not None:
         bar.close()
     cols = {k: torch.cat([r[k] for r in records]).numpy() for k in records[0]}

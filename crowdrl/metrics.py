@@ -83,6 +83,42 @@ def third_difference(
     return p3 - 3.0 * p2 + 3.0 * p1 - p0
 
 
+def human_costs(
+    first_with: torch.Tensor, first_alone: torch.Tensor, steps: torch.Tensor,
+    path_with: torch.Tensor, path_alone: torch.Tensor, dt: float,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """What the robot costs each human, from the paired rollouts (``[b, N]`` each).
+
+    ``first_*``: the step (1-based) after which the human first reached its goal, with the robot
+    and without it, ``0`` if it did not within the episode's ``steps [b]``; ``path_*``: its walked
+    distance (m). Returns ``(delay (s), extra path (m))``: the delay is the arrival time with the
+    robot minus without it, a non-arrival counting as the episode's end ``steps * dt``, and NaN
+    for a human that arrives in neither rollout.
+    """
+    end = steps.to(torch.float64)[:, None].expand_as(first_with)
+    t_with = torch.where(first_with > 0, first_with.double(), end) * dt
+    t_alone = torch.where(first_alone > 0, first_alone.double(), end) * dt
+    counted = (first_with > 0) | (first_alone > 0)
+    delay = torch.where(counted, t_with - t_alone, math.nan)
+    return delay, path_with.double() - path_alone.double()
+
+
+def human_episode_costs(delay: torch.Tensor, extra_path: torch.Tensor,
+                        closest: torch.Tensor) -> dict[str, torch.Tensor]:
+    """Per-episode aggregates ``[b]`` of :func:`human_costs` and of each human's closest
+    approach to the robot ``closest [b, N]`` (m): means over the humans (the delay's over the
+    counted ones, NaN if none; its max likewise) and the number of counted humans."""
+    counted = ~torch.isnan(delay)
+    n = counted.sum(-1)
+    total = torch.where(counted, delay, 0.0).sum(-1)
+    worst = torch.where(counted, delay, -math.inf).max(-1).values
+    return {"human_delay": torch.where(n > 0, total / n.clamp_min(1), math.nan),
+            "human_delay_max": torch.where(n > 0, worst, math.nan),
+            "human_delay_n": n,
+            "human_extra_path": extra_path.double().mean(-1),
+            "human_closest": closest.double().mean(-1)}
+
+
 # ---------------------------------------------------------------------------- reference metrics
 def success_rate(outcome: ArrayLike) -> float:
     """SR (reference): fraction of episodes whose final outcome is ``GOAL``."""
@@ -252,7 +288,30 @@ METRIC_DOCS: dict[str, str] = {
     "return": "mean undiscounted episode return (sum of reward)",
     "reward_terms": "mean over episodes of the episode sum of each reward term",
     "counts": "number of episodes per final outcome (goal, collision, timeout)",
+    "humans": "what the robot costs the humans (paired robot-free rollout, docs/evaluation.md): "
+              "per episode column {mean over the episodes where it is finite, Student-t 95% CI "
+              "over them, their number}; delay (s) and delay_max to the first goal, extra_path "
+              "(m), closest (m, mean per-human closest surface distance to the robot)",
 }
+
+HUMAN_COLUMNS = {"delay": "human_delay", "delay_max": "human_delay_max",
+                 "extra_path": "human_extra_path", "closest": "human_closest"}
+"""The ``humans`` summary keys and the ``episodes.csv`` columns they aggregate."""
+
+
+def summarize_humans(episodes: Mapping[str, ArrayLike]) -> dict[str, dict[str, Any]]:
+    """The ``humans`` summary: per :data:`HUMAN_COLUMNS` column, ``{"mean", "ci", "n"}`` over
+    the episodes where it is finite (a CI over test cases; ``None`` where undefined)."""
+    from crowdrl.report.stats import t_ci
+
+    out = {}
+    for key, col in HUMAN_COLUMNS.items():
+        x = _t(episodes[col])
+        x = x[torch.isfinite(x)]
+        lo, hi = t_ci(x.numpy())
+        out[key] = {"mean": _nan_to_none(_mean(x)), "ci": [_nan_to_none(lo), _nan_to_none(hi)],
+                    "n": int(x.numel())}
+    return out
 
 
 def _nan_to_none(x: float) -> float | None:
@@ -296,4 +355,6 @@ def summarize(episodes: Mapping[str, ArrayLike], *, time_limit: float,
         if isinstance(v, float):
             out[k] = _nan_to_none(v)
     out["reward_terms"] = {k: _nan_to_none(v) for k, v in out["reward_terms"].items()}
+    if all(c in e for c in HUMAN_COLUMNS.values()):
+        out["humans"] = summarize_humans(e)
     return out

@@ -112,6 +112,8 @@ class CrowdNavEnv(EnvBase):
         self.episode_count = torch.zeros(self.num_envs, dtype=torch.int64, device=self.device)
         self.case_id = torch.zeros(self.num_envs, dtype=torch.int64, device=self.device)
         self.state: dict[str, torch.Tensor] = self._empty_state()
+        # the last step's human moves (m) and goal arrivals, [B, N] each (crowdrl.evaluate)
+        self.last_human_step: tuple[torch.Tensor, torch.Tensor] | None = None
         self._make_specs()
 
     # ------------------------------------------------------------------ construction
@@ -499,7 +501,8 @@ class CrowdNavEnv(EnvBase):
                 r, robot_pos=self.state["robot_pos"], pred_pos=self.state["pred_pos"],
                 pred_mask=self.state["pred_mask"])
             out.set(("reward_terms", "r_pred"), r.terms["r_pred"].reshape(-1, 1))
-        core.step_humans_events(s, self.rng, cfg)
+        moved_len = torch.linalg.vector_norm(human_vel, dim=-1) * cfg.dt  # before respawns
+        self.last_human_step = (moved_len, core.step_humans_events(s, self.rng, cfg))
         self.rng.advance()
         out.set("reward", r.reward.reshape(-1, 1).to(self.dtype))
         out.set("done", done.reshape(-1, 1))

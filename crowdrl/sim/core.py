@@ -162,9 +162,10 @@ def assess(state: State, cfg: SimConfig) -> tuple[torch.Tensor, torch.Tensor, to
     return outcome, d_min, goal_dist
 
 
-def step_humans_events(state: State, rng: BatchRNG, cfg: SimConfig) -> None:
+def step_humans_events(state: State, rng: BatchRNG, cfg: SimConfig) -> torch.Tensor:
     """In place, after the move: random goal changes every 5 s (scenarios that have them), then
-    arrivals (``‖goal - pos‖ < radius``), handled as the scenario says (respawn, new goal...)."""
+    arrivals (``‖goal - pos‖ < radius``), handled as the scenario says (respawn, new goal...).
+    Returns the arrivals ``[B, N]`` (bool; the human-side metrics of ``crowdrl.evaluate``)."""
     if cfg.random_goal_changing and cfg.goal_change_chance > 0 and get_scenario(
             cfg.scenario).goal_changes:
         due = (state["step_count"] % cfg.goal_change_every) == 0
@@ -173,6 +174,7 @@ def step_humans_events(state: State, rng: BatchRNG, cfg: SimConfig) -> None:
     arrived = torch.linalg.vector_norm(state["human_goal"] - state["human_pos"],
                                        dim=-1) < state["human_radius"]
     arrive_humans(rng, state, arrived, cfg)
+    return arrived
 
 
 def check_finite(state: State) -> None:
