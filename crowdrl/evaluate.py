@@ -493,7 +493,9 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     RUN is a run directory (its ``model.pt``, else ``checkpoints/last.pt``) or a model /
     checkpoint file. Prints the summary as JSON; ``--out`` also writes ``eval.json`` and
     ``episodes.csv`` there (refusing to replace an existing ``eval.json`` without
-    ``--overwrite``).
+    ``--overwrite``). ``--grid AXIS=V1,V2 ...`` (``scenario``, ``humans``, ``env.<field>``)
+    evaluates the policy on every cell instead and writes ``grid.csv`` and ``grid_sr.png`` into
+    ``--out`` (:mod:`crowdrl.evaluate_grid`).
     """
     import argparse
 
@@ -510,20 +512,36 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     ap.add_argument("--out", type=Path, default=None, help="write eval.json / episodes.csv here")
     ap.add_argument("--overwrite", action="store_true", help="replace an existing eval.json")
     ap.add_argument("--no-progress", action="store_true")
+    ap.add_argument("--grid", nargs="+", metavar="AXIS=V1,V2", default=None,
+                    help="evaluate every cell of scenario=..., humans=..., env.<field>=... and "
+                         "write grid.csv and grid_sr.png into --out (crowdrl.evaluate_grid)")
     args = ap.parse_args(argv)
     if args.cases < 1 or args.batch < 1 or args.case_offset < 0:
         ap.error("--cases and --batch must be >= 1 and --case-offset >= 0")
     if not args.run.startswith("pretrained:") and not Path(args.run).exists():
         ap.error(f"{args.run} does not exist (expected a run directory, a checkpoint file or "
                  "pretrained:<name>)")
-    if args.out is not None and (args.out / "eval.json").exists() and not args.overwrite:
-        ap.error(f"{args.out / 'eval.json'} exists; pass --overwrite to replace it")
+    grid = None
+    if args.grid is not None:
+        from crowdrl.evaluate_grid import parse_grid
+
+        try:
+            grid = parse_grid(args.grid)
+        except ValueError as e:
+            ap.error(str(e))
+        if args.out is None:
+            ap.error("--grid needs --out (where grid.csv and grid_sr.png go)")
+    written = "grid.csv" if grid is not None else "eval.json"
+    if args.out is not None and (args.out / written).exists() and not args.overwrite:
+        ap.error(f"{args.out / written} exists; pass --overwrite to replace it")
     if args.threads:
         torch.set_num_threads(args.threads)
     try:
         pol = load(args.run, device=args.device)
     except (ValueError, FileNotFoundError) as e:
         ap.exit(2, f"python -m crowdrl.evaluate: error: {e}\n")
+    if grid is not None:
+        return _main_grid(pol, grid, args)
     try:
         res = evaluate(pol.step, lambda n: pol.make_env(n), num_cases=args.cases,
                        batch_size=args.batch, case_offset=args.case_offset, device=args.device,
@@ -533,6 +551,27 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     keys = ("num_cases", "SR", "CR", "TR", "NT", "PL", "ITR", "SD")
     print(json.dumps({k: res.summary[k] for k in keys if k in res.summary}, indent=2))
     return res.summary
+
+
+def _main_grid(pol: Any, grid: dict[str, list[Any]], args: Any) -> dict[str, Any]:
+    """``main --grid``: the grid table (grid.csv) and its SR heatmap (grid_sr.png) in --out."""
+    from crowdrl.evaluate_grid import evaluate_grid, heatmap
+
+    def cell(make_env: Callable[[int], Any]) -> pd.DataFrame:
+        return evaluate(pol.step, make_env, num_cases=args.cases, batch_size=args.batch,
+                        case_offset=args.case_offset, device=args.device,
+                        progress=not args.no_progress).episodes
+
+    try:
+        table = evaluate_grid(pol, grid, evaluate_cell=cell)
+    except ValueError as e:
+        raise SystemExit(f"python -m crowdrl.evaluate: error: {e}") from None
+    except KeyboardInterrupt:
+        raise SystemExit("python -m crowdrl.evaluate: interrupted, nothing written") from None
+    write_text_atomic(args.out / "grid.csv", table.to_csv(index=False))
+    heatmap(table, list(grid), args.out / "grid_sr.png")
+    print(table.to_string(index=False))
+    return {"grid": {k: list(v) for k, v in grid.items()}, "cells": table.to_dict("records")}
 
 
 if __name__ == "__main__":
