@@ -225,24 +225,24 @@ class _HumansAlone:
         self.rng.counter = torch.where(mask, self.env.rng.counter, self.rng.counter)
 
     def step(self) -> tuple[torch.Tensor, torch.Tensor]:
-        """One step of the humans alone, after the env's; returns ``(moved (m), arrived)``."""
+        """One step of the humans alone, after the env's; returns ``(velocities, arrived)``."""
         c, s = self.core, self.state
         vel = c.human_velocities(s, self.cfg)
         zero = torch.zeros_like(s["robot_v"])
         new = c.move(s, s["robot_vel"], zero, zero, vel, self.cfg)
         new["robot_pos"] = self.env.state["robot_pos"].clone()
-        moved = torch.linalg.vector_norm(vel, dim=-1) * self.cfg.dt
         arrived = c.step_humans_events(new, self.rng, self.cfg)
         self.rng.advance()
         self.state = new
-        return moved, arrived
+        return vel, arrived
 
 
 class _HumanAccumulators:
     """Per-env, per-human running records of both rollouts (``[B, N]`` tensors)."""
 
-    def __init__(self, b: int, n: int, device: torch.device) -> None:
+    def __init__(self, b: int, n: int, device: torch.device, dt: float) -> None:
         z = dict(device=device)
+        self.dt = dt
         self.steps = torch.zeros(b, dtype=torch.int64, **z)
         self.first = {k: torch.zeros(b, n, dtype=torch.int64, **z) for k in ("with", "alone")}
         self.path = {k: torch.zeros(b, n, dtype=torch.float64, **z) for k in ("with", "alone")}
@@ -259,10 +259,11 @@ class _HumanAccumulators:
 
     def update(self, td: TensorDictBase, with_robot: tuple[torch.Tensor, torch.Tensor],
                alone: tuple[torch.Tensor, torch.Tensor]) -> None:
-        """Add one step: ``td``'s assessed state, each rollout's ``(moved, arrived)``."""
+        """Add one step: ``td``'s assessed state, each rollout's ``(human velocities,
+        arrived)``."""
         self.steps = self.steps + 1
-        for k, (moved, arrived) in (("with", with_robot), ("alone", alone)):
-            self.path[k] = self.path[k] + moved.double()
+        for k, (vel, arrived) in (("with", with_robot), ("alone", alone)):
+            self.path[k] = self.path[k] + torch.linalg.vector_norm(vel.double(), dim=-1) * self.dt
             new = arrived & (self.first[k] == 0)
             self.first[k] = torch.where(new, self.steps[:, None], self.first[k])
         rel = td.get("human_pos").double() - td.get("robot_pos").double()[:, None]
@@ -415,7 +416,7 @@ def evaluate(
     acc.start(active, td)
     sim = getattr(env, "base_env", env)  # the CrowdNavEnv under a policy's TransformedEnv
     alone = _HumansAlone(sim)
-    hum = _HumanAccumulators(b, int(env.cfg.num_humans), env_dev)
+    hum = _HumanAccumulators(b, int(env.cfg.num_humans), env_dev, float(env.cfg.dt))
     next_case, end = b, int(num_cases)
     records: list[dict[str, torch.Tensor]] = []
     bar = None

@@ -112,7 +112,8 @@ class CrowdNavEnv(EnvBase):
         self.episode_count = torch.zeros(self.num_envs, dtype=torch.int64, device=self.device)
         self.case_id = torch.zeros(self.num_envs, dtype=torch.int64, device=self.device)
         self.state: dict[str, torch.Tensor] = self._empty_state()
-        # the last step's human moves (m) and goal arrivals, [B, N] each (crowdrl.evaluate)
+        # the last step's human velocities [B, N, 2] (before respawns) and goal arrivals [B, N]
+        # (crowdrl.evaluate's human-side metrics; references only, nothing computed per step)
         self.last_human_step: tuple[torch.Tensor, torch.Tensor] | None = None
         self._make_specs()
 
@@ -501,8 +502,7 @@ class CrowdNavEnv(EnvBase):
                 r, robot_pos=self.state["robot_pos"], pred_pos=self.state["pred_pos"],
                 pred_mask=self.state["pred_mask"])
             out.set(("reward_terms", "r_pred"), r.terms["r_pred"].reshape(-1, 1))
-        moved_len = torch.linalg.vector_norm(human_vel, dim=-1) * cfg.dt  # before respawns
-        self.last_human_step = (moved_len, core.step_humans_events(s, self.rng, cfg))
+        self.last_human_step = (human_vel, core.step_humans_events(s, self.rng, cfg))
         self.rng.advance()
         out.set("reward", r.reward.reshape(-1, 1).to(self.dtype))
         out.set("done", done.reshape(-1, 1))
