@@ -4,9 +4,12 @@ Records (a) a 40-step rollout of ``CrowdNavEnv`` under a fixed random policy for
 force humans x the none / const vel / truth / GST predictors (and a few spec variants: another
 reward, a method option, an env override), every tensor of every step hashed; (b) 3 PPO updates
 of ``crowdrl.train.train`` at a tiny preset for three methods: the logged losses, a hash of the
-final parameters and ``progress.csv`` / ``curve.csv`` without their timing columns. Only public
-entry points are used (``crowdrl.train.train``, ``preset``, ``crowdrl.experiment.RunSpec`` /
-``make_env``), so the same script runs on the code before and after a change:
+final parameters and ``progress.csv`` / ``curve.csv`` without their timing columns; (c) a few
+``python -m crowdrl.run`` configs composed and resolved: the ``config.yaml`` record, the spec a
+checkpoint saves, the training config and a rollout of the run's env. Only public entry points
+are used (``crowdrl.train.train``, ``preset``, ``crowdrl.config.resolve``,
+``crowdrl.experiment.RunSpec`` / ``make_env``), so the same script runs on the code before and
+after a change:
 
     PYTHONPATH=<tree> python benchmarks/ab_dump.py --out /tmp/before.json
     PYTHONPATH=<tree> python benchmarks/ab_dump.py --out /tmp/after.json --compare /tmp/before.json
@@ -88,6 +91,45 @@ def train_dump(method: str) -> dict:
             "checkpoint_config": json.loads(json.dumps(ckpt["config"], default=str))}
 
 
+def hydra_dump(overrides: list[str]) -> dict:
+    """A composed and resolved ``python -m crowdrl.run`` config: its record (config.yaml), the
+    spec's identity (a checkpoint's ``spec``), the train config and a rollout of its env."""
+    from hydra import compose, initialize_config_dir
+
+    from crowdrl.config import register_configs, resolve
+
+    conf = Path(__file__).resolve().parents[1] / "conf"
+    register_configs()
+    with initialize_config_dir(config_dir=str(conf), version_base="1.3"):
+        cfg = compose(config_name="config", overrides=[*overrides, "results_dir=/tmp/ab"])
+    run = resolve(cfg)
+    from crowdrl.experiment import make_env
+
+    env = make_env(run.spec, 3)
+    env.set_seed(run.spec.seed)
+    gen = torch.Generator().manual_seed(99)
+    h = hashlib.sha256()
+    td = env.reset()
+    for _ in range(ROLLOUT_STEPS // 2):
+        td.set("action", torch.rand(3, 2, generator=gen) * 2 - 1)
+        stepped, td = env.step_and_maybe_reset(td)
+        td_hash(stepped, h)
+    from dataclasses import asdict
+
+    return {"record": json.loads(json.dumps(run.record, default=str)),
+            "identity": json.loads(json.dumps(run.spec.identity(), default=str)),
+            "train": asdict(run.train), "run_dir": str(run.run_dir), "rollout": h.hexdigest()}
+
+
+HYDRA = {
+    "default": [],
+    "gst-liu-sf": ["method=gst", "reward=liu", "humans.model=sf", "train=cpu", "seed=2"],
+    "dsrnn-unicycle": ["method=dsrnn", "env=unicycle", "train=smoke"],
+    "constvel-latest": ["method=constvel", "method.velocity=latest", "env.num_humans=7"],
+    "gst-sfweights": ["method=gst", "method.gst_weights=sf", "reward=tgrf",
+                      "reward.r_pred_timing=pre_move"],
+}
+
 ROLLOUTS = {
     f"{humans}-{method}": {"method": method, "humans": humans}
     for humans in ("orca", "sf") for method in ("nopred", "constvel", "truth", "gst")
@@ -108,12 +150,15 @@ def main() -> None:
     args = ap.parse_args()
     torch.set_num_threads(1)
     doc = {"rollouts": {k: rollout_dump(v) for k, v in ROLLOUTS.items()},
+           "hydra": {k: hydra_dump(v) for k, v in HYDRA.items()},
            "train": {m: train_dump(m) for m in ("constvel", "gst", "dsrnn")}}
     args.out.write_text(json.dumps(doc, indent=1, sort_keys=True))
     if args.compare is None:
         return
     ref = json.loads(args.compare.read_text())
     bad = [k for k in ref["rollouts"] if ref["rollouts"][k] != doc["rollouts"].get(k)]
+    for k, r in ref.get("hydra", {}).items():
+        bad += [f"hydra.{k}.{f}" for f, v in r.items() if doc["hydra"][k].get(f) != v]
     for m, r in ref["train"].items():
         for field, value in r.items():
             if doc["train"][m].get(field) != value:
