@@ -1,8 +1,9 @@
 """Hydra schemas: one dataclass per config group, registered in Hydra's ConfigStore with the
 options defined in Python (reward and training presets, methods; `register_configs`).
 
-The groups mirror the code: ``method`` (crowdrl.methods), ``reward`` (crowdrl.rewards),
-``humans`` and ``env`` (crowdrl.sim), ``train`` (crowdrl.train), ``eval`` (crowdrl.evaluate).
+The groups mirror the code: ``method`` (crowdrl.methods, with the options of every registered
+predictor), ``reward`` (crowdrl.rewards), ``humans`` and ``env`` (crowdrl.sim), ``train``
+(crowdrl.train_config), ``eval`` (crowdrl.evaluate).
 Hydra rejects unknown keys and wrong types with the key's name; :func:`resolve` then runs the
 semantic checks (unknown method, impossible combinations, out-of-range values) before any
 compute and returns the plain objects the library uses.
@@ -11,30 +12,45 @@ compute and returns the plain objects the library uses.
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, field, fields
+import typing
+from dataclasses import asdict, dataclass, field, fields, make_dataclass
 from pathlib import Path
 from typing import Any
 
 from hydra.core.config_store import ConfigStore
 from omegaconf import MISSING, DictConfig, OmegaConf
 
+from crowdrl.experiment.spec import ConfigError, ResolvedSpec, RunSpec, import_plugins
 from crowdrl.io import notice
 from crowdrl.rewards import RewardConfig
-from crowdrl.train import TrainConfig
+from crowdrl.sim.config import SimConfig
+from crowdrl.tracking import check_logger
+from crowdrl.train_config import TrainConfig
 
 
-@dataclass
-class MethodConf:
-    """A navigation method (see crowdrl.methods.METHODS) and its predictor's options.
+def method_conf() -> type:
+    """The ``method`` group's schema: the method's ``name``, every option of the registered
+    predictors (`crowdrl.methods.option_fields`; defaults are the reference's behaviour, a
+    non-default option makes a variant with its own run name and report row,
+    `crowdrl.methods.variant_key`) and ``budget_factor`` (x train.total_env_steps; None = the
+    method's, DS-RNN 2). Built when the configs are registered, so a plugin's options are in."""
+    from crowdrl.methods import option_fields
 
-    Defaults are the reference's behaviour; a non-default option makes a variant with its own
-    run name and report row (crowdrl.methods.variant_key).
-    """
+    option_fields()  # two predictors may not share an option name
+    opts = []
+    for entry in _predictors():
+        if entry.options is not None:
+            hints = typing.get_type_hints(entry.options)
+            opts += [(f.name, hints[f.name], field(default=f.default))
+                     for f in fields(entry.options)]
+    return make_dataclass("MethodConf", [("name", str, field(default=MISSING)), *opts,
+                                         ("budget_factor", float | None, field(default=None))])
 
-    name: str = MISSING
-    velocity: str = "previous"  # const_vel: "previous" (reference, t-2 -> t-1) | "latest"
-    gst_weights: str = "orca"  # gst: "orca" (the reference's, for every human model) | "sf"
-    budget_factor: float | None = None  # x train.total_env_steps; None = the method's (DS-RNN 2)
+
+def _predictors():
+    from crowdrl.predict.base import PREDICTORS
+
+    return PREDICTORS.values()
 
 
 @dataclass
@@ -51,25 +67,17 @@ class HumansConf:
     model: str = "orca"  # "orca" | "sf" | a registered one (crowdrl.sim.humans)
 
 
-@dataclass
-class EnvConf:
-    """Simulator options (a subset of crowdrl.sim.config.SimConfig, reference defaults)."""
-
-    name: str = "default"
-    kinematics: str = "holonomic"
-    scenario: str = "circle_crossing"
-    num_humans: int = 20
-    sensor_range: float = 5.0
-    fov: float = 2.0 * math.pi
-    time_limit: float = 50.0
-    timeout: str = "reference"
-    step_order: str = "reference"
-    robot_visible: bool = False
-    randomize_attributes: bool = True
-    random_goal_changing: bool = True
-    goal_change_chance: float = 0.5
-    start_noise: str = "reference"
-    spawn_clearance: float = -1.0  # < 0: the reward's d_disc (reference discomfort_dist), or m
+# the simulator options of the ``env`` group (a subset of crowdrl.sim.config.SimConfig, with its
+# types and reference defaults; the kinematics is the env group's, the human model the humans')
+ENV_FIELDS = ("scenario", "num_humans", "sensor_range", "fov", "time_limit", "timeout",
+              "step_order", "robot_visible", "randomize_attributes", "random_goal_changing",
+              "goal_change_chance", "start_noise", "spawn_clearance")
+_SIM_TYPES = typing.get_type_hints(SimConfig)
+EnvConf = make_dataclass("EnvConf", [
+    ("name", str, field(default="default")),
+    *[(k, _SIM_TYPES[k], field(default=getattr(SimConfig(), k)))
+      for k in ("kinematics", *ENV_FIELDS)]])
+EnvConf.__doc__ = "Simulator options (SimConfig's fields and defaults) under a name."
 
 
 @dataclass
@@ -87,54 +95,53 @@ class EvalConf:
     batch_size: int = 100
 
 
-@dataclass
-class Config:
-    """Top-level config of ``python -m crowdrl.run``."""
-
-    method: MethodConf = field(default_factory=MethodConf)
-    reward: RewardConf = field(default_factory=RewardConf)
-    humans: HumansConf = field(default_factory=HumansConf)
-    env: EnvConf = field(default_factory=EnvConf)
-    train: TrainConf = field(default_factory=TrainConf)
-    eval: EvalConf = field(default_factory=EvalConf)
-    seed: int = 0
-    device: str = "cpu"
-    results_dir: str = "results"
-    sweep: str = "default"
-    report: bool = True  # single runs: rebuild the sweep's report at the end
-    logger: str = "csv"  # also log to "tensorboard" | "wandb" | "mlflow" (CSV files always)
-    plugins: list[str] = field(default_factory=list)  # modules registering extensions (imported)
+def config_schema(method: type | None = None) -> type:
+    """Top-level config of ``python -m crowdrl.run`` (``method``: its `method_conf`)."""
+    method = method or method_conf()
+    return make_dataclass("Config", [
+        ("method", method, field(default_factory=method)),
+        ("reward", RewardConf, field(default_factory=RewardConf)),
+        ("humans", HumansConf, field(default_factory=HumansConf)),
+        ("env", EnvConf, field(default_factory=EnvConf)),
+        ("train", TrainConf, field(default_factory=TrainConf)),
+        ("eval", EvalConf, field(default_factory=EvalConf)),
+        ("seed", int, field(default=0)),
+        ("device", str, field(default="cpu")),
+        ("results_dir", str, field(default="results")),
+        ("sweep", str, field(default="default")),
+        ("report", bool, field(default=True)),  # single runs: rebuild the sweep's report at the end
+        ("logger", str, field(default="csv")),  # also "tensorboard" | "wandb" | "mlflow"
+        ("plugins", list[str], field(default_factory=list)),  # modules registering extensions
+    ])
 
 
 def register_configs() -> None:
     """The schema and the config groups defined in Python, each from its one source: ``reward``
-    options = `crowdrl.rewards.PRESETS`, ``train`` = `crowdrl.train.TRAIN_PRESETS`, ``method`` =
-    `crowdrl.methods.METHODS` (at the time of the call). ``humans``, ``env`` and ``eval`` are
+    options = `crowdrl.rewards.PRESETS`, ``train`` = `crowdrl.train_config.TRAIN_PRESETS`,
+    ``method`` = `crowdrl.methods.METHODS` (at the time of the call, with the options of the
+    registered predictors). ``humans``, ``env`` and ``eval`` are
     YAML files in conf/ (their values are the schema's defaults plus a name). A config dir of
     the user's (``--config-dir``) may add options to any group, e.g. ``reward/mine.yaml`` with
     ``defaults: [tgrf, _self_]`` and the fields that differ."""
     from crowdrl.methods import METHODS
     from crowdrl.rewards import PRESETS
-    from crowdrl.train import TRAIN_PRESETS
+    from crowdrl.train_config import TRAIN_PRESETS
 
     cs = ConfigStore.instance()
-    cs.store(name="config_schema", node=Config)
+    method = method_conf()
+    cs.store(name="config_schema", node=config_schema(method))
     for name, reward in PRESETS.items():
         cs.store(group="reward", name=name, node=RewardConf(name=name, **asdict(reward)))
     for name, train in TRAIN_PRESETS.items():
         cs.store(group="train", name=name, node=TrainConf(name=name, **asdict(train)))
     for name in METHODS:
-        cs.store(group="method", name=name, node=MethodConf(name=name))
+        cs.store(group="method", name=name, node=method(name=name))
     if not OmegaConf.has_resolver("crowdrl_run_name"):
         OmegaConf.register_new_resolver("crowdrl_run_name", _run_name_resolver)
 
 
-ENV_FIELDS = tuple(f.name for f in fields(EnvConf) if f.name not in ("name", "kinematics"))
-
-
 def run_name(cfg: DictConfig | dict) -> str:
     """``<method>[+<variant>]-<reward>-<humans>-s<seed>`` (the run directory's name)."""
-    from crowdrl.experiment import import_plugins
     from crowdrl.methods import variant_key
 
     import_plugins(cfg.get("plugins") or ())  # a plugin's method names the run too
@@ -148,40 +155,38 @@ def _run_name_resolver(*, _root_: DictConfig) -> str:
     return run_name(_root_)
 
 
-def check_method_options(method: dict[str, Any]) -> None:
-    """Raise ``ValueError`` naming ``method.<key>`` for a bad option (an option of another
-    predictor is ignored with a note, so one override can serve a grid of methods)."""
-    from crowdrl.methods import GST_WEIGHTS, VELOCITY_RULES, get_method
+def check_method_options(method: dict[str, Any]) -> Any:
+    """The typed options of the method's predictor from a method record; raise ``ValueError``
+    naming ``method.<key>`` for a bad one (an option of another predictor is checked too, and
+    ignored with a note when not at its default, so one override can serve a grid of methods)."""
+    from crowdrl.methods import get_method, option_fields
+    from crowdrl.predict.base import predictor_options
 
     m = get_method(method["name"])
-    for key, allowed, predictor in (("velocity", VELOCITY_RULES, "const_vel"),
-                                    ("gst_weights", GST_WEIGHTS, "gst")):
-        value = method.get(key, allowed[0])
-        if value not in allowed:
-            raise ValueError(f"method.{key}={value!r} is not one of {allowed}")
-        if value != allowed[0] and m.predictor != predictor:  # e.g. one override for a grid
-            notice(f"method.{key}={value!r} applies to {predictor} methods only: "
+    for entry in _predictors():
+        if entry.options is not None and entry.name != m.predictor:
+            predictor_options(entry.name, method)  # a bad value fails whoever owns it
+    for key, (owner, f) in option_fields().items():
+        if owner != m.predictor and method.get(key, f.default) != f.default:
+            notice(f"method.{key}={method[key]!r} applies to {owner} methods only: "
                    f"ignored for method {m.name}")
     bf = method.get("budget_factor")
     if bf is not None and not bf > 0:
         raise ValueError(f"method.budget_factor must be > 0, got {bf}")
+    return predictor_options(m.predictor, method)
 
 
 @dataclass
 class ResolvedRun:
     """Everything a run needs, validated."""
 
-    spec: Any  # crowdrl.train.RunSpec
+    spec: RunSpec
     train: TrainConfig
     eval_cases: int
     eval_batch: int
     run_dir: Path
     record: dict[str, Any]  # the resolved config as plain data (written to config.yaml)
     logger: str = "csv"
-
-
-class ConfigError(ValueError):
-    """A config value that cannot run; the message names the dotted key (``train.lr ...``)."""
 
 
 def _in_group(group: str, check: Any) -> Any:
@@ -204,8 +209,6 @@ MAX_FOV = 2.0 * math.pi
 
 def check_run_fields(data: dict[str, Any]) -> None:
     """The top-level fields and the checks the group schemas cannot express (``ConfigError``)."""
-    from crowdrl.experiment import import_plugins
-
     try:
         import_plugins(data.get("plugins") or ())
     except ValueError as e:
@@ -215,8 +218,6 @@ def check_run_fields(data: dict[str, Any]) -> None:
     dev = str(data["device"])
     if dev.split(":")[0] not in DEVICE_PREFIXES or (":" in dev and not dev.split(":")[1].isdigit()):
         raise ConfigError(f"device={dev!r} is not one of cpu, cuda, cuda:<index>, mps")
-    from crowdrl.train import check_logger
-
     try:
         check_logger(data["logger"])
     except ValueError as e:
@@ -233,31 +234,26 @@ def check_run_fields(data: dict[str, Any]) -> None:
 
 def resolve(cfg: DictConfig) -> ResolvedRun:
     """Semantic validation of a composed config, before anything is written or computed; raises
-    `ConfigError` (a ``ValueError``) whose message names the dotted key."""
-    from crowdrl.methods import get_method
-    from crowdrl.predict.base import PREDICTORS
-    from crowdrl.sim.config import SimConfig
-    from crowdrl.train import RunSpec
+    `ConfigError` (a ``ValueError``) whose message names the dotted key. The run's spec comes
+    resolved: its simulator and reward configs, method and options are the ones checked here."""
+    from crowdrl.methods import get_method, method_options
+    from crowdrl.sim.humans import HUMAN_MODELS
 
     data = OmegaConf.to_container(cfg, resolve=True)
     check_run_fields(data)
     method = _in_group("method", lambda: get_method(data["method"]["name"]))
-    _in_group("method", lambda: check_method_options(data["method"]))
+    options = _in_group("method", lambda: check_method_options(data["method"]))
     if data["method"].get("budget_factor") is None:
         data["method"]["budget_factor"] = method.budget_factor
-    if method.predictor not in PREDICTORS:
-        raise ValueError(f"method {method.name} uses unknown predictor {method.predictor}")
     humans = data["humans"]["model"]
     env_over = {k: data["env"][k] for k in ENV_FIELDS}
-    from crowdrl.sim.humans import HUMAN_MODELS
-
     if humans not in HUMAN_MODELS:
         raise ConfigError(f"humans.model={humans!r} is not one of {tuple(HUMAN_MODELS)} "
                           "(a plugin's register_human_model adds one)")
-    _in_group("env", lambda: SimConfig().replace(
+    sim = _in_group("env", lambda: SimConfig().replace(
         human_model=humans, kinematics=data["env"]["kinematics"], **env_over).validate())
-    reward = {k: v for k, v in data["reward"].items() if k != "name"}
-    _in_group("reward", lambda: RewardConfig(**reward).validate())
+    reward_over = {k: v for k, v in data["reward"].items() if k != "name"}
+    reward = _in_group("reward", lambda: RewardConfig(**reward_over).validate())
     train = _in_group("train", lambda: TrainConfig(
         **{k: v for k, v in data["train"].items() if k != "name"}).validate())
     # the method's budget (paper §IV-A: DS-RNN 2e7, the others 1e7); the checkpoint series
@@ -266,25 +262,17 @@ def resolve(cfg: DictConfig) -> ResolvedRun:
     train.total_env_steps = round(train.total_env_steps * factor)
     train.checkpoint_series_at = round(train.checkpoint_series_at * factor)
     # (a method without predictions zeroes r_pred: crowdrl.train says so once, on stderr)
-    if method.predictor == "gst":
-        from crowdrl.predict.gst_predictor import gst_weights_path
-
-        path = gst_weights_path(data["method"]["gst_weights"])
-        if not path.exists():
-            raise ConfigError(f"method.gst_weights={data['method']['gst_weights']}: {path} is "
-                             "missing (train them with python -m crowdrl.predict.train_gst)")
     if data["device"].startswith("cuda"):
         import torch
 
         if not torch.cuda.is_available():
             raise ConfigError(f"device={data['device']} but CUDA is not available")
-    from crowdrl.methods import method_options
-
     spec = RunSpec(method=method.name, humans=humans, reward=data["reward"]["name"],
                    seed=int(data["seed"]), device=data["device"],
                    kinematics=data["env"]["kinematics"], env_overrides=env_over,
-                   reward_overrides=reward, method_options=method_options(data["method"]),
+                   reward_overrides=reward_over, method_options=method_options(data["method"]),
                    plugins=list(data.get("plugins") or []) or None)
+    spec.prime(ResolvedSpec(sim, reward, method, options))
     run_dir = Path(data["results_dir"]) / data["sweep"] / run_name(data)
     return ResolvedRun(spec, train, int(data["eval"]["num_cases"]),
                        int(data["eval"]["batch_size"]), run_dir, data, data["logger"])

@@ -2,10 +2,8 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import Field, asdict, dataclass, fields
 
-# const_vel: the reference's rule (t-2 -> t-1 velocity) first, then the latest displacement
-from crowdrl.predict.base import VELOCITY_RULES
 from crowdrl.registry import add, lookup
 
 
@@ -56,42 +54,62 @@ def get_method(name: str) -> Method:
     return lookup(METHODS, name, kind="method", adder="register_method")
 
 
-# method options (``method.<key>`` in the Hydra config): allowed values, the reference's choice
-# first (the default); a run with a non-default option is a variant with its own name and label
-GST_WEIGHTS = ("orca", "sf")  # which shipped GST: the reference ran the ORCA-trained one everywhere
-OPTION_TAGS = {("velocity", "latest"): ("latest", "latest-displacement const vel"),
-               ("gst_weights", "sf"): ("sfgst", "SF-trained GST")}
+# method options (``method.<key>`` in the run config): the fields of the options dataclass its
+# predictor registered (crowdrl.predict.base.register_predictor), the reference's value the
+# default; a run with a non-default value is a variant with its own name and label (its tag)
+def option_fields() -> dict[str, tuple[str, Field]]:
+    """Every method option: ``{field name: (predictor, dataclass field)}`` over the registered
+    predictors' options, in registration order (two predictors may not share a field name)."""
+    from crowdrl.predict.base import PREDICTORS
+
+    out: dict[str, tuple[str, Field]] = {}
+    for entry in PREDICTORS.values():
+        for f in fields(entry.options) if entry.options is not None else ():
+            if f.name in out or f.name in ("name", "budget_factor"):
+                raise ValueError(f"predictor {entry.name!r}: option {f.name!r} is already a "
+                                 f"method field ({out.get(f.name, ('Method',))[0]}'s)")
+            out[f.name] = (entry.name, f)
+    return out
+
+
+def option_tags() -> dict[tuple[str, object], tuple[str, str]]:
+    """``{(option, value): (run-name tag, label)}`` of the non-default option values."""
+    return {(k, v): tag for k, (_, f) in option_fields().items()
+            for v, tag in f.metadata.get("tags", {}).items()}
 
 
 def with_legacy_options(method: dict, humans: str) -> dict:
-    """A method record written before the options existed, with what such runs used: the
-    latest-displacement const vel and the GST trained on the run's own human model. Records
-    that have the options are returned as they are."""
-    if "velocity" in method or "gst_weights" in method:
+    """A method record written before the options existed, with what such runs used (each
+    option's ``legacy`` value: the latest-displacement const vel, the GST trained on the run's
+    own human model). Records that have the options are returned as they are."""
+    opts = option_fields()
+    if any(k in method for k in opts):
         return method
-    return {**method, "velocity": VELOCITY_RULES[1], "gst_weights": humans}
+    legacy = {k: f.metadata.get("legacy") for k, (_, f) in opts.items()}
+    return {**method, **{k: v(humans) if callable(v) else v for k, v in legacy.items()
+                         if v is not None}}
 
 
-def method_options(method: dict) -> dict[str, str]:
-    """The options of a method record (``config.yaml``'s ``method``) that apply to its predictor,
-    with defaults filled in (records written before the option existed have the default)."""
-    predictor = get_method(method["name"]).predictor
-    out = {}
-    if predictor == "const_vel":
-        out["velocity"] = method.get("velocity", VELOCITY_RULES[0])
-    if predictor == "gst":
-        out["gst_weights"] = method.get("gst_weights", GST_WEIGHTS[0])
-    return out
+def method_options(method: dict) -> dict[str, object]:
+    """The options of a method record (``config.yaml``'s ``method``) that apply to its
+    predictor, with defaults filled in (records written before the option existed have the
+    default)."""
+    from crowdrl.predict.base import predictor_options
+
+    opts = predictor_options(get_method(method["name"]).predictor, method)
+    return {} if opts is None else asdict(opts)
 
 
 def variant_key(method: dict) -> str:
     """``name`` or ``name+tag`` for a non-default option (run names, report rows)."""
-    tags = [OPTION_TAGS[kv][0] for kv in method_options(method).items() if kv in OPTION_TAGS]
-    return "+".join([method["name"], *tags])
+    tags = option_tags()
+    found = [tags[kv][0] for kv in method_options(method).items() if kv in tags]
+    return "+".join([method["name"], *found])
 
 
 def variant_label(method: dict) -> str:
     """The paper's label, with the non-default options in brackets."""
-    tags = [OPTION_TAGS[kv][1] for kv in method_options(method).items() if kv in OPTION_TAGS]
+    tags = option_tags()
+    found = [tags[kv][1] for kv in method_options(method).items() if kv in tags]
     label = get_method(method["name"]).label
-    return f"{label} ({', '.join(tags)})" if tags else label
+    return f"{label} ({', '.join(found)})" if found else label

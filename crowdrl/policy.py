@@ -12,6 +12,7 @@ ship with the package (`list_pretrained`, ``crowdrl/pretrained/<name>.pt`` + ``.
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 from typing import Any
 
@@ -28,7 +29,7 @@ from crowdrl.experiment import (
     observation_layout,
 )
 from crowdrl.io import load_torch
-from crowdrl.methods import get_method, with_legacy_options
+from crowdrl.methods import with_legacy_options
 
 
 class LoadedPolicy:
@@ -40,7 +41,7 @@ class LoadedPolicy:
         ``state_dict`` its weights, or ``model`` the trained actor-critic itself (used as it is,
         e.g. by a run evaluating what it just trained)."""
         self.spec, self.train = spec, dict(train)
-        self.method = get_method(spec.method)
+        self.method = spec.resolved.method
         # [N humans, edge dim]: 2 without predictions, 2 (K + 1) with them
         self.edges_shape = observation_layout(spec)
         if model is None:
@@ -52,11 +53,11 @@ class LoadedPolicy:
         self.ac.eval()
 
     def _spec(self, overrides: dict[str, Any]) -> RunSpec:
-        unknown = sorted(set(overrides) - set(RunSpec.__dataclass_fields__))
+        valid = sorted(f.name for f in dataclasses.fields(RunSpec))
+        unknown = sorted(set(overrides) - set(valid))
         if unknown:
-            raise ValueError(f"unknown environment override(s) {unknown}; valid: "
-                             f"{sorted(RunSpec.__dataclass_fields__)}")
-        return RunSpec(**{**self.spec.__dict__, **overrides}) if overrides else self.spec
+            raise ValueError(f"unknown environment override(s) {unknown}; valid: {valid}")
+        return dataclasses.replace(self.spec, **overrides) if overrides else self.spec
 
     def make_env(self, num_envs: int, *, phase: str = "test", **overrides: Any):
         """An environment with this policy's predictor, reward and simulator options, its specs

@@ -1,24 +1,26 @@
-"""PPO training: one readable loop (TorchRL ``ClipPPOLoss`` + functional GAE).
+"""PPO training: one readable loop (TorchRL ``ClipPPOLoss``'s objective + functional GAE).
 
-Every hyperparameter is a field of :class:`TrainConfig`; the presets ``paper`` (the reference,
-§6 of docs/reference), ``cpu`` (tuned for this library's batched simulator on a small CPU;
-``cpu_v1`` its earlier version), ``demo`` (the README's main job) and ``smoke`` (seconds, for
-tests) are in :data:`TRAIN_PRESETS`.
+`PPOTrainer` is PPO over a handed-in environment and actor-critic: `PPOTrainer.step` is one
+update (a rollout of ``rollout_len`` steps per env, GAE, ``epochs`` x ``minibatches`` of whole
+sequences) and `PPOTrainer.run` loops over updates, calling the hooks registered with
+`PPOTrainer.register_op` after each (TorchRL's trainer hooks): the CSV / tracker log, the
+learning-curve evaluation, the checkpoint and the progress bar are such hooks.
 
-A run directory receives ``progress.csv`` (every ``log_every`` updates), ``curve.csv`` (learning
-curve on fixed test cases every ``eval_every`` updates), ``checkpoints/last.pt`` (every
-``checkpoint_every`` updates and on SIGINT) and ``model.pt`` (final weights). Training resumes
-from ``checkpoints/last.pt``; on the CPU a resumed run reproduces the uninterrupted one exactly
-(model, optimiser, torch RNG, simulator state and RNG counters, recurrent state, statistics).
+`train` is a run of it from a `crowdrl.experiment.RunSpec` into a run directory: ``progress.csv``
+(every ``log_every`` updates), ``curve.csv`` (learning curve on fixed test cases every
+``eval_every`` updates), ``checkpoints/last.pt`` (every ``checkpoint_every`` updates and on
+SIGINT; the kept series ``checkpoints/u<update>.pt``) and ``model.pt`` (final weights). Training
+resumes from ``checkpoints/last.pt``; on the CPU a resumed run reproduces the uninterrupted one
+exactly (model, optimiser, torch RNG, simulator state and RNG counters, recurrent state,
+statistics). Hyperparameters and presets: `crowdrl.train_config`.
 """
 
 from __future__ import annotations
 
-import math
 import time
 from collections import deque
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, field, fields, replace
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -30,177 +32,25 @@ from torchrl.objectives.value.functional import generalized_advantage_estimate
 
 from crowdrl.experiment import (  # noqa: F401 - RunSpec and the factories, re-exported
     RunSpec,
-    env_kwargs,
+    learning_curve_point,
     make_actor_critic,
     make_env,
-    predictor_options,
     with_recurrent_state,
 )
-from crowdrl.io import (
-    append_csv,
-    code_commit,
-    copy_atomic,
-    load_torch,
-    notice,
-    save_torch_atomic,
-    truncate_csv,
-)
+from crowdrl.experiment.spec import check_resume_compatible, checkpoint_record
+from crowdrl.io import append_csv, copy_atomic, load_torch, notice, save_torch_atomic, truncate_csv
 from crowdrl.machine import warn_if_oversubscribed
-from crowdrl.methods import get_method
+from crowdrl.provenance import process_commit, training_parts  # noqa: F401 - re-exported
 from crowdrl.sim.outcome import Outcome
+from crowdrl.tracking import close_tracker, log_row, make_tracker
+from crowdrl.train_config import (  # noqa: F401 - re-exported (the presets' old home)
+    TRAIN_PRESETS,
+    TrainConfig,
+    preset,
+    series_updates,
+)
 
 CHECKPOINT_VERSION = 1
-
-
-@dataclass
-class TrainConfig:
-    """PPO hyperparameters (defaults = the reference CrowdNav++/TGRF values, §6)."""
-
-    total_env_steps: int = 10_000_000  # TGRF: 1e7 (CN++ 2e7)
-    num_envs: int = 16  # reference: 16 processes; free here (one batched env)
-    rollout_len: int = 30  # steps per env per update (= BPTT length)
-    lr: float = 4e-5
-    adam_eps: float = 1e-5
-    lr_schedule: str = "constant"  # "constant" | "linear" (decay to 0)
-    clip: float = 0.2
-    clip_value: bool = True  # value clipping with the same epsilon (reference)
-    value_coef: float = 0.5  # reference total = action + 0.5 * (0.5 * max(sq, sq_clipped))
-    entropy_coef: float = 0.0
-    max_grad_norm: float = 0.5
-    gamma: float = 0.99
-    gae_lambda: float = 0.95
-    epochs: int = 5
-    minibatches: int = 2  # split over envs: whole sequences per minibatch
-    normalize_advantage: bool = True  # over the whole update batch (reference)
-    timeout: str = "terminal"  # "terminal" (reference, no bootstrap) | "bootstrap"
-    net_size: str = "paper"  # "paper" | "small"
-    checkpoint_every: int = 200  # updates
-    # kept copies checkpoints/u<update>.pt (each evaluated on the test cases after training,
-    # checkpoint_evals.csv; the paper's Table statistic): N evenly spaced over the budget, or one
-    # every K updates; either way the last is the final model (0 = off)
-    checkpoint_series: int = 0
-    checkpoint_series_every: int = 0
-    # env-steps: also keep (and evaluate) the checkpoint of the first update that reaches them,
-    # e.g. the 2 M point of an 8 M run beside its series (0 = none)
-    checkpoint_series_at: int = 0
-    log_every: int = 20  # updates
-    eval_every: int = 0  # updates between learning-curve evaluations (0 = off)
-    eval_cases: int = 100
-    eval_batch: int = 100
-    # first case of the learning-curve evaluations: 0 = the test cases; a range far above them
-    # (e.g. 100000) = validation cases for choosing hyperparameters without touching the tests
-    eval_case_offset: int = 0
-    # the curve's intrusion metrics (ITR, SD) need each human's true 5-step future every step,
-    # ~1.5x the evaluation's cost; off = SR / CR / TR / NT / PL only (e.g. time-to-SR tuning)
-    eval_intrusion: bool = True
-    threads: int = 0  # torch intra-op threads (0 = leave torch's default)
-    progress: bool = True
-
-    def validate(self) -> TrainConfig:
-        """Raise ``ValueError`` naming the first invalid field."""
-        for name in ("total_env_steps", "num_envs", "rollout_len", "epochs", "minibatches",
-                     "checkpoint_every", "log_every", "eval_cases", "eval_batch"):
-            if int(getattr(self, name)) < 1:
-                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
-        for name in ("lr", "adam_eps", "clip", "max_grad_norm"):
-            if not getattr(self, name) > 0:
-                raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
-        for name in ("value_coef", "entropy_coef"):
-            if getattr(self, name) < 0:
-                raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
-        for name in ("gamma", "gae_lambda"):
-            if not 0 <= getattr(self, name) <= 1:
-                raise ValueError(f"{name} must be in [0, 1], got {getattr(self, name)}")
-        if self.minibatches > self.num_envs:
-            raise ValueError(f"minibatches={self.minibatches} > num_envs={self.num_envs}: "
-                             "minibatches split the envs (whole sequences)")
-        choices = {"timeout": ("terminal", "bootstrap"), "lr_schedule": ("constant", "linear"),
-                   "net_size": ("paper", "small")}
-        for name, allowed in choices.items():
-            if getattr(self, name) not in allowed:
-                raise ValueError(f"{name}={getattr(self, name)!r} is not one of {allowed}")
-        for name in ("eval_every", "checkpoint_series", "checkpoint_series_every",
-                     "checkpoint_series_at", "eval_case_offset"):
-            if getattr(self, name) < 0:
-                raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
-        if self.checkpoint_series and self.checkpoint_series_every:
-            raise ValueError("set checkpoint_series (N evenly spaced) or checkpoint_series_every "
-                             f"(every K updates), not both (got {self.checkpoint_series} and "
-                             f"{self.checkpoint_series_every})")
-        return self
-
-    @property
-    def frames_per_update(self) -> int:
-        return self.num_envs * self.rollout_len
-
-    @property
-    def num_updates(self) -> int:
-        return max(1, math.ceil(self.total_env_steps / self.frames_per_update))
-
-    @property
-    def series_updates(self) -> tuple[int, ...]:
-        """The updates whose checkpoints are kept (sorted; the last is the final update)."""
-        extra = () if not self.checkpoint_series_at else (
-            min(self.num_updates, math.ceil(self.checkpoint_series_at / self.frames_per_update)),)
-        return series_updates(self.num_updates, self.checkpoint_series,
-                              self.checkpoint_series_every, extra)
-
-
-def series_updates(num_updates: int, n: int = 0, every: int = 0,
-                   extra: tuple[int, ...] = ()) -> tuple[int, ...]:
-    """``n`` evenly spaced updates ending at ``num_updates`` (``round(i U / n)``, i = 1..n), or
-    every ``every`` updates plus ``num_updates``, plus the ``extra`` updates; ``()`` when all
-    are empty."""
-    if every:
-        kept = set(range(every, num_updates + 1, every)) | {num_updates}
-    elif n:
-        kept = {max(1, round(i * num_updates / n)) for i in range(1, n + 1)}
-    else:
-        kept = set()
-    return tuple(sorted(kept | set(extra)))
-
-
-TRAIN_PRESETS: dict[str, TrainConfig] = {
-    # the reference's PPO and network; a checkpoint kept every 2000 updates (= the paper's "every
-    # 2000 episodes", Fig. 8 / Table statistic: 10 + the final one over 1e7 env-steps)
-    "paper": TrainConfig(checkpoint_series_every=2000),
-    # The CPU profile: small net, many envs (the simulator is batched; 128 x 30 steps, 4
-    # minibatches of 32 sequences: the larger matmuls make an env-step ~1.4x cheaper than with
-    # 64 envs). lr 1e-3 decayed linearly to 0 over 2 M env-steps, 5 epochs: chosen over 3 seeds
-    # per candidate on validation cases (docs/training.md, "The cpu preset").
-    "cpu": TrainConfig(total_env_steps=2_000_000, num_envs=128, rollout_len=30, lr=1e-3,
-                       lr_schedule="linear", net_size="small", epochs=5, minibatches=4,
-                       checkpoint_every=50, log_every=5, eval_every=0, checkpoint_series=11),
-    # The cpu preset at 4x the budget (docs/analysis-plan.md 2.1): its linear lr decay stretched
-    # over 8 M env-steps, the series of 11 over the whole run plus the 2 M-step update (521).
-    "cpu8m": TrainConfig(total_env_steps=8_000_000, num_envs=128, rollout_len=30, lr=1e-3,
-                         lr_schedule="linear", net_size="small", epochs=5, minibatches=4,
-                         checkpoint_every=50, log_every=5, eval_every=0, checkpoint_series=11,
-                         checkpoint_series_at=2_000_000),
-    # The cpu preset before issue #12 (named `cpu` until then): 4 M env-steps, lr 3e-4 constant,
-    # 5 epochs. results/paper_cpu_v1/ and the CPU runs of docs/training.md were made with it.
-    "cpu_v1": TrainConfig(total_env_steps=4_000_000, num_envs=128, rollout_len=30, lr=3e-4,
-                          net_size="small", epochs=5, minibatches=4, checkpoint_every=50,
-                          log_every=5, eval_every=0, checkpoint_series=11),
-    # The README's main job: a policy that navigates within minutes on a 2-core CPU. train=demo
-    # also selects a 6-human crowd (conf/train_env/demo.yaml); lr 1e-3 learns it ~2x faster per
-    # env-step than 3e-4 (validation cases, docs/training.md).
-    "demo": TrainConfig(total_env_steps=384_000, num_envs=128, rollout_len=30, lr=1e-3,
-                        net_size="small", epochs=5, minibatches=4, checkpoint_every=20,
-                        log_every=5, eval_every=20, eval_cases=50, eval_batch=50,
-                        checkpoint_series=3),
-    "smoke": TrainConfig(total_env_steps=8 * 10 * 3, num_envs=8, rollout_len=10, lr=3e-4,
-                         net_size="small", epochs=2, minibatches=2, checkpoint_every=1,
-                         log_every=1, eval_every=2, eval_cases=4, eval_batch=4,
-                         progress=False),
-}
-
-# fields that may differ between a checkpoint and a resumed run (bookkeeping / budget only)
-RESUME_FREE_FIELDS = {"total_env_steps", "checkpoint_every", "log_every", "eval_every",
-                      "eval_cases", "eval_batch", "progress", "threads", "checkpoint_series",
-                      "checkpoint_series_every", "checkpoint_series_at", "eval_case_offset",
-                      "eval_intrusion"}
-
 
 # ---------------------------------------------------------------------------------- loss
 def make_loss(ac, cfg: TrainConfig) -> ClipPPOLoss:
@@ -215,6 +65,7 @@ def make_loss(ac, cfg: TrainConfig) -> ClipPPOLoss:
     loss.set_keys(sample_log_prob=LOG_PROB_KEY, value="state_value", advantage="advantage",
                   value_target="value_target")
     return loss
+
 
 
 # ---------------------------------------------------------------------------------- stats
@@ -289,35 +140,183 @@ class EpisodeStats:
         self.total_episodes = int(d["total_episodes"])
 
 
-# ---------------------------------------------------------------------------------- I/O
+
+# ---------------------------------------------------------------------------------- trainer
+@dataclass
+class UpdateInfo:
+    """What one update leaves for the hooks: its mean losses and statistics, and its phase
+    times (``rollout_s``, ``sim_s``, ``predict_s``, ``update_s``, ``update_forward_s``,
+    ``update_backward_s``) and total seconds."""
+
+    losses: dict[str, float]
+    times: dict[str, float]
+    seconds: float
+
+
+Hook = Callable[["PPOTrainer", UpdateInfo], None]
+
+
+class PPOTrainer:
+    """PPO over ``env`` (a `crowdrl.envs.CrowdNavEnv`, bare or carrying the recurrent state:
+    `crowdrl.experiment.build.with_recurrent_state`) and ``ac`` (a
+    `crowdrl.policies.ActorCritic`) with ``cfg`` (a `TrainConfig`): the optimiser, the episode
+    statistics and the loop state (``update``, ``frames``, the next root TensorDict ``td``).
+
+    Hooks ``op(trainer, info)`` registered with `register_op("post_update", op)` run after
+    every update, in registration order; each decides its own cadence from ``trainer.update``.
+    """
+
+    HOOKS = ("post_update",)
+
+    def __init__(self, env: Any, ac: Any, cfg: TrainConfig) -> None:
+        self.env, self.ac, self.cfg = env, ac, cfg
+        self.sim = getattr(env, "base_env", env)  # the CrowdNavEnv
+        self.params = list(ac.parameters())
+        self.optim = make_optimizer(self.params, cfg)
+        self.stats = EpisodeStats(cfg.num_envs, self.sim.reward_fn.term_names, self.sim.device)
+        self.update = self.frames = 0
+        self.td: TensorDictBase | None = None
+        self.last: dict[str, float] = {}  # the last logged progress row
+        self.hooks: dict[str, list[Hook]] = {k: [] for k in self.HOOKS}
+        self._wall0, self._t_run = 0.0, time.perf_counter()
+
+    def register_op(self, dest: str, op: Hook) -> None:
+        """Run ``op(trainer, info)`` at ``dest`` (`HOOKS`)."""
+        if dest not in self.hooks:
+            raise ValueError(f"unknown hook destination {dest!r}; valid: {self.HOOKS}")
+        self.hooks[dest].append(op)
+
+    @property
+    def wall_s(self) -> float:
+        """Training wall time: earlier processes' (a resumed run) and this `run`'s so far."""
+        return self._wall0 + time.perf_counter() - self._t_run
+
+    def reset(self, seed: int) -> None:
+        """Start from the first episodes of the train stream of ``seed``."""
+        self.sim.set_seed(seed)
+        self.td = self.env.reset()
+
+    def state_dict(self) -> dict[str, Any]:
+        """Everything needed to continue exactly here (model, optimiser, env, statistics, torch
+        RNG, next observation, counters and wall time)."""
+        return {"model": self.ac.state_dict(), "optim": self.optim.state_dict(),
+                "env": self.sim.get_state(), "stats": self.stats.state_dict(),
+                "torch_rng": torch.get_rng_state(), "td": self.td.detach().cpu().to_dict(),
+                "update": self.update, "frames": self.frames, "wall_s": self.wall_s}
+
+    def load_state_dict(self, saved: dict[str, Any]) -> None:
+        """Continue from `state_dict`'s output (a checkpoint)."""
+        self.ac.load_state_dict(saved["model"])
+        self.optim.load_state_dict(saved["optim"])
+        self.sim.set_state(saved["env"])
+        self.stats.load_state_dict(saved["stats"])
+        torch.set_rng_state(saved["torch_rng"])
+        self.td = TensorDict(saved["td"], batch_size=[self.cfg.num_envs]).to(self.sim.device)
+        self.update, self.frames, self._wall0 = saved["update"], saved["frames"], saved["wall_s"]
+
+    def step(self) -> UpdateInfo:
+        """One update: rollout, GAE, PPO epochs; then the finished episodes' statistics."""
+        cfg, t0 = self.cfg, time.perf_counter()
+        if cfg.lr_schedule == "linear":
+            for g in self.optim.param_groups:
+                g["lr"] = cfg.lr * (1 - self.update / cfg.num_updates)
+        p0 = self.sim.predict_seconds
+        batch, self.td, t_sim = rollout(self.env, self.ac, self.td, cfg, self.stats)
+        t_pred = self.sim.predict_seconds - p0
+        t1 = time.perf_counter()
+        losses, t_update = ppo_update(batch, self.ac, self.optim, self.params, cfg)
+        self.update += 1
+        self.frames += cfg.frames_per_update
+        self.stats.flush()
+        t2 = time.perf_counter()
+        times = {"rollout_s": t1 - t0, "sim_s": t_sim, "predict_s": t_pred, "update_s": t2 - t1,
+                 **t_update}
+        return UpdateInfo(losses, times, t2 - t0)
+
+    def row(self, info: UpdateInfo) -> dict[str, float]:
+        """The ``progress.csv`` row of an update."""
+        return {"update": self.update, "frames": self.frames,
+                "episodes": self.stats.total_episodes,
+                "env_steps_per_s": self.cfg.frames_per_update / info.seconds, **info.times,
+                "lr": self.optim.param_groups[0]["lr"], **info.losses, **self.stats.summary()}
+
+    def run(self) -> None:
+        """Updates until ``cfg.num_updates``, the hooks after each."""
+        self._t_run = time.perf_counter()
+        while self.update < self.cfg.num_updates:
+            info = self.step()
+            for op in self.hooks["post_update"]:
+                op(self, info)
+
+
+def every(n: int, t: PPOTrainer) -> bool:
+    """The hooks' cadence: every ``n`` updates and at the last one."""
+    return t.update % n == 0 or t.update == t.cfg.num_updates
+
+
+def log_hook(path: Path, tracker: Any) -> Hook:
+    """Append the update's row to ``path`` (``progress.csv``) and the tracker every
+    ``log_every`` updates."""
+    def op(t: PPOTrainer, info: UpdateInfo) -> None:
+        if every(t.cfg.log_every, t):
+            t.last = t.row(info)
+            append_csv(path, t.last)
+            log_row(tracker, "train", t.last)
+    return op
+
+
+EvalHook = Callable[[RunSpec, TrainConfig, Any, int, int, int], dict[str, Any]]
+
+
+def curve_hook(spec: RunSpec, evaluate: EvalHook, path: Path, tracker: Any) -> Hook:
+    """``evaluate(spec, cfg, ac, update, frames, episodes) -> row`` every ``eval_every``
+    updates, with the training wall time so far (evaluations included), into ``path``
+    (``curve.csv``) and the tracker."""
+    def op(t: PPOTrainer, info: UpdateInfo) -> None:
+        if t.cfg.eval_every and every(t.cfg.eval_every, t):
+            row = evaluate(spec, t.cfg, t.ac, t.update, t.frames, t.stats.total_episodes)
+            row["wall_s"] = t.wall_s
+            append_csv(path, row)
+            log_row(tracker, "eval", row)
+    return op
+
+
+def checkpoint_hook(save: Callable[[], Path], run_dir: Path) -> Hook:
+    """``save()`` (``checkpoints/last.pt``) every ``checkpoint_every`` updates, at the end and
+    at the kept series' updates, which it copies to ``checkpoints/u<update>.pt``."""
+    kept: set[int] | None = None
+
+    def op(t: PPOTrainer, info: UpdateInfo) -> None:
+        nonlocal kept
+        kept = set(t.cfg.series_updates) if kept is None else kept
+        if every(t.cfg.checkpoint_every, t) or t.update in kept:
+            path = save()
+            if t.update in kept:
+                copy_atomic(path, series_path(run_dir, t.update))
+    return op
+
+
+def progress_hook(desc: str, initial: int, num_updates: int) -> tuple[Hook, Any]:
+    """A tqdm bar on a terminal, else a line every ~5% (`crowdrl.progress`): the hook that
+    advances it and the bar (to close)."""
+    from crowdrl.progress import Progress
+
+    bar = Progress(num_updates, initial=initial, desc=desc, unit="upd")
+
+    def op(t: PPOTrainer, info: UpdateInfo) -> None:
+        s = t.stats.summary()
+        bar.update(1, fps=f"{t.cfg.frames_per_update / info.seconds:.0f}",
+                   SR=f"{s.get('SR', float('nan')):.2f}",
+                   ret=f"{s.get('episode_return', float('nan')):.1f}")
+    return op, bar
+
+
+# ---------------------------------------------------------------------------------- a run
 def series_path(run_dir: Path, update: int) -> Path:
     """Where the checkpoint series keeps the copy of update ``update``."""
     return Path(run_dir) / "checkpoints" / f"u{update:06d}.pt"
 
 
-def _config_record(spec: RunSpec, cfg: TrainConfig) -> dict[str, Any]:
-    return {"spec": spec.identity(), "train": asdict(cfg)}
-
-
-def check_resume_compatible(saved: dict[str, Any], spec: RunSpec, cfg: TrainConfig) -> None:
-    """Raise ``ValueError`` naming every field where a checkpoint differs from this run."""
-    from crowdrl.experiment import with_added_spec_fields
-
-    now = _config_record(spec, cfg)
-    diffs = []
-    for key, value in with_added_spec_fields(saved["spec"]).items():
-        if now["spec"].get(key) != value:
-            diffs.append(f"{key}: checkpoint {value!r} != run {now['spec'].get(key)!r}")
-    for key, value in saved["train"].items():
-        if key in RESUME_FREE_FIELDS:
-            continue
-        if now["train"].get(key) != value:
-            diffs.append(f"train.{key}: checkpoint {value!r} != run {now['train'].get(key)!r}")
-    if diffs:
-        raise ValueError("checkpoint was made by a different config: " + "; ".join(diffs))
-
-
-# ---------------------------------------------------------------------------------- training
 @dataclass
 class TrainResult:
     run_dir: Path
@@ -331,67 +330,16 @@ class TrainResult:
     parts: list[dict[str, Any]] = field(default_factory=list)  # see `training_parts`
 
 
-def training_parts(saved: dict[str, Any] | None, update: int, commit: str | None
-                   ) -> list[dict[str, Any]]:
-    """The processes that trained a run, as ``{"from_update", "commit"}`` records: the saved
-    checkpoint's (one part of unknown commit, None, if it predates these records), then this
-    process's, which starts at ``update`` and runs ``commit``. A resumed run may span code
-    versions; its parts say which updates which code trained."""
-    if saved is None:
-        earlier: list[dict[str, Any]] = []
-    else:
-        earlier = [dict(p) for p in saved.get("parts", [{"from_update": 0, "commit": None}])]
-    return [*earlier, {"from_update": int(update), "commit": commit}]
-
-
-def _td_to_cpu_dict(td: TensorDictBase) -> dict[str, Any]:
-    return td.detach().cpu().to_dict()
-
-
-LOGGERS = ("csv", "tensorboard", "wandb", "mlflow")
-_LOGGER_PACKAGES = {"tensorboard": "tensorboard", "wandb": "wandb", "mlflow": "mlflow"}
-
-
-def check_logger(kind: str) -> None:
-    """Raise ``ValueError`` if ``kind`` is unknown or its package is not installed."""
-    if kind not in LOGGERS:
-        raise ValueError(f"logger={kind!r} is not one of {LOGGERS}")
-    if kind in _LOGGER_PACKAGES:
-        import importlib.util
-
-        if importlib.util.find_spec(_LOGGER_PACKAGES[kind]) is None:
-            raise ValueError(f"logger={kind} needs the {_LOGGER_PACKAGES[kind]} package "
-                             f"(pip install {_LOGGER_PACKAGES[kind]})")
-
-
-def make_tracker(kind: str, run_dir: Path):
-    """A torchrl logger writing into ``run_dir/<kind>/`` (None for ``csv``: the CSV files are
-    always written and stay the report's source). Scalars are stepped by env-steps."""
-    check_logger(kind)
-    if kind == "csv":
+def _resume(run_dir: Path, spec: RunSpec, cfg: TrainConfig, resume: bool
+            ) -> dict[str, Any] | None:
+    """The run's last checkpoint, checked against this config (None: start over)."""
+    path = run_dir / "checkpoints" / "last.pt"
+    if not (resume and path.exists()):
         return None
-    from torchrl.record.loggers import get_logger
-
-    return get_logger(kind, logger_name=str(Path(run_dir) / kind),
-                      experiment_name=Path(run_dir).name)
-
-
-def close_tracker(tracker) -> None:
-    """Flush and close a tracker from `make_tracker` (None: nothing to do)."""
-    close = getattr(getattr(tracker, "experiment", None), "close", None)
-    if callable(close):
-        close()
-
-
-def _log_row(tracker, prefix: str, row: dict[str, Any]) -> None:
-    if tracker is None:
-        return
-    for k, v in row.items():
-        if k not in ("update", "frames") and isinstance(v, int | float) and math.isfinite(v):
-            tracker.log_scalar(f"{prefix}/{k}", float(v), step=int(row["frames"]))
-
-
-EvalHook = Callable[[RunSpec, "TrainConfig", Any, int, int, int], dict[str, Any]]
+    saved = load_torch(path, fix="delete it to start this run over (or restore a copy from "
+                       "checkpoints/u*.pt)")
+    check_resume_compatible(saved["config"], spec, cfg)
+    return saved
 
 
 def train(spec: RunSpec, cfg: TrainConfig, run_dir: str | Path, *,
@@ -400,134 +348,71 @@ def train(spec: RunSpec, cfg: TrainConfig, run_dir: str | Path, *,
     """Train ``spec.method`` with PPO into ``run_dir`` (resuming from its last checkpoint).
 
     ``logger`` also sends the ``progress.csv`` and ``curve.csv`` rows to TensorBoard / W&B /
-    MLflow (torchrl's loggers, in ``run_dir/<logger>/``). ``eval_hook(spec, cfg, ac, update,
+    MLflow (`crowdrl.tracking`, in ``run_dir/<logger>/``). ``eval_hook(spec, cfg, ac, update,
     frames, episodes) -> row`` makes the learning-curve point every ``eval_every`` updates
-    (default: `crowdrl.experiment.learning_curve_point`, the test protocol on ``eval_cases``);
-    this module is PPO only. ``commit`` names the running code in the run's `training_parts`
-    (default: `crowdrl.io.code_commit`)."""
+    (default: `crowdrl.experiment.learning_curve_point`, the test protocol on ``eval_cases``).
+    ``commit`` names the running code in the run's `training_parts` (default: this process's,
+    `crowdrl.provenance.process_commit`)."""
     cfg.validate()
-    get_method(spec.method)  # an unknown method fails here, before anything is written
-    if eval_hook is None:
-        from crowdrl.experiment import learning_curve_point as eval_hook
+    spec.validate()  # an unknown method or a bad option fails here, before anything is written
     run_dir = Path(run_dir)
-    ckpt_path = run_dir / "checkpoints" / "last.pt"
-    saved = None
-    if resume and ckpt_path.exists():
-        saved = load_torch(ckpt_path, fix="delete it to start this run over (or restore a copy "
-                           "from checkpoints/u*.pt)")
-        check_resume_compatible(saved["config"], spec, cfg)
+    saved = _resume(run_dir, spec, cfg, resume)
     if cfg.threads:
         torch.set_num_threads(cfg.threads)
     warn_if_oversubscribed()
     torch.manual_seed(spec.seed)
-    device = torch.device(spec.device)
-
     env = make_env(spec, cfg.num_envs)
     ac = make_actor_critic(spec, cfg.net_size)
-    collect_env = with_recurrent_state(env, ac)
-    params = list(ac.parameters())
-    optim = make_optimizer(params, cfg)
-    stats = EpisodeStats(cfg.num_envs, env.reward_fn.term_names, device)
+    t = PPOTrainer(with_recurrent_state(env, ac), ac, cfg)
     if env.reward_fn.pred_zeroed:
         notice(f"method {spec.method!r} has no predictions: r_pred of reward "
                f"{spec.reward!r} is zeroed")
-
-    update, frames, wall0 = 0, 0, 0.0
     if saved is not None:
-        ac.load_state_dict(saved["model"])
-        optim.load_state_dict(saved["optim"])
-        env.set_state(saved["env"])
-        stats.load_state_dict(saved["stats"])
-        torch.set_rng_state(saved["torch_rng"])
-        td = TensorDict(saved["td"], batch_size=[cfg.num_envs]).to(device)
-        update, frames, wall0 = saved["update"], saved["frames"], saved["wall_s"]
-        print(f"[crowdrl] {run_dir}: resuming from update {update} of {cfg.num_updates} "
-              f"({frames:,} env-steps, {ckpt_path.name})", flush=True)
-        truncate_csv(run_dir / "progress.csv", update)
-        truncate_csv(run_dir / "curve.csv", update)
+        t.load_state_dict(saved)
+        print(f"[crowdrl] {run_dir}: resuming from update {t.update} of {cfg.num_updates} "
+              f"({t.frames:,} env-steps, last.pt)", flush=True)
+        truncate_csv(run_dir / "progress.csv", t.update)
+        truncate_csv(run_dir / "curve.csv", t.update)
     else:
         run_dir.mkdir(parents=True, exist_ok=True)
-        env.set_seed(spec.seed)
-        td = collect_env.reset()
+        t.reset(spec.seed)
+    parts = training_parts(saved, t.update, process_commit() if commit is None else commit)
+    ckpt = run_dir / "checkpoints" / "last.pt"
 
-    parts = training_parts(saved, update, code_commit() if commit is None else commit)
+    def checkpoint() -> Path:
+        return save_torch_atomic({"version": CHECKPOINT_VERSION,
+                                  "config": checkpoint_record(spec, cfg),
+                                  **t.state_dict(), "parts": parts}, ckpt)
 
-    def checkpoint() -> None:
-        save_torch_atomic({
-            "version": CHECKPOINT_VERSION, "config": _config_record(spec, cfg),
-            "model": ac.state_dict(), "optim": optim.state_dict(), "env": env.get_state(),
-            "stats": stats.state_dict(), "torch_rng": torch.get_rng_state(),
-            "td": _td_to_cpu_dict(td), "update": update, "frames": frames,
-            "wall_s": wall0 + time.perf_counter() - t_start, "parts": parts,
-        }, ckpt_path)
-
-    series = set(cfg.series_updates)
     tracker = make_tracker(logger, run_dir)
-    pbar = None
-    if cfg.progress:  # a tqdm bar on a terminal, else a line every ~5% (crowdrl.progress)
-        from crowdrl.progress import Progress
-
-        pbar = Progress(cfg.num_updates, initial=update, desc=f"{spec.method}-{spec.reward}",
-                        unit="upd")
-    t_start = time.perf_counter()
+    t.register_op("post_update", log_hook(run_dir / "progress.csv", tracker))
+    t.register_op("post_update", curve_hook(spec, eval_hook or learning_curve_point,
+                                            run_dir / "curve.csv", tracker))
+    t.register_op("post_update", checkpoint_hook(checkpoint, run_dir))
+    bar = None
+    if cfg.progress:
+        hook, bar = progress_hook(f"{spec.method}-{spec.reward}", t.update, cfg.num_updates)
+        t.register_op("post_update", hook)
     interrupted = False
-    last: dict[str, float] = {}
     try:
-        while update < cfg.num_updates:
-            t0 = time.perf_counter()
-            if cfg.lr_schedule == "linear":
-                for g in optim.param_groups:
-                    g["lr"] = cfg.lr * (1 - update / cfg.num_updates)
-            p0 = env.predict_seconds
-            batch, td, t_sim = rollout(collect_env, ac, td, cfg, stats)
-            t_pred = env.predict_seconds - p0
-            t1 = time.perf_counter()
-            losses, t_update = ppo_update(batch, ac, optim, params, cfg)
-            update += 1
-            frames += cfg.frames_per_update
-            stats.flush()
-            t2 = time.perf_counter()
-            if update % cfg.log_every == 0 or update == cfg.num_updates:
-                last = {"update": update, "frames": frames, "episodes": stats.total_episodes,
-                        "env_steps_per_s": cfg.frames_per_update / (t2 - t0),
-                        "rollout_s": t1 - t0, "sim_s": t_sim, "predict_s": t_pred,
-                        "update_s": t2 - t1, **t_update,
-                        "lr": optim.param_groups[0]["lr"], **losses, **stats.summary()}
-                append_csv(run_dir / "progress.csv", last)
-                _log_row(tracker, "train", last)
-            if cfg.eval_every and (update % cfg.eval_every == 0 or update == cfg.num_updates):
-                row = eval_hook(spec, cfg, ac, update, frames, stats.total_episodes)
-                # training wall time so far, this and earlier evaluations included
-                row["wall_s"] = wall0 + time.perf_counter() - t_start
-                append_csv(run_dir / "curve.csv", row)
-                _log_row(tracker, "eval", row)
-            if (update % cfg.checkpoint_every == 0 or update == cfg.num_updates
-                    or update in series):
-                checkpoint()
-            if update in series:
-                copy_atomic(ckpt_path, series_path(run_dir, update))
-            if pbar is not None:
-                s = stats.summary()
-                pbar.update(1, fps=f"{cfg.frames_per_update / (t2 - t0):.0f}",
-                            SR=f"{s.get('SR', float('nan')):.2f}",
-                            ret=f"{s.get('episode_return', float('nan')):.1f}")
+        t.run()
     except KeyboardInterrupt:
         interrupted = True
         checkpoint()
-        print(f"\n[crowdrl] interrupted: checkpoint saved at update {update} in {ckpt_path}")
+        print(f"\n[crowdrl] interrupted: checkpoint saved at update {t.update} in {ckpt}")
     finally:
-        if pbar is not None:
-            pbar.close()
+        if bar is not None:
+            bar.close()
         close_tracker(tracker)
     if not interrupted:
-        save_torch_atomic({"model": ac.state_dict(), "config": _config_record(spec, cfg)},
+        save_torch_atomic({"model": ac.state_dict(), "config": checkpoint_record(spec, cfg)},
                           run_dir / "model.pt")
-    return TrainResult(run_dir, update, frames, stats.total_episodes,
-                       wall0 + time.perf_counter() - t_start, interrupted, last,
-                       None if interrupted else ac,
-                       [p for p in parts if p["from_update"] < update])
+    return TrainResult(run_dir, t.update, t.frames, t.stats.total_episodes, t.wall_s,
+                       interrupted, t.last, None if interrupted else ac,
+                       [p for p in parts if p["from_update"] < t.update])
 
 
+# ---------------------------------------------------------------------------------- PPO
 def rollout(env: TransformedEnv, ac, td: TensorDictBase, cfg: TrainConfig,
             stats: EpisodeStats) -> tuple[TensorDictBase, TensorDictBase, float]:
     """Collect ``rollout_len`` steps from every env of ``env`` (see `with_recurrent_state`);
@@ -704,12 +589,3 @@ def ppo_update(batch: TensorDictBase, ac, optim, params, cfg: TrainConfig
     return means, {"update_forward_s": t_fwd, "update_backward_s": t_bwd}
 
 
-def preset(name: str, **overrides: Any) -> TrainConfig:
-    """A training preset (``paper``, ``cpu``, ``cpu_v1``, ``demo``, ``smoke``) with overrides."""
-    if name not in TRAIN_PRESETS:
-        raise ValueError(f"unknown training preset {name!r}; valid: {sorted(TRAIN_PRESETS)}")
-    known = {f.name for f in fields(TrainConfig)}
-    unknown = sorted(set(overrides) - known)
-    if unknown:
-        raise ValueError(f"unknown training option(s) {unknown}")
-    return replace(TRAIN_PRESETS[name], **overrides)

@@ -13,7 +13,7 @@ from omegaconf.errors import ValidationError
 from crowdrl.config import register_configs, resolve, run_name
 from crowdrl.methods import METHODS
 from crowdrl.rewards import PRESETS
-from crowdrl.train import TRAIN_PRESETS
+from crowdrl.train_config import TRAIN_PRESETS
 
 CONF = Path(__file__).resolve().parents[1] / "conf"
 register_configs()
@@ -222,10 +222,11 @@ def test_models_saved_before_the_options_load_as_they_ran():
 
 def test_a_field_added_later_keeps_old_run_folders(tmp_path, monkeypatch):
     """A run folder written before a config field existed is the same config if the field has
-    the value it ran with (crowdrl.run.ADDED_FIELDS), a different one otherwise."""
+    the value it ran with (crowdrl.experiment.spec.RUN_FIELDS), a different one otherwise."""
     import yaml
 
-    import crowdrl.run as cr
+    import crowdrl.experiment.execute as cr
+    from crowdrl.experiment import spec as S
 
     run = resolve(_compose("train=smoke", f"results_dir={tmp_path}"))
     assert cr.prepare_run_dir(run) == "new"
@@ -235,9 +236,9 @@ def test_a_field_added_later_keeps_old_run_folders(tmp_path, monkeypatch):
     cfg_path.write_text(yaml.safe_dump(old, sort_keys=False))
     with pytest.raises(ValueError, match="reward.r_pred_timing: existing None"):
         cr.prepare_run_dir(run)
-    monkeypatch.setattr(cr, "ADDED_FIELDS", {"reward.r_pred_timing": timing})
+    monkeypatch.setitem(S.RUN_FIELDS, "reward.r_pred_timing", S.FieldRule(added=timing))
     assert cr.prepare_run_dir(run) == "resume"
-    monkeypatch.setattr(cr, "ADDED_FIELDS", {"reward.r_pred_timing": "pre_move"})
+    monkeypatch.setitem(S.RUN_FIELDS, "reward.r_pred_timing", S.FieldRule(added="pre_move"))
     if timing != "pre_move":
         with pytest.raises(ValueError, match="r_pred_timing"):
             cr.prepare_run_dir(run)

@@ -261,9 +261,10 @@ def test_respawn_clears_that_humans_history():
 # ---------------------------------------------------------------- r_pred timing (audit 1.7)
 class FixedPredictor(Predictor):
     """Predicts the same world points ``points [N, K, 2]`` for every visible human, every step;
-    named "gst" so that ``r_pred_timing="auto"`` resolves as for GST."""
+    with GST's timing, so that ``r_pred_timing="auto"`` resolves as for GST."""
 
-    name = "gst"
+    name = "fixed"
+    r_pred_timing = "post_move"
 
     def __init__(self, points: torch.Tensor) -> None:
         super().__init__(horizon=points.shape[1])
@@ -310,7 +311,7 @@ def _timing_step(timing: str, human_xy: tuple[float, float]):
 @pytest.mark.parametrize("timing, free, collision", [
     ("pre_move", -1.25, -10.0 - 1.25),
     ("post_move", -2.5, -10.0),  # done step: r_col only (the reference's next-episode start)
-    ("auto", -2.5, -10.0),  # the predictor is named "gst"
+    ("auto", -2.5, -10.0),  # the predictor's own timing: post-move
 ])
 def test_r_pred_timing_by_hand(timing, free, collision):
     env, out = _timing_step(timing, (2.0, 3.0))  # a visible human 3 m away: nothing else

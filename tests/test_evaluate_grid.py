@@ -6,7 +6,7 @@ import pandas as pd
 import pytest
 
 from crowdrl import evaluate_grid as G
-from crowdrl.evaluate import main
+from crowdrl.evaluate_cli import main
 
 
 def test_parse_grid_and_cells():

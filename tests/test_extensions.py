@@ -114,12 +114,13 @@ def test_checkpoints_saved_before_the_term_fields_still_resume():
     import pytest
 
     from crowdrl.experiment import RunSpec
+    from crowdrl.experiment.spec import check_resume_compatible, checkpoint_record
     from crowdrl.rewards import PRESETS
-    from crowdrl.train import _config_record, check_resume_compatible, preset
+    from crowdrl.train_config import preset
 
     fields = dict(vars(PRESETS["tgrf"]))
     spec, cfg = RunSpec(reward_overrides=fields), preset("smoke")
-    old = _config_record(spec, cfg)
+    old = checkpoint_record(spec, cfg)
     for key in ("extra_terms", "term_params"):
         del old["spec"]["reward_overrides"][key]
     check_resume_compatible(old, spec, cfg)

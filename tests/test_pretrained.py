@@ -9,9 +9,9 @@ import pytest
 import torch
 
 from crowdrl.evaluate import evaluate
+from crowdrl.experiment.execute import COMPLETE
 from crowdrl.policy import list_pretrained, load
 from crowdrl.pretrained import EPISODE_FIELDS, export, pretrained_info, pretrained_path
-from crowdrl.run import COMPLETE
 from crowdrl.train import RunSpec, make_env, preset, train
 
 # the campaign's seed-0 runs behind them; gst-tgrf-orca / gst-tgrf-sf join when theirs finish

@@ -256,14 +256,22 @@ def test_liu_fork_preset_against_liu():
 
 # ---------------------------------------------------------------- r_pred timing
 def test_r_pred_timing_auto_resolution():
+    """"auto" is the predictor's own timing (`Predictor.r_pred_timing`); the registered ones
+    declare the reference's: post-move for GST only."""
+    from crowdrl.predict.base import make_predictor
+
     assert RewardConfig().r_pred_timing == "auto"
-    assert resolve_pred_timing("auto", "gst") == "post_move"
-    for name in ("const_vel", "truth", None):
-        assert resolve_pred_timing("auto", name) == "pre_move"
+    assert resolve_pred_timing("auto", "post_move") == "post_move"
+    for own in ("pre_move", None):
+        assert resolve_pred_timing("auto", own) == "pre_move"
     for timing in ("pre_move", "post_move"):
-        assert resolve_pred_timing(timing, "gst") == resolve_pred_timing(timing, "truth") == timing
+        assert resolve_pred_timing(timing, "post_move") == timing
+        assert resolve_pred_timing(timing, None) == timing
     with pytest.raises(ValueError, match="r_pred_timing"):
-        resolve_pred_timing("later", "gst")
+        resolve_pred_timing("later", "post_move")
+    assert make_predictor("gst").r_pred_timing == "post_move"
+    assert make_predictor("const_vel").r_pred_timing == make_predictor("truth").r_pred_timing == (
+        "pre_move")
 
 
 def test_add_post_move_pred_replaces_r_pred_and_is_zero_on_done():

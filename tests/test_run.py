@@ -145,13 +145,13 @@ def test_different_config_is_refused_and_nothing_written(grid):
 
 
 def test_a_renamed_preset_keeps_its_runs_but_other_values_do_not():
-    from crowdrl.run import _comparable, _diff
+    from crowdrl.experiment.spec import comparable, record_diff
 
     old = {"seed": 0, "train": {"name": "cpu", "lr": 3e-4, "total_env_steps": 4}}
     renamed = {"seed": 0, "train": {"name": "cpu_v1", "lr": 3e-4, "total_env_steps": 4}}
-    assert _diff(_comparable(old), _comparable(renamed)) == []
+    assert record_diff(comparable(old), comparable(renamed)) == []
     other = {"seed": 0, "train": {"name": "cpu", "lr": 1e-3, "total_env_steps": 4}}
-    assert _diff(_comparable(old), _comparable(other)) == [
+    assert record_diff(comparable(old), comparable(other)) == [
         "train.lr: existing 0.0003 != requested 0.001"]
 
 

@@ -179,7 +179,7 @@ def test_evaluate_cli_on_a_run_and_a_checkpoint_file(tmp_path, capsys):
     import json
     import math
 
-    from crowdrl.evaluate import main
+    from crowdrl.evaluate_cli import main
 
     train(_spec(), _cfg(total_env_steps=4 * 6 * 2), tmp_path / "run")
     ckpt = tmp_path / "kept.pt"

@@ -42,8 +42,8 @@ def figure(out: Path, steps: int = 6) -> Path:
     from tensordict import TensorDict
 
     from crowdrl.baselines import OrcaRobotPolicy
-    from crowdrl.render import draw, snapshot
     from crowdrl.sim.scenario import get_scenario, scenario_names
+    from crowdrl.viz import draw, snapshot
 
     names = scenario_names()
     cols = 4

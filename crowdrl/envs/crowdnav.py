@@ -21,7 +21,6 @@ from crowdrl.predict.base import (
     PRED_STEPS,
     Predictor,
     make_predictor,
-    predictor_horizon,
     seen_velocity_step,
 )
 from crowdrl.sim import core
@@ -49,7 +48,8 @@ class CrowdNavEnv(EnvBase):
         kinematics: ``"holonomic"`` or ``"unicycle"`` robot.
         device: torch device of every tensor.
         seed: training seed (episode ``j`` of env ``b`` is case ``b + j * B`` of the train phase).
-        predictor: ``None``/``"none"``, ``"const_vel"``, ``"truth"``, ``"gst"`` or a
+        predictor: a registered predictor's name (``None``/``"none"``, ``"const_vel"``,
+            ``"truth"``, ``"gst"``, ...; `crowdrl.predict.base.PREDICTORS`) or a
             :class:`~crowdrl.predict.base.Predictor`.
         predictor_options: extra keyword arguments of
             :func:`~crowdrl.predict.base.make_predictor` for a predictor given by name, e.g.
@@ -95,12 +95,8 @@ class CrowdNavEnv(EnvBase):
         if predictor_options and not isinstance(predictor, str):
             raise ValueError("predictor_options apply only to a predictor given by name")
         if isinstance(predictor, str):
-            name, predictor = predictor, make_predictor(predictor, dt=cfg.dt, humans=humans,
-                                                        device=device, **(predictor_options or {}))
-            k = predictor.horizon if predictor is not None else 0
-            if k != predictor_horizon(name):
-                raise ValueError(f"predictor {name!r} predicts {k} steps but was registered with "
-                                 f"horizon={predictor_horizon(name)} (register_predictor)")
+            predictor = make_predictor(predictor, dt=cfg.dt, humans=humans, device=device,
+                                       **(predictor_options or {}))
         self.predictor: Predictor | None = predictor
         if self.predictor is not None:
             self.predictor = self.predictor.to(self.device)
@@ -133,8 +129,8 @@ class CrowdNavEnv(EnvBase):
                                  f"got {type(reward).__name__}")
             fn = RewardFunction(rcfg, has_predictions=self.predictor is not None,
                                 kinematics=self.cfg.kinematics, dt=self.cfg.dt)
-        predictor = self.predictor.name if self.predictor is not None else None
-        self.pred_timing = resolve_pred_timing(fn.config.r_pred_timing, predictor)
+        auto = self.predictor.r_pred_timing if self.predictor is not None else None
+        self.pred_timing = resolve_pred_timing(fn.config.r_pred_timing, auto)
         self.cfg = self.cfg.with_reward_clearance(fn.config.d_disc)
         return fn
 

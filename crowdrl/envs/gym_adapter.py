@@ -36,6 +36,7 @@ import numpy as np
 import torch
 from gymnasium import spaces
 
+from crowdrl.envs import register  # noqa: F401 - its old home
 from crowdrl.envs.crowdnav import CrowdNavEnv
 from crowdrl.sim.outcome import Outcome
 
@@ -130,7 +131,7 @@ class CrowdNavGymEnv(gym.Env):
         """``rgb_array``: the current frame (``[H, W, 3]`` uint8); ``human``: redraw the window
         (reset and step already do); None without a render mode."""
         if self.render_mode == "rgb_array":
-            from crowdrl.render import frame_rgb
+            from crowdrl.viz import frame_rgb
 
             return frame_rgb(self.env, 0)
         if self.render_mode == "human":
@@ -140,7 +141,7 @@ class CrowdNavGymEnv(gym.Env):
     def _render_human(self) -> None:
         if self.render_mode != "human":
             return
-        from crowdrl.render import HumanViewer
+        from crowdrl.viz import HumanViewer
 
         if self._viewer is None:
             self._viewer = HumanViewer(fps=self.metadata["render_fps"])
@@ -151,10 +152,3 @@ class CrowdNavGymEnv(gym.Env):
             self._viewer.close()
             self._viewer = None
         super().close()
-
-
-def register() -> None:
-    """Register ``crowdrl/CrowdNav-v0`` (idempotent; ``import crowdrl`` already does it)."""
-    import crowdrl
-
-    crowdrl._register_gym()

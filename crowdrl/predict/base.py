@@ -11,7 +11,8 @@ observation (``human_prev_velocity [B, N, 2]``, see :func:`seen_velocity_step`) 
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
+from dataclasses import asdict, dataclass, field, fields
 from typing import Any
 
 import torch
@@ -31,6 +32,10 @@ class Predictor(TensorDictModuleBase):
     needs_history: bool = False
     needs_future: bool = False
     needs_velocity: bool = False  # reads human_prev_velocity
+    # when r_pred_timing="auto" scores r_pred: "pre_move" (the pre-move robot against the last
+    # observation's predictions, the reference env's Truth / Const vel) or "post_move" (the
+    # moved robot against fresh predictions, the reference's GST wrapper)
+    r_pred_timing: str = "pre_move"
 
     def __init__(self, horizon: int = PRED_STEPS, history: int = HISTORY_STEPS) -> None:
         super().__init__()
@@ -49,11 +54,40 @@ class Predictor(TensorDictModuleBase):
 VELOCITY_RULES = ("previous", "latest")  # const_vel: the reference's rule first (the default)
 
 
+def check_choice(name: str, value: Any, allowed: tuple) -> Any:
+    """``value`` if it is one of ``allowed``, else a one-line ``ValueError`` naming ``name``."""
+    if value not in allowed:
+        raise ValueError(f"{name}={value!r} is not one of {allowed}")
+    return value
+
+
 def check_velocity_rule(velocity: str) -> str:
     """``velocity`` if it is one of :data:`VELOCITY_RULES`, else a one-line ``ValueError``."""
-    if velocity not in VELOCITY_RULES:
-        raise ValueError(f"const_vel: velocity={velocity!r} is not one of {VELOCITY_RULES}")
-    return velocity
+    try:
+        return check_choice("velocity", velocity, VELOCITY_RULES)
+    except ValueError as e:
+        raise ValueError(f"const_vel: {e}") from None
+
+
+def option(default: Any, *, tags: Mapping[Any, tuple[str, str]] | None = None,
+           legacy: Any = None, doc: str = "") -> Any:
+    """A field of a predictor's options dataclass (`register_predictor`): its default (the
+    reference's behaviour), ``tags`` ``{value: (run-name tag, label)}`` naming the runs of a
+    non-default value (``constvel+latest``; `crowdrl.methods.variant_key`), and ``legacy``, the
+    value runs saved before the option existed used (a value, or ``fn(humans)``)."""
+    return field(default=default, metadata={"tags": dict(tags or {}), "legacy": legacy,
+                                            "doc": doc})
+
+
+@dataclass(frozen=True)
+class ConstVelOptions:
+    """``const_vel``'s option: which velocity it extrapolates (`ConstVelPredictor`)."""
+
+    velocity: str = option("previous", tags={"latest": ("latest", "latest-displacement const vel")},
+                           legacy="latest", doc='"previous" (reference, t-2 -> t-1) | "latest"')
+
+    def __post_init__(self) -> None:
+        check_choice("velocity", self.velocity, VELOCITY_RULES)
 
 
 def seen_velocity_step(seen: torch.Tensor, vel: torch.Tensor, visible: torch.Tensor,
@@ -136,53 +170,97 @@ class TruthPredictor(Predictor):
         return td
 
 
+# ------------------------------------------------------------------ the registry
+PredictorFactory = Callable[..., Predictor | None]
 
 
-def _gst(*, humans: str, weights: str | None, device: str | torch.device, mask_quirk: bool,
-         **_: Any) -> Predictor:
-    from crowdrl.predict.gst_predictor import make_gst_predictor
+@dataclass(frozen=True)
+class PredictorEntry:
+    """A registered predictor: ``fn(*, dt, humans, device, **options) -> Predictor | None``
+    (it takes what it needs and ignores the rest), the horizon K of what it builds (the
+    observation's layout: a policy is sized from it without building one) and ``options``, the
+    frozen dataclass of its own options (None: it has none). The options' fields are
+    ``method.<field>`` of the run config; a non-default value names a variant of the method."""
 
-    return make_gst_predictor(humans=humans, weights=weights, device=device,
-                              mask_quirk=mask_quirk)
-
-
-# name -> factory(**options) (options: dt, humans, weights, device, mask_quirk, velocity; a
-# factory takes what it needs and ignores the rest). To add a predictor: subclass `Predictor`
-# in a file of your own and call `register_predictor("name", factory)`; a method using it is
-# `crowdrl.methods.register_method(Method(..., predictor="name"))`. examples/custom_predictor.py
-PREDICTORS: dict[str, Callable[..., Predictor | None]] = {
-    "none": lambda **_: None,
-    "const_vel": lambda *, dt, velocity, **_: ConstVelPredictor(dt=dt, velocity=velocity),
-    "truth": lambda **_: TruthPredictor(),
-    "gst": _gst,
-}
-PREDICTOR_HORIZONS: dict[str, int] = {"none": 0, "const_vel": PRED_STEPS, "truth": PRED_STEPS,
-                                      "gst": PRED_STEPS}
+    name: str
+    fn: PredictorFactory
+    horizon: int = PRED_STEPS
+    options: type | None = None
 
 
-def register_predictor(name: str, factory: Callable[..., Predictor | None], *,
-                       horizon: int = PRED_STEPS, replace: bool = False) -> None:
-    """Make ``name`` a predictor of `make_predictor` (and so of ``CrowdNavEnv(predictor=...)``);
-    ``horizon`` is the K of the predictors it builds (the observation's layout: a policy is
-    sized from it without building one)."""
-    add(PREDICTORS, name, factory, kind="predictor", replace=replace)
-    PREDICTOR_HORIZONS[name] = int(horizon)
+PREDICTORS: dict[str, PredictorEntry] = {}
+
+
+def register_predictor(name: str, factory: PredictorFactory, *, horizon: int = PRED_STEPS,
+                       options: type | None = None, replace: bool = False) -> PredictorEntry:
+    """Make ``name`` a predictor of `make_predictor` (and so of ``CrowdNavEnv(predictor=...)``
+    and of a method, `crowdrl.methods.register_method`).
+
+    ``horizon`` is K of the predictors ``factory`` builds; ``options`` a frozen dataclass of
+    the predictor's own options, each made with `option` (default, run-name tags, legacy value)
+    and checked in ``__post_init__`` (a one-line ``ValueError`` naming the field). To add a
+    predictor: subclass `Predictor` in a file of your own and call this; a method using it is
+    `crowdrl.methods.register_method(Method(..., predictor=name))` (examples/custom_predictor.py).
+    """
+    if options is not None and not _frozen_dataclass(options):
+        raise ValueError(f"register_predictor({name!r}): options must be a frozen dataclass")
+    entry = PredictorEntry(name, factory, int(horizon), options)
+    return add(PREDICTORS, name, entry, kind="predictor", replace=replace)
+
+
+def _frozen_dataclass(cls: type) -> bool:
+    """Whether ``cls`` is a frozen dataclass."""
+    params = getattr(cls, "__dataclass_params__", None)
+    return bool(params is not None and params.frozen)
+
+
+def predictor_entry(name: str) -> PredictorEntry:
+    """The registered predictor ``name`` (ValueError naming the registered ones)."""
+    return lookup(PREDICTORS, name, kind="predictor", adder="register_predictor")
 
 
 def predictor_horizon(name: str) -> int:
     """K of the registered predictor ``name`` (0 for ``none``)."""
-    lookup(PREDICTORS, name, kind="predictor", adder="register_predictor")
-    return PREDICTOR_HORIZONS[name]
+    return predictor_entry(name).horizon
+
+
+def predictor_options(name: str, values: Mapping[str, Any] | None = None) -> Any:
+    """The typed options of predictor ``name`` (None if it has none) from ``values``: the keys
+    that are fields of its options (a method record may hold other predictors' too), the
+    defaults for the rest. A bad value raises ``ValueError`` naming the field."""
+    cls = predictor_entry(name).options
+    if cls is None:
+        return None
+    own = {f.name for f in fields(cls)}
+    return cls(**{k: v for k, v in (values or {}).items() if k in own})
 
 
 def make_predictor(name: str, *, dt: float = 0.25, humans: str = "orca",
-                   weights: str | None = None, device: str | torch.device = "cpu",
-                   mask_quirk: bool = False, velocity: str = "previous") -> Predictor | None:
+                   device: str | torch.device = "cpu", options: Any = None,
+                   **kwargs: Any) -> Predictor | None:
     """Build a registered predictor by name (``none`` returns None: 2-d edges, no predictions).
 
-    ``velocity`` is ``const_vel``'s rule (:data:`VELOCITY_RULES`); checked for every name.
+    ``options``: its typed options (`predictor_options`); ``kwargs``: more keyword arguments
+    of its factory, its options' fields among them (e.g. ``velocity="latest"`` for
+    ``const_vel``, ``weights=path`` for ``gst``), checked against its options first.
     """
-    check_velocity_rule(velocity)
-    factory = lookup(PREDICTORS, name, kind="predictor", adder="register_predictor")
-    return factory(dt=dt, humans=humans, weights=weights, device=device, mask_quirk=mask_quirk,
-                   velocity=velocity)
+    entry = predictor_entry(name)
+    kw = {**(asdict(options) if options is not None else {}), **kwargs}
+    if entry.options is not None:
+        try:
+            predictor_options(name, kw)
+        except ValueError as e:
+            raise ValueError(f"{name}: {e}") from None
+    predictor = entry.fn(dt=dt, humans=humans, device=device, **kw)
+    k = predictor.horizon if predictor is not None else 0
+    if k != entry.horizon:
+        raise ValueError(f"predictor {name!r} predicts {k} steps but was registered with "
+                         f"horizon={entry.horizon} (register_predictor)")
+    return predictor
+
+
+register_predictor("none", lambda **_: None, horizon=0)
+register_predictor("const_vel", lambda *, dt, velocity="previous", **_: ConstVelPredictor(
+    dt=dt, velocity=velocity), options=ConstVelOptions)
+register_predictor("truth", lambda **_: TruthPredictor())
+# "gst" registers in crowdrl.predict.gst_predictor (imported with the package)

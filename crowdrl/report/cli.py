@@ -387,7 +387,7 @@ def _episode_section(runs: list[Run], d: Path, out: Path) -> list[str]:
     a single ``crowdrl.run``), copied next to the report."""
     import shutil
 
-    from crowdrl.render import EPISODE_GIF
+    from crowdrl.report.collect import EPISODE_GIF
 
     gifs = [(r, r.path / EPISODE_GIF) for r in runs if (r.path / EPISODE_GIF).is_file()]
     if not gifs:

@@ -32,7 +32,7 @@ import yaml
 
 from crowdrl.methods import (
     METHODS,
-    OPTION_TAGS,
+    option_tags,
     variant_key,
     variant_label,
     with_legacy_options,
@@ -48,6 +48,7 @@ EVAL_NUMERIC = ("SR", "CR", "TR", "NT", "PL", "PL_ref", "ITR", "SD", "PL_success
                 "SPL")
 CURVE_METRICS = ("SR", "CR", "TR", "NT", "PL", "ITR", "SD")
 CHECKPOINT_FILE = "checkpoint_evals.csv"
+EPISODE_GIF = "episode.gif"  # a single run's rendered test case 0 (crowdrl.experiment.execute)
 
 # the paper's order and labels (crowdrl.methods.METHODS; Tables I-II, Fig. 8)
 METHOD_LABELS = {m.name: m.label for m in METHODS.values()}
@@ -77,7 +78,7 @@ def method_key(method: dict[str, Any]) -> str:
 def _method_record(key: str) -> dict[str, str] | None:
     """The method record a variant key stands for (inverse of `variant_key`), or None."""
     name, *tags = key.split("+")
-    by_tag = {tag: kv for kv, (tag, _) in OPTION_TAGS.items()}
+    by_tag = {tag: kv for kv, (tag, _) in option_tags().items()}
     if name not in METHODS or any(t not in by_tag for t in tags):
         return None
     rec = {"name": name, **dict(by_tag[t] for t in tags)}

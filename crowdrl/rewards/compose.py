@@ -21,29 +21,28 @@ from torch import Tensor
 
 from crowdrl.rewards import terms as T
 from crowdrl.rewards.config import PRED_TIMINGS, RewardConfig
-from crowdrl.rewards.registry import get_term, register_term
+from crowdrl.rewards.registry import TERM_NAMES, get_term, register_term
 from crowdrl.sim.outcome import Outcome
 
 KINEMATICS = ("holonomic", "unicycle")
-# the built-in terms, in the order they are summed; a config's extra_terms follow them
-TERM_NAMES = ("r_goal", "r_col", "r_timeout", "r_disc", "r_pot", "r_pred", "r_spin", "r_back")
 
 
-def resolve_pred_timing(timing: str, predictor_name: str | None) -> str:
-    """``"pre_move"`` or ``"post_move"``: when r_pred is computed for a method predicting with
-    ``predictor_name`` (None: no predictor).
+def resolve_pred_timing(timing: str, predictor_timing: str | None) -> str:
+    """``"pre_move"`` or ``"post_move"``: when r_pred is computed for a method whose predictor
+    declares ``predictor_timing`` (`crowdrl.predict.base.Predictor.r_pred_timing`; None: no
+    predictor).
 
-    ``"auto"`` is the reference's choice per method: its GST r_pred is computed by the vec-env
-    wrapper on the moved robot against fresh predictions (TGRF ``vec_pretext_normalize.py``
-    :148-183), Truth / Const vel's by the env on the pre-move robot (``crowd_sim_pred.py``
-    :141,224-236).
+    ``"auto"`` is the predictor's own, the reference's choice per method: its GST r_pred is
+    computed by the vec-env wrapper on the moved robot against fresh predictions (TGRF
+    ``vec_pretext_normalize.py`` :148-183), Truth / Const vel's by the env on the pre-move robot
+    (``crowd_sim_pred.py`` :141,224-236).
     """
     if timing not in PRED_TIMINGS:
         raise ValueError(
             f"RewardConfig.r_pred_timing must be one of {PRED_TIMINGS}, got {timing!r}")
     if timing != "auto":
         return timing
-    return "post_move" if predictor_name == "gst" else "pre_move"
+    return predictor_timing or "pre_move"
 
 
 def done_mask(outcome: Tensor) -> Tensor:

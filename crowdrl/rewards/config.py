@@ -8,6 +8,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field, fields
 
+from crowdrl.rewards.registry import REWARD_TERMS, TERM_NAMES
 from crowdrl.rewards.terms import DISC_SHAPES, POT_SHAPES
 
 DISC_AMPLITUDES = ("code", "paper")
@@ -106,9 +107,6 @@ class RewardConfig:
             value = getattr(self, name)
             if value not in allowed:
                 raise ValueError(f"RewardConfig.{name} must be one of {allowed}, got {value!r}")
-        from crowdrl.rewards.compose import TERM_NAMES
-        from crowdrl.rewards.registry import REWARD_TERMS
-
         for name in self.extra_terms:
             if name in TERM_NAMES or list(self.extra_terms).count(name) > 1:
                 raise ValueError(f"RewardConfig.extra_terms: {name!r} is listed twice or is a "

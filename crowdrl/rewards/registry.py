@@ -32,6 +32,10 @@ from crowdrl.registry import add, lookup
 # danger > nothing, "running" (danger or nothing) or "always"
 WHEN = ("timeout", "collision", "goal", "danger", "nothing", "running", "always")
 
+# the built-in terms (registered by crowdrl.rewards.compose), in the order they are summed; a
+# config's extra_terms follow them
+TERM_NAMES = ("r_goal", "r_col", "r_timeout", "r_disc", "r_pot", "r_pred", "r_spin", "r_back")
+
 # the keys of the assessed-step TensorDict every term may read (each [B, ...])
 STEP_KEYS = {
     "outcome": "[B] int64, the simulator's outcome code (crowdrl.sim.outcome.Outcome)",

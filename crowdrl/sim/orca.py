@@ -16,7 +16,7 @@ bound line ``i`` in ``linearProgram1`` are processed as a flat ragged list (``su
 Each loop iteration syncs once with the host (to know whether any agent has work left).
 
 Computed in float32 on CPU, the outputs are bit-identical to RVO2's (which computes in float32):
-all 400 single-step cases and 16 twenty-step rollouts of the shared fixture (see ``_sqrt``).
+all 400 single-step cases and 16 twenty-step rollouts of the shared fixture (see ``rvo_sqrt``).
 
 This is the ``"torch"`` backend of :func:`orca_velocities` (any device; the reference). On CPU
 the default ``"auto"`` uses the native C++ backend of :mod:`crowdrl.sim.orca_native` (the same
@@ -31,14 +31,13 @@ import torch
 from torch import Tensor
 
 from crowdrl._native import BACKENDS
+from crowdrl.sim.orca_common import RVO_EPSILON, OrcaInputs, flatten_inputs, per_batch, rvo_sqrt
 
 if TYPE_CHECKING:
     from crowdrl.sim.orca_obstacles import RVOObstacles
 
 __all__ = ["BACKENDS", "RVO_EPSILON", "orca_velocities"]
 
-RVO_EPSILON = 1e-5
-"""RVO2's ``RVO_EPSILON``: lines whose direction determinant is at most this are parallel."""
 
 _COMPACT_BELOW = 0.8
 """Drop finished agents from the working set once fewer than this fraction are still active."""
@@ -63,33 +62,9 @@ class _Lines(NamedTuple):
         return _Lines(*(t.index_select(0, idx) for t in self))
 
 
-def _sqrt(x: Tensor) -> Tensor:
-    """``sqrt`` rounded like RVO2's ``std::sqrt`` (for ``x >= 0``).
-
-    On CPU ``torch.sqrt`` goes through MKL VML, which is not correctly rounded (about 0.6% of
-    float32 results are 1 ulp off) and, with more than one thread, enters MKL's own thread pool
-    even for tiny inputs (stalls of a scheduler tick each when the cores are shared). Instead the
-    root is taken as ``x * rsqrt(x)`` in float64 (error ~1e-16, well inside float32 rounding), so
-    rounding back gives the correctly rounded float32 value; with it the float32 port reproduces
-    RVO2 bit for bit. CUDA's ``sqrt`` is IEEE already.
-    """
-    if x.device.type != "cpu":
-        return torch.sqrt(x)
-    s = x.double()
-    return (s * torch.rsqrt(s)).masked_fill(s == 0.0, 0.0).to(x.dtype)
-
-
 def _det(ax: Tensor, ay: Tensor, bx: Tensor, by: Tensor) -> Tensor:
     """RVO2 ``det(a, b) = a.x * b.y - a.y * b.x``."""
     return ax * by - ay * bx
-
-
-def _per_batch(value: float | Tensor, batch_shape: torch.Size, like: Tensor) -> Tensor:
-    """A scalar or ``[...]`` parameter as a flat ``[B]`` tensor in ``like``'s dtype and device."""
-    if isinstance(value, (int, float)):  # (torch.full: a few times cheaper than as_tensor)
-        return torch.full((batch_shape.numel(),), value, dtype=like.dtype, device=like.device)
-    t = torch.as_tensor(value, dtype=like.dtype, device=like.device)
-    return t.expand(batch_shape).reshape(-1)
 
 
 def _pair_lines(
@@ -133,12 +108,12 @@ def _pair_lines(
     wx = torch.where(no_coll, wx, cwx)
     wy = torch.where(no_coll, wy, cwy)
     inv_t = torch.where(no_coll, inv_time_horizon, inv_time_step)
-    w_len = _sqrt(torch.where(no_coll, w_len_sq, cwx * cwx + cwy * cwy))
+    w_len = rvo_sqrt(torch.where(no_coll, w_len_sq, cwx * cwx + cwy * cwy))
     inv_w = 1.0 / w_len  # RVO2's Vector2 division multiplies by the inverse
     uwx, uwy = wx * inv_w, wy * inv_w
     s = comb_r * inv_t - w_len
     # Legs: left if det(relativePosition, w) > 0; right = -(mirrored left formula).
-    leg = _sqrt((dist_sq - comb_r_sq).clamp_min(0.0))
+    leg = rvo_sqrt((dist_sq - comb_r_sq).clamp_min(0.0))
     inv_d = 1.0 / dist_sq
     left = _det(rel_px, rel_py, wx, wy) > 0.0
     sign_r = torch.where(left, comb_r, -comb_r)
@@ -287,7 +262,7 @@ def _lp1(
     pix, piy, dix, diy = _gather_rows(lines, base + line)
     dot = pix * dix + piy * diy
     disc = dot * dot + radius * radius - (pix * pix + piy * piy)
-    sqrt_disc = _sqrt(disc.clamp_min(0.0))
+    sqrt_disc = rvo_sqrt(disc.clamp_min(0.0))
     t_left = -dot - sqrt_disc
     t_right = -dot + sqrt_disc
     fail = disc < 0.0
@@ -348,7 +323,7 @@ def _project(lines: _Lines, line: Tensor, cols: int, active: Tensor,
     ppx = torch.where(parallel, 0.5 * (pix + px), pix + s * dix)
     ppy = torch.where(parallel, 0.5 * (piy + py), piy + s * diy)
     ndx, ndy = dx - dix, dy - diy
-    inv_len = 1.0 / _sqrt(ndx * ndx + ndy * ndy)  # normalize(v) = v * (1 / abs(v))
+    inv_len = 1.0 / rvo_sqrt(ndx * ndx + ndy * ndy)  # normalize(v) = v * (1 / abs(v))
     ndx, ndy = ndx * inv_len, ndy * inv_len
     if n_obst is not None:  # obstacle lines: copied as they are
         obst = torch.arange(cols, device=line.device) < n_obst.unsqueeze(1)
@@ -420,7 +395,7 @@ def _lp2(
         # absSq(opt) > sqr(radius) ? normalize(opt) * radius : opt
         norm_sq = opt_x * opt_x + opt_y * opt_y
         too_fast = norm_sq > radius * radius
-        inv = 1.0 / _sqrt(norm_sq)
+        inv = 1.0 / rvo_sqrt(norm_sq)
         rx = torch.where(too_fast, (opt_x * inv) * radius, opt_x)
         ry = torch.where(too_fast, (opt_y * inv) * radius, opt_y)
     fail = torch.full((m,), k, dtype=torch.long, device=radius.device)
@@ -497,67 +472,7 @@ def _lp3(
     return work.finish((rx, ry))
 
 
-class _Inputs(NamedTuple):
-    """``orca_velocities``' arguments flattened to ``B`` batch elements of ``N`` agents."""
-
-    batch_shape: torch.Size
-    pos: Tensor  # [B, N, 2]
-    vel: Tensor  # [B, N, 2]
-    pref_vel: Tensor  # [B, N, 2]
-    radius: Tensor  # [B, N]
-    max_speed: Tensor  # [B, N]
-    mask: Tensor  # [B, N] bool
-    neighbor_dist: Tensor  # [B]
-    max_neighbors: Tensor  # [B] int64
-    time_horizon: Tensor  # [B]
-    dt: Tensor  # [B]
-    max_neighbors_int: int | None  # max_neighbors if given as a Python int
-
-
-def _flatten_inputs(
-    pos: Tensor,
-    vel: Tensor,
-    pref_vel: Tensor,
-    radius: Tensor,
-    max_speed: Tensor,
-    neighbor_dist: float | Tensor,
-    max_neighbors: int | Tensor,
-    time_horizon: float | Tensor,
-    dt: float | Tensor,
-    mask: Tensor | None,
-) -> _Inputs:
-    """Normalise the arguments (shared by both backends): any leading batch shape to ``B``."""
-    batch_shape = pos.shape[:-2]
-    n = pos.shape[-2]
-    dtype, device = pos.dtype, pos.device
-    b = batch_shape.numel()
-
-    def cast(t: Tensor) -> Tensor:  # (skipping a no-op .to saves a few us per call)
-        return t if t.dtype == dtype else t.to(dtype)
-
-    pos = pos.reshape(b, n, 2)
-    vel = cast(vel).reshape(b, n, 2)
-    pref_vel = cast(pref_vel).expand(*batch_shape, n, 2).reshape(b, n, 2)
-    radius = cast(radius).expand(*batch_shape, n).reshape(b, n)
-    max_speed = cast(max_speed).expand(*batch_shape, n).reshape(b, n)
-    if mask is None:
-        mask = torch.ones(b, n, dtype=torch.bool, device=device)
-    else:
-        mask = mask.to(device=device, dtype=torch.bool).expand(*batch_shape, n).reshape(b, n)
-    if isinstance(max_neighbors, Tensor):
-        mn = max_neighbors.to(device=device, dtype=torch.long).expand(batch_shape).reshape(b)
-        mn_int = None
-    else:
-        mn = torch.full((b,), int(max_neighbors), dtype=torch.long, device=device)
-        mn_int = int(max_neighbors)
-    return _Inputs(
-        batch_shape, pos, vel, pref_vel, radius, max_speed, mask,
-        _per_batch(neighbor_dist, batch_shape, pos), mn,
-        _per_batch(time_horizon, batch_shape, pos), _per_batch(dt, batch_shape, pos), mn_int,
-    )
-
-
-def _with_obstacle_lines(lines: _Lines, x: _Inputs, obst: RVOObstacles,
+def _with_obstacle_lines(lines: _Lines, x: OrcaInputs, obst: RVOObstacles,
                          time_horizon_obst: Tensor) -> tuple[_Lines, Tensor]:
     """Each agent's obstacle lines (`crowdrl.sim.orca_obstacles.obstacle_lines`) followed by
     its agent lines, packed so the valid lines stay a prefix; and the obstacle line counts."""
@@ -581,7 +496,7 @@ def _with_obstacle_lines(lines: _Lines, x: _Inputs, obst: RVOObstacles,
     return merged, n_obst
 
 
-def _orca_torch(x: _Inputs, obst: RVOObstacles | None = None,
+def _orca_torch(x: OrcaInputs, obst: RVOObstacles | None = None,
                 time_horizon_obst: Tensor | None = None) -> Tensor:
     """The pure-torch implementation (any device, any float dtype): ``[B, N, 2]``. With
     ``obst`` (``B`` layouts) and ``time_horizon_obst [B]``, RVO2's obstacle lines come first."""
@@ -692,14 +607,14 @@ def orca_velocities(
             max_neighbors=max_neighbors, time_horizon=time_horizon, dt=dt, mask=mask,
             obstacles=obst, time_horizon_obst=time_horizon_obst,
         )
-    x = _flatten_inputs(
+    x = flatten_inputs(
         pos, vel, pref_vel, radius, max_speed, neighbor_dist, max_neighbors, time_horizon, dt,
         mask,
     )
     if obst is None:
         return _orca_torch(x).reshape(*x.batch_shape, pos.shape[-2], 2)
     obst = obst.expand(x.batch_shape.numel())
-    tho = _per_batch(time_horizon_obst, x.batch_shape, x.pos)
+    tho = per_batch(time_horizon_obst, x.batch_shape, x.pos)
     return _orca_torch(x, obst, tho).reshape(*x.batch_shape, pos.shape[-2], 2)
 
 

@@ -6,11 +6,11 @@ by :func:`crowdrl.sim.orca_obstacles.process_obstacles`), one agent at a time an
 parallel over all agents with ``at::parallel_for`` (it follows ``torch.set_num_threads``).
 float32 inputs compute in float like RVO2 itself; float64 inputs in double.
 
-The extension is compiled on first use with ``torch.utils.cpp_extension.load`` (needs a C++
-compiler and ``ninja``; ~20-60 s once, then cached in torch's extensions directory,
-``$TORCH_EXTENSIONS_DIR`` or ``~/.cache/torch_extensions``). Nothing is built at import. If the
-build fails, :func:`native_available` is False and :data:`native_error` says why; setting
-``CROWDRL_ORCA_NATIVE=0`` disables the backend.
+The extension is compiled on first use by `crowdrl._native.NativeExtension` (a C++ compiler and
+``ninja``; ~20-60 s once, then cached by a key of its sources in ``$CROWDRL_NATIVE_CACHE``, else
+``$TORCH_EXTENSIONS_DIR/crowdrl``, else ``~/.cache/crowdrl/native``). Nothing is built at import.
+If the build fails, :func:`native_available` is False and :data:`native_error` says why;
+``CROWDRL_ORCA_NATIVE=0`` makes torch the process default (``backend="native"`` still uses it).
 """
 
 from __future__ import annotations
@@ -22,7 +22,7 @@ import torch
 from torch import Tensor
 
 from crowdrl._native import NativeExtension, ops_namespace
-from crowdrl.sim.orca import _flatten_inputs, _per_batch
+from crowdrl.sim.orca_common import flatten_inputs, per_batch
 
 if TYPE_CHECKING:
     from crowdrl.sim.orca_obstacles import RVOObstacles
@@ -79,7 +79,7 @@ def orca_velocities_native(
     if pos.dtype not in (torch.float32, torch.float64):
         raise TypeError(f"the native ORCA backend needs float32 or float64 (got {pos.dtype})")
     op = EXT.require()
-    x = _flatten_inputs(
+    x = flatten_inputs(
         pos, vel, pref_vel, radius, max_speed, neighbor_dist, max_neighbors, time_horizon, dt,
         mask,
     )
@@ -93,7 +93,7 @@ def orca_velocities_native(
         out = op.orca_velocities(*args)
     else:
         ob = obstacles.expand(x.batch_shape.numel())
-        tho = _per_batch(time_horizon_obst if time_horizon_obst is not None else time_horizon,
+        tho = per_batch(time_horizon_obst if time_horizon_obst is not None else time_horizon,
                          x.batch_shape, x.pos)
         out = op.orca_velocities_obst(*args, tho.contiguous(),
                                       ob.edge_f.to(x.pos.dtype).contiguous(),

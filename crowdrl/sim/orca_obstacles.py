@@ -291,9 +291,9 @@ def _neighbor_order(pos: Tensor, radius: Tensor, max_speed: Tensor, mask: Tensor
 
 def _normalize(x: Tensor, y: Tensor) -> tuple[Tensor, Tensor]:
     """RVO2 ``normalize``: ``v * (1 / abs(v))``."""
-    from crowdrl.sim.orca import _sqrt
+    from crowdrl.sim.orca_common import rvo_sqrt
 
-    inv = 1.0 / _sqrt(x * x + y * y)
+    inv = 1.0 / rvo_sqrt(x * x + y * y)
     return x * inv, y * inv
 
 
@@ -306,7 +306,7 @@ def _edge_line(f: Tensor, c1: Tensor, c2: Tensor, px: Tensor, py: Tensor, vx: Te
     agent's position, velocity, radius and ``1 / time_horizon_obst`` ``[M]``. Every branch is
     evaluated and merged with ``where``, with RVO2's expressions.
     """
-    from crowdrl.sim.orca import _sqrt
+    from crowdrl.sim.orca_common import rvo_sqrt
 
     p1x, p1y, p2x, p2y = f[:, 0], f[:, 1], f[:, 2], f[:, 3]
     d1x, d1y, d2x, d2y, dpx, dpy = f[:, 4], f[:, 5], f[:, 6], f[:, 7], f[:, 8], f[:, 9]
@@ -340,7 +340,7 @@ def _edge_line(f: Tensor, c1: Tensor, c2: Tensor, px: Tensor, py: Tensor, vx: Te
     skip = (obl1 & ~c1) | (obl2 & ~c2)  # a non-convex defining vertex: no line
 
     def legs(rx: Tensor, ry: Tensor, dist_sq: Tensor) -> tuple[Tensor, ...]:
-        leg = _sqrt(dist_sq - rad_sq)
+        leg = rvo_sqrt(dist_sq - rad_sq)
         inv_d = 1.0 / dist_sq
         return ((rx * leg - ry * rad) * inv_d, (rx * rad + ry * leg) * inv_d,  # left
                 (rx * leg + ry * rad) * inv_d, (-rx * rad + ry * leg) * inv_d)  # right
@@ -420,7 +420,7 @@ def _covers(lines: tuple[Tensor, ...], f: Tensor, real: Tensor, px: Tensor, py: 
     before it: ``[M, K (edge), K (line)]`` bool, True where both edge vertices ``q`` satisfy
     ``det(inv * (q - position) - point, direction) - inv * radius >= -RVO_EPSILON``. Evaluated
     on the ``(slot, earlier slot)`` pairs only (a ragged set, ~n^2 / 2 per agent)."""
-    from crowdrl.sim.orca import RVO_EPSILON
+    from crowdrl.sim.orca_common import RVO_EPSILON
 
     m, k = real.shape
     cols = torch.arange(k, device=real.device)

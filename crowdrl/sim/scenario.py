@@ -25,13 +25,16 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import torch
 
 from crowdrl.registry import add, lookup
 from crowdrl.sim import scenario_native
-from crowdrl.sim.config import SimConfig
 from crowdrl.sim.rng import BatchRNG
+
+if TYPE_CHECKING:  # (SimConfig.validate looks scenario names up here: no import back)
+    from crowdrl.sim.config import SimConfig
 
 CANDIDATES = 8
 MAX_ROUNDS = 64
@@ -389,11 +392,11 @@ def neighbor_dist_draw(
 
 
 # ---------------------------------------------------------------------------- the registry
-RobotSampler = Callable[[BatchRNG, torch.Tensor, SimConfig, torch.dtype],
+RobotSampler = Callable[[BatchRNG, torch.Tensor, "SimConfig", torch.dtype],
                         tuple[torch.Tensor, torch.Tensor, torch.Tensor]]
-HumanSpawner = Callable[[BatchRNG, torch.Tensor, SimConfig, torch.Tensor, torch.Tensor,
+HumanSpawner = Callable[[BatchRNG, torch.Tensor, "SimConfig", torch.Tensor, torch.Tensor,
                          torch.dtype], dict[str, torch.Tensor]]
-ArrivalRule = Callable[[BatchRNG, dict[str, torch.Tensor], torch.Tensor, SimConfig], None]
+ArrivalRule = Callable[[BatchRNG, dict[str, torch.Tensor], torch.Tensor, "SimConfig"], None]
 
 
 @dataclass(frozen=True)
@@ -430,16 +433,12 @@ def register_scenario(scenario: Scenario, *, replace: bool = False) -> Scenario:
 
 
 def scenario_names() -> tuple[str, ...]:
-    """The registered scenario names (the built-in ones imported first)."""
-    import crowdrl.sim.scenarios  # noqa: F401  (registers the named scenarios)
-
+    """The registered scenario names (the named built-ins register when `crowdrl.sim` loads)."""
     return tuple(SCENARIOS)
 
 
 def get_scenario(name: str) -> Scenario:
     """The registered scenario ``name`` (ValueError naming the registered ones)."""
-    if name not in SCENARIOS:
-        scenario_names()
     return lookup(SCENARIOS, name, kind="scenario", adder="register_scenario")
 
 

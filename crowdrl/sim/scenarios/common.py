@@ -11,11 +11,11 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
+from typing import TYPE_CHECKING
 
 import torch
 from torch import Tensor
 
-from crowdrl.sim.config import SimConfig
 from crowdrl.sim.rng import BatchRNG
 from crowdrl.sim.scenario import (
     CANDIDATES,
@@ -26,6 +26,9 @@ from crowdrl.sim.scenario import (
     _sq_dist,
     sample_attributes,
 )
+
+if TYPE_CHECKING:
+    from crowdrl.sim.config import SimConfig
 
 AREA_PER_SPACING2 = 2.0  # free area per human, in units of spacing**2 (RSA jams near 1.4)
 

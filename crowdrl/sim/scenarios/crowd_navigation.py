@@ -13,14 +13,17 @@ scenario backend serves the built-in scenarios); draws: slots 150_000 + round (s
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING
 
 import torch
 from torch import Tensor
 
-from crowdrl.sim.config import SimConfig
 from crowdrl.sim.rng import BatchRNG
 from crowdrl.sim.scenario import Scenario, register_scenario
 from crowdrl.sim.scenarios.common import crowd_area, fixed_robot, spawn_clear
+
+if TYPE_CHECKING:
+    from crowdrl.sim.config import SimConfig
 
 RADIUS = 7.0
 SLOT, SLOT_GOAL, SLOT_NEW_GOAL = 150_000, 152_000, 153_000

@@ -15,14 +15,17 @@ backend serves the built-in scenarios); draws: slots 140_000 + round (starts), 1
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING
 
 import torch
 from torch import Tensor
 
-from crowdrl.sim.config import SimConfig
 from crowdrl.sim.rng import BatchRNG
 from crowdrl.sim.scenario import Scenario, register_scenario
 from crowdrl.sim.scenarios.common import fixed_robot, spacing, spawn_clear
+
+if TYPE_CHECKING:
+    from crowdrl.sim.config import SimConfig
 
 RADIUS = 7.0
 MAX_DELAY = 5.0  # s (social-jym's max_cc_delay)

@@ -12,14 +12,17 @@ serves the built-in scenarios); draws: slots 130_000 + round.
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING
 
 import torch
 from torch import Tensor
 
-from crowdrl.sim.config import SimConfig
 from crowdrl.sim.rng import BatchRNG
 from crowdrl.sim.scenario import Scenario, register_scenario
 from crowdrl.sim.scenarios.common import crowd_area, fixed_robot, spawn_clear
+
+if TYPE_CHECKING:
+    from crowdrl.sim.config import SimConfig
 
 SIDE = 14.0
 SLOT = 130_000
