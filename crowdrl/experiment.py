@@ -118,21 +118,34 @@ def observation_layout(spec: RunSpec) -> tuple[int, int]:
     """``(N humans, edge dim)`` of a run's ``spatial_edges`` from its spec alone (no env, no
     predictor built): the edge dim is ``2 (K + 1)``, K the method's predictor horizon."""
     from crowdrl.predict.base import predictor_horizon
-    from crowdrl.sim.config import SimConfig
 
-    cfg = SimConfig().replace(human_model=spec.humans, kinematics=spec.kinematics,
-                              **(spec.env_overrides or {}))
+    cfg = sim_config(spec)
     return int(cfg.num_humans), 2 * (predictor_horizon(get_method(spec.method).predictor) + 1)
 
 
+def sim_config(spec: RunSpec):
+    """The run's `SimConfig` from its spec alone (no env built)."""
+    from crowdrl.sim.config import SimConfig
+
+    return SimConfig().replace(human_model=spec.humans, kinematics=spec.kinematics,
+                               **(spec.env_overrides or {}))
+
+
 def make_actor_critic(spec: RunSpec, net_size: str, device: str | None = None):
-    """The run's actor-critic (untrained), sized from its spec (`observation_layout`)."""
-    from crowdrl.policies import build_actor_critic
+    """The run's actor-critic (untrained), sized from its spec (`observation_layout`, and the
+    env fields its policy declares, `crowdrl.policies.policy_env_fields`)."""
+    from crowdrl.policies import build_actor_critic, policy_env_fields
 
     num_humans, edge_dim = observation_layout(spec)
-    return build_actor_critic(get_method(spec.method).policy, size=net_size,
-                              num_humans=num_humans, edge_dim=edge_dim,
-                              device=device or spec.device)
+    policy = get_method(spec.method).policy
+    fields = policy_env_fields(policy)
+    cfg = sim_config(spec) if fields else None
+    for f in fields:
+        if not hasattr(cfg, f):
+            raise ValueError(f"policy {policy!r} reads env.{f}, which SimConfig does not have")
+    return build_actor_critic(policy, size=net_size, num_humans=num_humans, edge_dim=edge_dim,
+                              device=device or spec.device,
+                              **{f: getattr(cfg, f) for f in fields})
 
 
 def with_recurrent_state(env: CrowdNavEnv, ac) -> TransformedEnv:

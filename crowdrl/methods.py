@@ -1,4 +1,5 @@
-"""The paper's five navigation methods (§III-A-1): which network and which predictor each uses."""
+"""The paper's five navigation methods (§III-A-1), and crowdrl's lidar variant for scenes with
+obstacles: which network and which predictor each uses."""
 
 from __future__ import annotations
 
@@ -15,7 +16,7 @@ class Method:
 
     name: str
     label: str  # as printed in the paper's tables
-    policy: str  # "hh_attn" | "dsrnn"
+    policy: str  # "hh_attn" | "dsrnn" | "hh_attn_lidar" (crowdrl.policies.POLICIES)
     predictor: str  # "none" | "const_vel" | "truth" | "gst"
     budget_factor: float = 1.0  # x the training preset's env-steps (paper §IV-A: DS-RNN 2e7)
 
@@ -32,6 +33,8 @@ METHODS: dict[str, Method] = {
         Method("constvel", "Const vel + HH Attn", "hh_attn", "const_vel"),
         Method("truth", "Truth + HH Attn", "hh_attn", "truth"),
         Method("gst", "GST + HH Attn", "hh_attn", "gst"),
+        # beyond the paper: scenes with static obstacles (needs env.lidar_rays > 0)
+        Method("constvel_lidar", "Const vel + HH Attn + lidar", "hh_attn_lidar", "const_vel"),
     )
 }
 

@@ -1,6 +1,6 @@
 """Actor-critic networks (HH Attn, DS-RNN) as TorchRL / TensorDict modules.
 
-See `docs/policies.md`. Entry points: `build_actor_critic`, `policy_mflops`, and
+See `docs/policies.md`. Entry points: `build_actor_critic`, `policy_mflops`, `policy_env_fields` and
 `register_policy` (the `POLICIES` registry).
 """
 
@@ -18,11 +18,13 @@ from .common import (
     ActorCritic,
     DiagNormal,
     build_actor_critic,
+    policy_env_fields,
     policy_mflops,
     register_policy,
 )
 from .dsrnn import DSRNNNet, DSRNNSizes
 from .hh_attn import HHAttnNet, HHAttnSizes
+from .hh_attn_lidar import HHAttnLidarNet
 
 __all__ = [
     "ACTION_KEY",
@@ -39,9 +41,11 @@ __all__ = [
     "DSRNNNet",
     "DSRNNSizes",
     "DiagNormal",
+    "HHAttnLidarNet",
     "HHAttnNet",
     "HHAttnSizes",
     "build_actor_critic",
+    "policy_env_fields",
     "policy_mflops",
     "register_policy",
 ]

@@ -499,13 +499,16 @@ class ActorCritic(nn.Module):
 PolicyBuilder = Callable[..., tuple[TrunkBase, int]]
 POLICIES: dict[str, PolicyBuilder] = {}
 POLICY_MACS: dict[str, Callable[..., int]] = {}
+POLICY_ENV_FIELDS: dict[str, tuple[str, ...]] = {}
 
 
 def register_policy(name: str, build: PolicyBuilder, *, macs: Callable[..., int] | None = None,
-                    replace: bool = False) -> PolicyBuilder:
+                    env_fields: tuple[str, ...] = (), replace: bool = False) -> PolicyBuilder:
     """Register a policy network: ``build(size, num_humans, edge_dim, **options)`` returns
     ``(base, head_hidden)``, a `TrunkBase` and the width of the actor and value heads put on
     it; ``macs(size, num_humans, edge_dim, **options)`` (optional) its multiply-adds per step.
+    ``env_fields``: `crowdrl.sim.config.SimConfig` fields the builder also takes as keyword
+    arguments (e.g. a lidar branch's ``lidar_rays``); a run's factory passes the run's values.
 
     To add a policy: a `TrunkBase` subclass (``obs_keys``, ``state_shapes``, ``feature_dim``,
     ``forward``) and its builder in a file of your own, one ``register_policy`` line, and a
@@ -515,7 +518,14 @@ def register_policy(name: str, build: PolicyBuilder, *, macs: Callable[..., int]
     add(POLICIES, name, build, kind="policy", replace=replace)
     if macs is not None:
         POLICY_MACS[name] = macs
+    POLICY_ENV_FIELDS[name] = tuple(env_fields)
     return build
+
+
+def policy_env_fields(name: str) -> tuple[str, ...]:
+    """The `SimConfig` fields a registered policy's builder takes (`register_policy`)."""
+    _policy(name)
+    return POLICY_ENV_FIELDS.get(name, ())
 
 
 def _policy(name: str) -> PolicyBuilder:

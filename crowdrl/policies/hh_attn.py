@@ -240,14 +240,19 @@ class HHAttnNet(TrunkBase):
             return feat, key, rows
         return feat.view(P, N, -1), key.view(P, N, -1), None
 
+    def robot_embedding(self, obs: Mapping[str, Tensor], P: int) -> Tensor:
+        """The robot node's embedding ``[P, Dr]`` of ``cat(temporal_edges, robot_node)``: the
+        RH attention's query and the node GRU's first input (a subclass may add sensors)."""
+        robot_in = torch.cat([obs["temporal_edges"], obs["robot_node"]], -1).reshape(P, 9)
+        return self.robot_linear(robot_in)
+
     def forward(
         self, obs: Mapping[str, Tensor], state: Mapping[str, Tensor], is_init: Tensor
     ) -> tuple[Tensor, dict[str, Tensor]]:
         edges = obs["spatial_edges"]
         M, T, N, E = edges.shape
         P = M * T
-        robot_in = torch.cat([obs["temporal_edges"], obs["robot_node"]], -1).reshape(P, 9)
-        robot = self.robot_linear(robot_in)  # [P, Dr]
+        robot = self.robot_embedding(obs, P)  # [P, Dr]
         dhn = obs["detected_human_num"].reshape(P, 1).clamp(1, N)
         valid = torch.arange(N, device=edges.device) < dhn  # [P, N]
         feat, key, rows = self._human_features(edges.reshape(P, N, E), valid)
