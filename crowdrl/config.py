@@ -85,6 +85,9 @@ class EvalConf:
 
     num_cases: int = 500
     batch_size: int = 100
+    # after training, also evaluate on every cell of this grid (crowdrl.evaluate_grid), e.g.
+    # ["humans=orca,sf", "scenario=circle_crossing,parallel_traffic"]: grid.csv in the run folder
+    grid: list[str] = field(default_factory=list)
 
 
 @dataclass
@@ -178,6 +181,7 @@ class ResolvedRun:
     run_dir: Path
     record: dict[str, Any]  # the resolved config as plain data (written to config.yaml)
     logger: str = "csv"
+    eval_grid: dict[str, list[Any]] | None = None  # eval.grid parsed (crowdrl.evaluate_grid)
 
 
 class ConfigError(ValueError):
@@ -229,6 +233,13 @@ def check_run_fields(data: dict[str, Any]) -> None:
     for key in ("num_cases", "batch_size"):
         if int(data["eval"][key]) < 1:
             raise ConfigError(f"eval.{key} must be >= 1, got {data['eval'][key]}")
+    if data["eval"].get("grid"):
+        from crowdrl.evaluate_grid import parse_grid
+
+        try:
+            parse_grid(data["eval"]["grid"])
+        except ValueError as e:
+            raise ConfigError(f"eval.grid: {e}") from None
 
 
 def resolve(cfg: DictConfig) -> ResolvedRun:
@@ -285,6 +296,12 @@ def resolve(cfg: DictConfig) -> ResolvedRun:
                    kinematics=data["env"]["kinematics"], env_overrides=env_over,
                    reward_overrides=reward, method_options=method_options(data["method"]),
                    plugins=list(data.get("plugins") or []) or None)
+    grid = None
+    if data["eval"].get("grid"):
+        from crowdrl.evaluate_grid import check_grid_layout, parse_grid
+
+        grid = parse_grid(data["eval"]["grid"])
+        _in_group("eval", lambda: check_grid_layout(spec, grid))
     run_dir = Path(data["results_dir"]) / data["sweep"] / run_name(data)
     return ResolvedRun(spec, train, int(data["eval"]["num_cases"]),
-                       int(data["eval"]["batch_size"]), run_dir, data, data["logger"])
+                       int(data["eval"]["batch_size"]), run_dir, data, data["logger"], grid)

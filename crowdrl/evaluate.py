@@ -556,21 +556,17 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
 
 def _main_grid(pol: Any, grid: dict[str, list[Any]], args: Any) -> dict[str, Any]:
     """``main --grid``: the grid table (grid.csv) and its SR heatmap (grid_sr.png) in --out."""
-    from crowdrl.evaluate_grid import evaluate_grid, heatmap
-
-    def cell(make_env: Callable[[int], Any]) -> pd.DataFrame:
-        return evaluate(pol.step, make_env, num_cases=args.cases, batch_size=args.batch,
-                        case_offset=args.case_offset, device=args.device,
-                        progress=not args.no_progress).episodes
+    from crowdrl.evaluate_grid import run_grid, write_grid
 
     try:
-        table = evaluate_grid(pol, grid, evaluate_cell=cell)
+        table = run_grid(pol, grid, num_cases=args.cases, batch_size=args.batch,
+                         device=args.device, case_offset=args.case_offset,
+                         progress=not args.no_progress)
     except ValueError as e:
         raise SystemExit(f"python -m crowdrl.evaluate: error: {e}") from None
     except KeyboardInterrupt:
         raise SystemExit("python -m crowdrl.evaluate: interrupted, nothing written") from None
-    write_text_atomic(args.out / "grid.csv", table.to_csv(index=False))
-    heatmap(table, list(grid), args.out / "grid_sr.png")
+    write_grid(table, list(grid), args.out)
     print(table.to_string(index=False))
     return {"grid": {k: list(v) for k, v in grid.items()}, "cells": table.to_dict("records")}
 

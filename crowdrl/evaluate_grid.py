@@ -83,15 +83,41 @@ def _with_ci(name: str, x: Any) -> dict[str, float]:
     return {name: float(a.mean()) if a.size else math.nan, f"{name}_lo": lo, f"{name}_hi": hi}
 
 
+# what the robot costs the humans (crowdrl.evaluate's per-episode columns), where measured
+HUMAN_METRICS = ("human_delay", "human_extra_path", "human_closest")
+
+
 def cell_row(episodes: pd.DataFrame) -> dict[str, float]:
     """SR / CR / NT / PL / ITR of one cell's ``episodes.csv`` table, each with its CI over the
-    test cases."""
+    test cases, and the human-side costs (`HUMAN_METRICS`, CIs over the episodes that count
+    them) where the table has them."""
     o = episodes["outcome"]
     ok = o == int(Outcome.GOAL)
-    return {**_with_ci("SR", ok.astype(float)),
-            **_with_ci("CR", (o == int(Outcome.COLLISION)).astype(float)),
-            **_with_ci("NT", episodes["nav_time"][ok]), **_with_ci("PL", episodes["path_length"]),
-            **_with_ci("ITR", episodes["itr"]), "num_cases": len(episodes)}
+    row = {**_with_ci("SR", ok.astype(float)),
+           **_with_ci("CR", (o == int(Outcome.COLLISION)).astype(float)),
+           **_with_ci("NT", episodes["nav_time"][ok]), **_with_ci("PL", episodes["path_length"]),
+           **_with_ci("ITR", episodes["itr"])}
+    for m in HUMAN_METRICS:
+        if m in episodes:
+            row.update(_with_ci(m, episodes[m]))
+    return {**row, "num_cases": len(episodes)}
+
+
+def check_grid_layout(spec: Any, grid: dict[str, list[Any]]) -> None:
+    """Every cell's observation has the layout of ``spec``'s policy (`RunSpec`; the networks are
+    sized for one crowd and one predictor horizon), else a ValueError naming the cell. Needs no
+    env and no weights, so a run checks its ``eval.grid`` before training."""
+    import dataclasses
+
+    from crowdrl.experiment import observation_layout
+
+    want = observation_layout(spec)
+    for cell in grid_cells(grid):
+        over = cell_overrides(cell, spec.env_overrides)
+        got = observation_layout(dataclasses.replace(spec, **over))
+        if got != want:
+            raise ValueError(f"grid cell {cell}: the policy reads {want[0]} humans x {want[1]} "
+                             f"edge columns, this cell gives {got[0]} x {got[1]}")
 
 
 def evaluate_grid(policy: Any, grid: dict[str, list[Any]], *,
@@ -114,6 +140,30 @@ def evaluate_grid(policy: Any, grid: dict[str, list[Any]], *,
         episodes = evaluate_cell(lambda n, over=over: policy.make_env(n, **over))
         rows.append({**cell, **cell_row(episodes)})
     return pd.DataFrame(rows)
+
+
+def run_grid(policy: Any, grid: dict[str, list[Any]], *, num_cases: int, batch_size: int,
+             device: str = "cpu", case_offset: int = 0, progress: bool = False) -> pd.DataFrame:
+    """:func:`evaluate_grid` with :func:`crowdrl.evaluate.evaluate` on ``num_cases`` test cases
+    per cell (from ``case_offset``): the grid table."""
+    from crowdrl.evaluate import evaluate
+
+    def cell(make_env: Callable[[int], Any]) -> pd.DataFrame:
+        return evaluate(policy.step, make_env, num_cases=num_cases,
+                        batch_size=min(batch_size, num_cases), case_offset=case_offset,
+                        device=device, progress=progress).episodes
+
+    return evaluate_grid(policy, grid, evaluate_cell=cell)
+
+
+def write_grid(table: pd.DataFrame, axes: Sequence[str], out: str | Path) -> None:
+    """``grid.csv`` (atomically) and its SR heatmap ``grid_sr.png`` in the folder ``out``."""
+    from crowdrl.io import write_text_atomic
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    write_text_atomic(out / "grid.csv", table.to_csv(index=False))
+    heatmap(table, list(axes), out / "grid_sr.png")
 
 
 def heatmap(table: pd.DataFrame, axes: Sequence[str], path: str | Path,

@@ -43,7 +43,7 @@ SERIES_COLUMNS = ("update", "frames", "cases", "SR", "CR", "TR", "NT", "PL", "PL
 # whose config.yaml lacks one reads as having that value, so a new field with a behaviour-
 # preserving default does not turn finished runs into "made by a different config"
 ADDED_FIELDS: dict[str, Any] = {"plugins": [], "reward.extra_terms": [],
-                                "reward.term_params": {}}
+                                "reward.term_params": {}, "eval.grid": []}
 
 
 def _with_added_fields(rec: dict[str, Any]) -> dict[str, Any]:
@@ -62,6 +62,7 @@ def _comparable(record: dict[str, Any]) -> dict[str, Any]:
     rec.pop("report", None)
     rec.pop("device", None)
     rec.pop("logger", None)
+    rec.get("eval", {}).pop("grid", None)  # what else is evaluated, not what is trained
     for k in BUDGET_FIELDS:
         rec.get("train", {}).pop(k, None)
     # a preset's name is a label: a renamed preset (cpu -> cpu_v1) still owns its runs
@@ -150,9 +151,20 @@ def _train_and_evaluate(run: ResolvedRun) -> dict[str, Any]:
     series = evaluate_series(run, ev.summary)
     t_series = time.time() - t_series
     log_series(run, series, ev.summary)
+    t_grid = time.time()
+    if run.eval_grid:
+        from crowdrl.evaluate_grid import run_grid, write_grid
+
+        table = run_grid(policy, run.eval_grid, num_cases=run.eval_cases,
+                         batch_size=run.eval_batch, device=run.spec.device,
+                         progress=run.train.progress)
+        write_grid(table, list(run.eval_grid), run.run_dir)
+        print(f"[crowdrl] {run.run_dir.name}: {len(table)} grid cells -> grid.csv")
+    t_grid = time.time() - t_grid
     marker = {"run": run.run_dir.name, "finished": time.strftime("%Y-%m-%dT%H:%M:%S"),
               "wall_s": time.time() - t0, "train_wall_s": result.wall_s,
               "series_eval_wall_s": t_series,
+              **({"grid_eval_wall_s": t_grid} if run.eval_grid else {}),
               "frames": result.frames, "updates": result.updates,
               "episodes": result.episodes, "torch": torch.__version__,
               "python": platform.python_version(), "commit": CODE_COMMIT,

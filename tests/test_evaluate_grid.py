@@ -63,3 +63,57 @@ def test_grid_cli_smoke(tmp_path, capsys):
     with pytest.raises(SystemExit, match="env.num_humans"):  # caught before any cell runs
         main(["pretrained:constvel-tgrf-orca", "--cases", "1", "--no-progress", "--grid",
               "env.num_humans=3", "--out", str(tmp_path / "bad")])
+
+
+def test_cell_row_has_the_human_costs_where_measured():
+    ep = pd.DataFrame({"outcome": [2, 2], "nav_time": [10.0, 12.0], "path_length": [1.0, 2.0],
+                       "itr": [0.0, 0.0], "human_delay": [0.5, 1.5],
+                       "human_extra_path": [0.0, 0.2], "human_closest": [1.0, 3.0]})
+    row = G.cell_row(ep)
+    assert row["human_delay"] == 1.0 and row["human_closest"] == 2.0
+    assert row["human_extra_path"] == pytest.approx(0.1)
+    assert "human_delay" not in G.cell_row(ep.drop(columns=list(G.HUMAN_METRICS)))
+
+
+def test_grid_layout_is_checked_from_the_spec_alone():
+    from crowdrl.experiment import RunSpec
+
+    spec = RunSpec(method="constvel", env_overrides={"num_humans": 5})
+    G.check_grid_layout(spec, G.parse_grid(["humans=orca,sf", "scenario=parallel_traffic"]))
+    with pytest.raises(ValueError, match="grid cell {'env.num_humans': 6}.*5 humans"):
+        G.check_grid_layout(spec, G.parse_grid(["env.num_humans=5,6"]))
+
+
+def test_a_run_evaluates_its_eval_grid_before_it_is_complete(tmp_path):
+    """``eval.grid``: after training, every cell on the run's test cases into grid.csv; the
+    cell of the run's own setting is its eval.json; with the robot invisible the humans pay
+    nothing; a bad grid is refused before any compute."""
+    import json
+
+    from test_run import FAST, _run
+
+    _run(*FAST, 'eval.grid=["humans=orca,sf","env.robot_visible=false,true"]',
+         f"results_dir={tmp_path}", "sweep=g", "report=false")
+    d = tmp_path / "g" / "constvel-tgrf-orca-s0"
+    table = pd.read_csv(d / "grid.csv")
+    assert len(table) == 4 and (d / "grid_sr.png").exists()
+    assert list(table.columns[:2]) == ["humans", "env.robot_visible"]
+    ev = json.loads((d / "eval.json").read_text())
+    own = table[(table["humans"] == "orca") & ~table["env.robot_visible"]].iloc[0]
+    assert own["SR"] == ev["SR"] and own["num_cases"] == 6
+    hidden = table[~table["env.robot_visible"]]
+    assert (hidden["human_delay"] == 0).all() and (hidden["human_extra_path"] == 0).all()
+    assert "grid_eval_wall_s" in json.loads((d / "COMPLETE").read_text())
+    for bad, word in (('eval.grid=["speed=1"]', "eval.grid"),
+                      ('eval.grid=["env.num_humans=6"]', "env.num_humans")):
+        out = _run(*FAST, bad, f"results_dir={tmp_path}", "sweep=bad", check=False)
+        assert out.returncode != 0 and word in out.stderr
+        assert not (tmp_path / "bad").exists()
+
+
+def test_the_eval_grid_is_not_part_of_a_runs_identity():
+    from crowdrl.run import _comparable, _diff
+
+    old = {"seed": 0, "eval": {"num_cases": 500}}  # written before eval.grid existed
+    new = {"seed": 0, "eval": {"num_cases": 500, "grid": ["humans=orca,sf"]}}
+    assert _diff(_comparable(old), _comparable(new)) == []
