@@ -39,10 +39,12 @@ SF-trained GST row and Truth with the fork's [13] constants. Last the follow-up
 (`FOLLOWUP`, docs/analysis-plan.md): first a DS-RNN policy to ship (`shipped`), then seeds 3-7
 of the eight Tier-1 groups, one seed at a time over all eight (so a contrast's arms at a seed
 tend to share a sitting and its machine), then
-the fair tuning of Const vel + HH Attn (`results/tuning/`), seed by seed, then claim 1 at 8 M
-env-steps (`budget8m`, preset `cpu8m`) and claim 3 under the paper's profile (`claim3_paper`,
-preset `paper`): these two grids fix their own preset (`FIXED_TRAIN`). The follow-up belongs
-to the `cpu` campaign only.
+the fair tuning of Const vel + HH Attn (`results/tuning/`), seed by seed, then the
+cross-evaluation of issue #33 (`cross_eval`: 12 runs into `results/cross_eval/`, each evaluating
+its `eval.grid` of test settings before it is complete; `grid_minutes` adds that to its
+estimate), then claim 1 at 8 M env-steps (`budget8m`, preset `cpu8m`) and claim 3 under the
+paper's profile (`claim3_paper`, preset `paper`): these two grids fix their own preset
+(`FIXED_TRAIN`). The follow-up belongs to the `cpu` campaign only.
 """
 
 from __future__ import annotations
@@ -72,14 +74,15 @@ RESULTS = ROOT / "results"
 TRAIN = "cpu"  # the default training preset
 GRIDS = ("table1", "table2", "fig8", "table1_fork", "table2_sfgst", "table1_fork_truth",
          "shipped", "seeds8", "seeds8_sf", "tune_lr1e-3", "tune_lr5e-4", "tune_lr2e-3",
-         "budget8m", "claim3_paper")
+         "cross_eval", "budget8m", "claim3_paper")
 EXTRA = ("table2_sfgst", "table1_fork_truth")  # labelled extra rows: run last, not in the 66
 # the decisive-verdicts follow-up (docs/analysis-plan.md): seeds 3-7, then the fair tuning
 SEEDS8 = ("seeds8", "seeds8_sf")
 SHIPPED = ("shipped",)  # a policy to ship (results/shipped/, not a campaign row): run first
 TUNING = ("tune_lr1e-3", "tune_lr5e-4", "tune_lr2e-3")
 BUDGET = ("budget8m", "claim3_paper")  # budget and profile (docs/analysis-plan.md section 2)
-FOLLOWUP = SHIPPED + SEEDS8 + TUNING + BUDGET
+CROSS_EVAL = ("cross_eval",)  # trained with one crowd, tested with another (plan section 3)
+FOLLOWUP = SHIPPED + SEEDS8 + TUNING + CROSS_EVAL + BUDGET
 FIXED_TRAIN = {"budget8m": "cpu8m", "claim3_paper": "paper"}  # grids with a preset of their own
 # default minutes relative to the cpu preset's, until a finished run gives measured ones
 # (cpu8m: 4x the env-steps; paper: ~7x, its small batches at one busy thread)
@@ -89,6 +92,8 @@ TRAIN_SCALE = {"cpu8m": 4.0, "paper": 7.0}
 # native policy kernels, docs/benchmarks.md session 9)
 DEFAULT_MINUTES = {"dsrnn": 65.0, "gst": 28.0}
 OTHER_MINUTES = 20.0
+# minutes per cell of a grid's eval.grid (500 test cases of the small net, one busy thread)
+GRID_CELL_MINUTES = 0.6
 PRETRAINED = ("constvel-tgrf-orca-s0", "gst-tgrf-orca-s0", "constvel-tgrf-sf-s0",
               "gst-tgrf-sf-s0")
 
@@ -174,7 +179,8 @@ def campaign(train: str = TRAIN) -> list[Run]:
     def rank(r: Run) -> tuple:
         seed = int(r.name.rsplit("-s", 1)[1])
         first = r.name in PRETRAINED and r.grid in ("table1", "table2")
-        phase = (4 + BUDGET.index(r.grid) if r.grid in BUDGET else 3 if r.grid in TUNING
+        phase = (4 + BUDGET.index(r.grid) if r.grid in BUDGET else 3.5 if r.grid in CROSS_EVAL
+                 else 3 if r.grid in TUNING
                  else 2 if r.grid in SEEDS8 else 1.5 if r.grid in SHIPPED
                  else int(r.grid in EXTRA))
         return (not first, phase, r.grid not in FOLLOWUP and GRIDS.index(r.grid) >= 2, seed,
@@ -206,6 +212,15 @@ def minutes(runs: list[Run]) -> dict[tuple[str, str, str], float]:
         out.setdefault(est_key(r), DEFAULT_MINUTES.get(r.method, OTHER_MINUTES)
                        * TRAIN_SCALE.get(r.train, 1.0))
     return out
+
+
+def grid_minutes(run: Run) -> float:
+    """Estimated minutes of the run's ``eval.grid`` evaluation (0 for a grid without one)."""
+    axes = (_grid_config(run.grid).get("eval") or {}).get("grid") or []
+    cells = 1
+    for axis in axes:
+        cells *= len([v for v in axis.partition("=")[2].split(",") if v])
+    return GRID_CELL_MINUTES * cells if axes else 0.0
 
 
 def left_of(run: Run) -> float:
@@ -246,7 +261,7 @@ def next_part(runs: list[Run], hours: float, jobs: int,
     ordered = [r for st in ("partial", "todo") for r in runs
                if r.status == st and run_key(r) not in skip]
     for r in ordered:
-        m = est[est_key(r)] * left_of(r)
+        m = est[est_key(r)] * left_of(r) + grid_minutes(r)
         i = min(range(jobs), key=used.__getitem__)
         if used[i] + m <= 60 * hours:
             lanes[i].append(r)

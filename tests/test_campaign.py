@@ -20,17 +20,19 @@ def test_run_list_matches_the_grids():
     assert counts == {"table1": 30, "table2": 24, "fig8": 6, "table1_fork": 6,
                       "table2_sfgst": 6, "table1_fork_truth": 3, "seeds8": 30, "seeds8_sf": 10,
                       "tune_lr1e-3": 6, "tune_lr5e-4": 9, "tune_lr2e-3": 9, "budget8m": 9,
-                      "claim3_paper": 6, "shipped": 1}
+                      "claim3_paper": 6, "shipped": 1, "cross_eval": 12}
     runs = campaign.campaign()
-    assert len({(r.dir, r.name) for r in runs}) == 75 + 40 + 24 + 15 + 1
+    assert len({(r.dir, r.name) for r in runs}) == 75 + 40 + 24 + 15 + 1 + 12
     assert len(campaign.core(runs)) == 66
     assert [r.name for r in runs[:4]] == list(campaign.PRETRAINED)
     assert all("+sfgst" in r.name for r in runs if r.grid == "table2_sfgst")
     phase = [3 + campaign.BUDGET.index(r.grid) if r.grid in campaign.BUDGET
-             else 2 if r.grid in campaign.TUNING else 1 if r.grid in campaign.SEEDS8
+             else 2.5 if r.grid in campaign.CROSS_EVAL else 2 if r.grid in campaign.TUNING
+             else 1 if r.grid in campaign.SEEDS8
              else 0.5 if r.grid in campaign.SHIPPED else 0 if r.grid in campaign.EXTRA
              else -1 for r in runs]
-    # the 66, the 9 extras, seeds 3-7, the tuning, 8 M env-steps, the paper's profile
+    # the 66, the 9 extras, seeds 3-7, the tuning, the cross-evaluation, 8 M env-steps, the
+    # paper's profile
     assert phase == sorted(phase)
     assert phase.count(0) == 9
     seeds8 = [r for r in runs if r.grid in campaign.SEEDS8]
@@ -54,6 +56,13 @@ def test_run_list_matches_the_grids():
     assert paper[0].dir.parents[1] == campaign.RESULTS / "paper_profile"
     assert "train=paper" in paper[0].command() and "train.checkpoint_series_every=417" in (
         paper[0].command())
+    # the cross-evaluation: its own folder, 20 grid cells each evaluated before COMPLETE
+    cross = [r for r in runs if r.grid == "cross_eval"]
+    assert {r.name for r in cross} == {f"constvel-{w}-{h}-s{s}" for w in ("tgrf", "liu")
+                                       for h in ("orca", "sf") for s in (20, 21, 22)}
+    assert cross[0].dir.parents[1] == campaign.RESULTS / "cross_eval"
+    assert campaign.grid_minutes(cross[0]) == pytest.approx(20 * campaign.GRID_CELL_MINUTES)
+    assert campaign.grid_minutes(long[0]) == 0.0
     # another preset's campaign is the 66 + extras only
     assert len(campaign.campaign("cpu_v1")) == 75
     assert {r.name for r in runs if r.grid == "table1_fork_truth"} == {
