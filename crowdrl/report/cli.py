@@ -25,6 +25,7 @@ from crowdrl.report import claims as C
 from crowdrl.report import compute as W
 from crowdrl.report import convergence as V
 from crowdrl.report import figures as F
+from crowdrl.report import grids as G
 from crowdrl.report import neutral as N
 from crowdrl.report import primary as PR
 from crowdrl.report import restarts as R
@@ -520,6 +521,57 @@ def _baseline_section(summary: pd.DataFrame, dest: Path, built: _Built,
     return [*lines, md]
 
 
+def _num(v: object, digits: int = 2) -> str:
+    """A table cell: floats with ``digits`` decimals, anything else as it is."""
+    return T.fmt(v, digits) if isinstance(v, float) else str(v)
+
+
+def _grids_section(runs: list[Run], dest: Path, built: _Built) -> list[str]:
+    """Runs evaluated on a grid of test settings (``eval.grid``): every run x cell in
+    ``tables/cross_eval.csv``, and where the runs cross training and test human models the
+    cross-evaluation of docs/analysis-plan.md section 3 (`crowdrl.report.grids`)."""
+    frame = G.grid_frame(runs)
+    if frame.empty:
+        return []
+    csv = T.write_text_atomic(dest / "tables" / "cross_eval.csv", frame.to_csv(index=False))
+    lines = ["## Evaluation grids (`eval.grid`)\n",
+             f"{frame['run'].nunique()} complete run(s) evaluated on {len(frame)} (run, cell) "
+             f"pairs, each cell on the run's test cases: {_link(csv, dest)} (one row per run x "
+             "cell; `test_humans` is the grid's human model, `humans` the training one).\n"]
+    effects = G.cross_effects(frame)
+    if not effects.empty:
+        md = G.effects_markdown(effects)
+        built.tables_md.append(md)
+        paths = T.write_table(effects, dest / "tables" / "cross_effects", markdown=md)
+        lines += ["### Trained with one crowd, tested with another (plan section 3)\n",
+                  "SR points. E_test: test under ORCA minus under SF, within each run; E_train: "
+                  "trained under ORCA minus under SF (reward-stratified, each run's mean over "
+                  "both test models); M: matched minus mismatched (test model = training "
+                  "model); D = |E_train| - |E_test|. 95% percentile intervals of a bootstrap "
+                  f"over runs within each (reward, training model) cell ({G.N_BOOT:,} resamples, "
+                  "seed 0). The verdict is the primary setting's (circular crossing, robot "
+                  "invisible), on D; the other rows are descriptive. "
+                  f"Files: {_links(paths, dest)}\n", md]
+        if built.figures:
+            fig = F.save_figure(G.cross_figure(frame), dest / "figures" / "cross_eval_sr")
+            lines.append(f"![SR per training and test model]"
+                         f"({fig[0].relative_to(dest).as_posix()}) ({_links(fig, dest)}): "
+                         "robot invisible; markers the mean over seeds, bars their range.\n")
+    diffs = G.reward_differences(frame)
+    if not diffs.empty:
+        paths = T.write_table(diffs, dest / "tables" / "grid_reward_differences",
+                              markdown=T.markdown_table(diffs.map(_num)))
+        lines.append("TGRF - `liu` per training model and test setting (SR points, Welch over "
+                     f"runs, descriptive): {_links(paths, dest)}\n")
+    costs = G.human_cost_table(frame)
+    if not costs.empty:
+        paths = T.write_table(costs, dest / "tables" / "grid_human_costs",
+                              markdown=T.markdown_table(costs.map(lambda v: _num(v, 3))))
+        lines.append("What the robot costs the humans where it is visible (mean over runs, with "
+                     f"the runs' range; docs/evaluation.md): {_links(paths, dest)}\n")
+    return lines
+
+
 def _inventory(runs: list[Run], out: Path) -> list[str]:
     counts = {s: sum(r.status == s for r in runs) for s in ("complete", "partial", "corrupted")}
     rows = [{"run": r.rel, "status": r.status, "sweep": r.sweep, "humans": r.humans,
@@ -571,6 +623,7 @@ def _build(results_dir: str | Path, out: str | Path | None, figures: bool,
     if not ok:
         lines.append(f"No readable runs under `{root}`: nothing to tabulate.\n")
     lines += _neutral_section(runs, dest, built, baseline)
+    lines += _grids_section(runs, dest, built)
     for sweep, d, sr in _sweep_dirs(runs, dest):
         lines.append(f"## Sweep `{sweep or '.'}`\n")
         lines += _sweep_section(sr, d, dest, built)
