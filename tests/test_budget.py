@@ -72,3 +72,31 @@ def test_profile_verdicts():
     assert B.profile_verdict(*_profile(low, low))["verdict"] == B.NEITHER
     assert "Collapse: **reproduced**" in B.budget_markdown(pd.DataFrame(), v)
     assert B.profile_verdict(*_profile(low, high)[:1], pd.DataFrame()) == {}
+
+
+def test_figures_draw_every_arm_and_every_run():
+    from crowdrl.report.stats import t_ci
+
+    # 8 M runs with checkpoints every 2 M, 2 M twins with checkpoints every 1 M
+    s = _summary({(B.LONG, "tgrf", "constvel"): [95, 96, 97],
+                  (B.LONG, "liu", "constvel"): [90, 91, 92],
+                  (B.CPU, "tgrf", "constvel"): [92, 90, 94]})
+    ck = []
+    for r in s.itertuples():
+        step = 2_000_000 if r.campaign == B.LONG else 1_000_000
+        ck += [{"run": r.run, "frames": step * (k + 1), "SR": r.SR * (k + 1) / 4}
+               for k in range(4 if r.campaign == B.LONG else 2)]
+    ck = pd.DataFrame(ck)
+    band = B._band(B._curves(s, ck, B.LONG, "constvel", "tgrf"))
+    assert list(band["frames"]) == [2e6, 4e6, 6e6, 8e6] and (band["n"] == 3).all()
+    last = 100 * np.array([0.95, 0.96, 0.97])
+    assert band["mean"].iloc[-1] == pytest.approx(96.0)
+    assert (band["lo"].iloc[-1], band["hi"].iloc[-1]) == pytest.approx(t_ci(last))
+    fig = B.budget_figure(s, ck)
+    labels = [ln.get_label() for ln in fig.axes[0].get_lines()]
+    assert labels[:3] == ["tgrf 8 M (n = 3)", "tgrf 2 M (n = 3)", "liu 8 M (n = 3)"]
+    assert B.budget_figure(s[s["campaign"] == B.CPU], ck) is None
+    low = [[0.05] * 10, [0.06] * 10, [0.04] * 10]
+    prof = B.profile_figure(*_profile(low, low))
+    assert len(prof.axes[0].get_lines()) == 6 + 2  # every run, the 20% line, the window
+    assert B.profile_figure(s, ck) is None

@@ -7,6 +7,7 @@ import math
 import numpy as np
 import pytest
 
+from crowdrl.report import stats as S
 from crowdrl.report.stats import (
     average_probability_of_improvement,
     bootstrap_ci,
@@ -183,3 +184,17 @@ def test_tost_and_holm():
     assert holm([0.01, 0.04, 0.03]) == pytest.approx([0.03, 0.06, 0.06])
     out = holm([0.2, math.nan, 0.01])
     assert out[0] == pytest.approx(0.2) and math.isnan(out[1]) and out[2] == pytest.approx(0.02)
+
+
+def test_welch_difference_of_two_independent_contrasts():
+    a = {"estimate": 5.0, "se": 3.0, "df": 4.0}
+    b = {"estimate": 1.0, "se": 4.0, "df": 6.0}
+    w = S.welch_difference(a, b, margin=3.0)
+    df = 25.0**2 / (81.0 / 4 + 256.0 / 6)  # Welch-Satterthwaite of the two variances
+    assert w["estimate"] == 4.0 and w["se"] == 5.0 and w["df"] == pytest.approx(df)
+    half = S.t_quantile(0.975, df) * 5.0
+    assert (w["lo"], w["hi"]) == pytest.approx((4.0 - half, 4.0 + half))
+    assert w["p"] == pytest.approx(2 * S.t_sf(0.8, df))
+    assert w["p_tost"] == pytest.approx(S.tost_p(4.0, 5.0, df, 3.0))
+    assert math.isnan(S.welch_difference(a, {"estimate": 1.0, "se": math.nan, "df": 3.0},
+                                         3.0)["estimate"])

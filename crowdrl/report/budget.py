@@ -26,7 +26,7 @@ import pandas as pd
 
 from crowdrl.report.claims import COLLAPSE_SR, NOT_REPRODUCED, REPRODUCED, UNCLEAR
 from crowdrl.report.primary import ALPHA, EQUIVALENT, SR_MARGIN
-from crowdrl.report.stats import holm, stratified_welch, t_ci, t_quantile, t_sf, tost_p
+from crowdrl.report.stats import holm, stratified_welch, t_ci, tost_p, welch_difference
 from crowdrl.report.tables import PLATEAU_FROM, whole_percent
 
 CPU, LONG, PROFILE = "paper_cpu", "paper_cpu8m", "paper_profile"  # the campaigns compared
@@ -56,20 +56,6 @@ def _verdict(est: float, p_holm: float, p_tost_holm: float) -> str:
     return UNCLEAR
 
 
-def _change(w8: dict[str, float], w2: dict[str, float], margin: float
-            ) -> tuple[float, float, float, float, float]:
-    """``(change, lo, hi, p, p_tost)`` of Δ8 − Δ2 from two Welch results (independent runs)."""
-    if not all(math.isfinite(w[k]) for w in (w8, w2) for k in ("estimate", "se", "df")):
-        return (math.nan,) * 5
-    d = w8["estimate"] - w2["estimate"]
-    v8, v2 = w8["se"] ** 2, w2["se"] ** 2
-    se = math.sqrt(v8 + v2)
-    df = (v8 + v2) ** 2 / (v8**2 / w8["df"] + v2**2 / w2["df"])
-    half = t_quantile(1 - ALPHA / 2, df) * se
-    return (d, d - half, d + half, min(1.0, 2 * t_sf(abs(d) / se, df)),
-            tost_p(d, se, df, margin))
-
-
 def _inner_2m(ckpts: pd.DataFrame, runs: set[str]) -> float:
     """Seed mean of the test SR (%) at the 2 M-step checkpoint inside the given 8 M runs."""
     if ckpts is None or ckpts.empty:
@@ -92,7 +78,7 @@ def budget_frame(summary: pd.DataFrame, checkpoints: pd.DataFrame | None = None,
         w8, w2 = stratified_welch([(a8, b8)]), stratified_welch([(a2, b2)])
         if not math.isfinite(w8["estimate"]):
             continue
-        change = _change(w8, w2, margin)
+        change = welch_difference(w8, w2, margin)
         long = summary[(summary["campaign"] == LONG) & (summary["method"] == "constvel")]
         rows.append({"reading": other, "n_8m": f"{a8.size}/{b8.size}",
                      "n_2m": f"{a2.size}/{b2.size}", "delta_8m": w8["estimate"],
@@ -100,8 +86,9 @@ def budget_frame(summary: pd.DataFrame, checkpoints: pd.DataFrame | None = None,
                      "p_tost_8m": tost_p(w8["estimate"], w8["se"], w8["df"], margin),
                      "delta_2m": w2["estimate"], "p_2m": w2["p"],
                      "p_tost_2m": tost_p(w2["estimate"], w2["se"], w2["df"], margin),
-                     "change": change[0], "change_lo": change[1], "change_hi": change[2],
-                     "p_change": change[3], "p_tost_change": change[4],
+                     "change": change["estimate"], "change_lo": change["lo"],
+                     "change_hi": change["hi"], "p_change": change["p"],
+                     "p_tost_change": change["p_tost"],
                      "inner_2m_tgrf": _inner_2m(checkpoints, set(
                          long.loc[long["reward"] == "tgrf", "run"])),
                      "inner_2m_other": _inner_2m(checkpoints, set(
@@ -191,3 +178,82 @@ def budget_markdown(b: pd.DataFrame, prof: dict[str, Any]) -> str:
         return ("No runs of the budget (`paper_cpu8m`) or profile (`paper_profile`) "
                 "experiments yet.\n")
     return "\n".join(parts)
+
+
+def _curves(summary: pd.DataFrame, checkpoints: pd.DataFrame, campaign: str, method: str,
+            reward: str) -> pd.DataFrame:
+    """Test SR (%) per checkpoint of one arm's complete ORCA runs (rows: run, frames, SR)."""
+    runs = summary.loc[(summary["campaign"] == campaign) & (summary["humans"] == "orca")
+                       & (summary["method"] == method) & (summary["reward"] == reward), "run"]
+    ck = checkpoints[checkpoints["run"].isin(set(runs))]
+    return ck.assign(SR=100.0 * ck["SR"].astype(float))[["run", "frames", "SR"]]
+
+
+def _band(ck: pd.DataFrame) -> pd.DataFrame:
+    """Per checkpoint position: mean SR over seeds and its t-CI (frames: their mean)."""
+    rows = []
+    for frames, g in ck.groupby("frames", sort=True):
+        lo, hi = t_ci(g["SR"].to_numpy())
+        rows.append({"frames": float(frames), "mean": float(g["SR"].mean()), "lo": lo,
+                     "hi": hi, "n": len(g)})
+    return pd.DataFrame(rows)
+
+
+def budget_figure(summary: pd.DataFrame, checkpoints: pd.DataFrame):
+    """Plan 2.1's learning curves: per reward (TGRF, the two [13] readings) the 8 M runs' test
+    SR over env-steps (solid: mean over seeds, band: its t-CI) beside the 2 M runs of the
+    `cpu` campaign (dashed), ORCA Const vel + HH Attn; the 2 M point marked. None without 8 M
+    checkpoints."""
+    import matplotlib.pyplot as plt
+
+    rewards = ("tgrf", *WITHOUT)
+    long = {w: _curves(summary, checkpoints, LONG, "constvel", w) for w in rewards}
+    if all(c.empty for c in long.values()):
+        return None
+    fig, ax = plt.subplots(figsize=(6.4, 3.6))
+    for i, w in enumerate(rewards):
+        color = f"C{i}"
+        for camp, style, label in ((LONG, "-", "8 M"), (CPU, "--", "2 M")):
+            band = _band(long[w] if camp == LONG else _curves(summary, checkpoints, CPU,
+                                                              "constvel", w))
+            if band.empty:
+                continue
+            x = band["frames"] / 1e6
+            ax.plot(x, band["mean"], style, color=color,
+                    label=f"{w} {label} (n = {int(band['n'].max())})")
+            ax.fill_between(x, band["lo"], band["hi"], color=color, alpha=0.12, lw=0)
+    ax.axvline(TWO_M / 1e6, color="0.6", lw=0.8, ls=":")
+    ax.set_xlabel("env-steps (M)")
+    ax.set_ylabel("test SR (%)")
+    ax.set_ylim(0, 100)
+    ax.legend(fontsize=7, ncol=2, loc="lower right")
+    ax.set_title("Claim 1 at 8 M env-steps beside the 2 M runs (ORCA, Const vel + HH Attn)",
+                 fontsize=9)
+    fig.tight_layout()
+    return fig
+
+
+def profile_figure(summary: pd.DataFrame, checkpoints: pd.DataFrame):
+    """Plan 2.2's learning curves, every run drawn: Truth + HH Attn under the paper's profile,
+    test SR per checkpoint, one line per run, coloured by reward, with the collapse line (20%)
+    and the plateau window's start. None without such runs."""
+    import matplotlib.pyplot as plt
+
+    arms = {w: _curves(summary, checkpoints, PROFILE, "truth", w) for w in ("liu", "tgrf")}
+    if all(c.empty for c in arms.values()):
+        return None
+    fig, ax = plt.subplots(figsize=(6.4, 3.4))
+    for i, (w, ck) in enumerate(arms.items()):
+        for j, (_, g) in enumerate(ck.groupby("run", sort=True)):
+            g = g.sort_values("frames")
+            ax.plot(g["frames"] / 1e6, g["SR"], "o-", ms=3, color=f"C{i}", alpha=0.8,
+                    label=w if j == 0 else None)
+    ax.axhline(COLLAPSE_SR, color="0.5", lw=0.8, ls="--")
+    ax.axvline(PLATEAU_FROM / 1e6, color="0.6", lw=0.8, ls=":")
+    ax.set_xlabel("env-steps (M)")
+    ax.set_ylabel("test SR (%)")
+    ax.set_ylim(0, 100)
+    ax.legend(fontsize=8)
+    ax.set_title("Claim 3 under the paper's profile: every Truth + HH Attn run", fontsize=9)
+    fig.tight_layout()
+    return fig

@@ -196,7 +196,7 @@ def _primary_section(runs: list[Run], out: Path, built: _Built) -> list[str]:
             f"Files: {_links(paths, out)}\n", *figures, md]
 
 
-def _budget_section(runs: list[Run], out: Path) -> list[str]:
+def _budget_section(runs: list[Run], out: Path, built: _Built) -> list[str]:
     """Plan section 2 (claim 1 at 8 M env-steps, claim 3 under the paper's profile), when the
     root holds those campaigns beside the `cpu` one (`crowdrl.report.budget`)."""
     s, ck = summary_frame(runs), checkpoint_frame(runs)
@@ -209,8 +209,17 @@ def _budget_section(runs: list[Run], out: Path) -> list[str]:
     frame, prof = BU.budget_frame(s, ck), BU.profile_verdict(s, ck)
     md = BU.budget_markdown(frame, prof)
     paths = T.write_table(frame, out / "tables" / "budget", markdown=md)
-    return ["## Budget and profile (docs/analysis-plan.md section 2)\n",
-            f"Files: {_links(paths, out)}\n", md]
+    lines = ["## Budget and profile (docs/analysis-plan.md section 2)\n",
+             f"Files: {_links(paths, out)}\n", md]
+    if built.figures and not ck.empty:
+        for make, name, alt in ((BU.budget_figure, "budget_curves", "8 M beside 2 M"),
+                                (BU.profile_figure, "profile_curves", "paper profile runs")):
+            fig = make(s, ck)
+            if fig is not None:
+                paths = F.save_figure(fig, out / "figures" / name)
+                lines.append(f"![{alt}]({paths[0].relative_to(out).as_posix()}) "
+                             f"({_links(paths, out)})\n")
+    return lines
 
 
 def _claims_section(runs: list[Run], out: Path, built: _Built) -> list[str]:
@@ -438,7 +447,7 @@ def _paper_report(runs: list[Run], dest: Path, built: _Built) -> tuple[list[str]
     """Everything specific to the paper, built only for the paper's grid or ``--paper``, as
     ``(opening, closing)``: the pre-registered verdicts open the report; its closing part is,
     per sweep, Tables I/II, Fig. 8 and the extra analyses, then the claims cell by cell."""
-    opening = _primary_section(runs, dest, built) + _budget_section(runs, dest)
+    opening = _primary_section(runs, dest, built) + _budget_section(runs, dest, built)
     closing = ["# The paper's tables, claims and Fig. 8\n",
                "The reproduction of Kim et al.'s Tables I-II, claims and Fig. 8 (built because "
                "the folder holds the paper's grid, or `--paper`).\n"]

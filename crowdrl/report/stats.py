@@ -315,6 +315,26 @@ def stratified_welch(strata: Sequence[tuple[Sequence[float], Sequence[float]]],
     return out
 
 
+def welch_difference(a: dict[str, float], b: dict[str, float], margin: float,
+                     alpha: float = 0.05) -> dict[str, float]:
+    """The difference ``a - b`` of two independent Welch estimates (`stratified_welch` results,
+    e.g. one contrast at two budgets): SE² = SE_a² + SE_b², Welch-Satterthwaite df from the two
+    results' df, its two-sided ``(1 - alpha)`` t-CI, p of H0: 0 and the TOST p within
+    ``±margin``. NaNs unless both have a finite estimate, SE and df."""
+    keys = ("estimate", "lo", "hi", "p", "p_tost", "se", "df")
+    if not all(math.isfinite(w.get(k, math.nan)) for w in (a, b) for k in ("estimate", "se",
+                                                                           "df")):
+        return dict.fromkeys(keys, math.nan)
+    d = a["estimate"] - b["estimate"]
+    va, vb = a["se"] ** 2, b["se"] ** 2
+    se = math.sqrt(va + vb)
+    df = (va + vb) ** 2 / (va**2 / a["df"] + vb**2 / b["df"])
+    half = t_quantile(1 - alpha / 2, df) * se
+    return {"estimate": d, "lo": d - half, "hi": d + half,
+            "p": min(1.0, 2 * t_sf(abs(d) / se, df)), "p_tost": tost_p(d, se, df, margin),
+            "se": se, "df": df}
+
+
 def tost_p(estimate: float, se: float, df: float, margin: float) -> float:
     """Two one-sided tests of equivalence within ``±margin``: the larger one-sided p-value of
     H0: diff <= -margin and H0: diff >= +margin (NaN without an SE)."""
