@@ -1,8 +1,11 @@
 """Non-learning robot baselines usable as ``policy`` in ``crowdrl.evaluate`` (``td -> td``).
 
 Each reads the observation (``robot_node``, ``temporal_edges``, ``human_pos``, ``human_vel``,
-``human_radius``, ``visible_masks``), writes a holonomic ``"action"`` ``(vx, vy)`` ``[B, 2]`` and
-is vectorised over the batch. They need ``kinematics="holonomic"``.
+``human_radius``, ``visible_masks``, and in a scene with static obstacles the map
+``obstacles`` / ``obstacle_vertices``), writes a holonomic ``"action"`` ``(vx, vy)`` ``[B, 2]``
+and is vectorised over the batch. They need ``kinematics="holonomic"``. The ORCA robot avoids
+the obstacles as RVO2 does (its obstacle lines), the social-force robot feels their wall term;
+the goal-seeking one ignores them.
 
 Difference from the reference (CN++ ``robot.policy = 'orca' / 'social_force'``): the reference
 robot also sees invisible humans at their dead-reckoned belief (``last_human_states``); here
@@ -49,7 +52,8 @@ class OrcaRobotPolicy:
 
     Preferred velocity: unit vector to the goal (the raw vector within 1 m), max speed
     ``v_pref``, radius ``r + 0.01 + safety_space``; the visible humans are the other agents
-    (their radius ``+ 0.01 + safety_space``, preferred velocity 0, max speed 1); time horizon 5,
+    (their radius ``+ 0.01 + safety_space``, preferred velocity 0, max speed 1); time horizon 5
+    (also RVO2's ``timeHorizonObst`` for the static obstacles of the observation, if any),
     neighbour distance 10, all neighbours.
 
     ``human_radius``: ``None`` uses the observed radii; a float uses that radius for every
@@ -63,6 +67,28 @@ class OrcaRobotPolicy:
         self.cfg = _check(cfg if cfg is not None else SimConfig())
         self.time_horizon, self.neighbor_dist = time_horizon, neighbor_dist
         self.human_radius = human_radius
+        self._layout: tuple[torch.Tensor, ...] | None = None  # (raw layout, counts, processed)
+
+    def _obstacles(self, td: TensorDictBase, dtype: torch.dtype) -> dict[str, object]:
+        """The observed static obstacles as `orca_velocities` keywords, processed for ORCA
+        (`crowdrl.sim.orca_obstacles.process_obstacles`) only for the envs whose layout changed
+        since the last call (a reset); nothing without obstacles."""
+        if "obstacles" not in td.keys():
+            return {}
+        from crowdrl.sim.orca_obstacles import process_obstacles
+
+        verts, counts = td.get("obstacles"), td.get("obstacle_vertices")
+        last = self._layout
+        if last is None or last[0].shape != verts.shape or last[2].count.shape[0] != len(verts):
+            proc = process_obstacles(verts, counts, dtype=dtype)
+        else:
+            changed = (verts != last[0]).flatten(1).any(1) | (counts != last[1]).any(1)
+            idx = changed.nonzero().squeeze(1)
+            proc = last[2]
+            if idx.numel():
+                proc = proc.put(idx, process_obstacles(verts[idx], counts[idx], dtype=dtype))
+        self._layout = (verts.clone(), counts.clone(), proc)
+        return {"obstacles": proc}
 
     def action(self, td: TensorDictBase) -> torch.Tensor:
         """ORCA velocity of the robot ``[B, 2]``."""
@@ -80,7 +106,8 @@ class OrcaRobotPolicy:
         new = orca_velocities(
             pos, a["vel"], pref, radius + pad, max_speed,
             neighbor_dist=self.neighbor_dist, max_neighbors=pos.shape[1] - 1,
-            time_horizon=self.time_horizon, dt=self.cfg.dt, mask=a["mask"])
+            time_horizon=self.time_horizon, dt=self.cfg.dt, mask=a["mask"],
+            **self._obstacles(td, pos.dtype))
         return new[:, 0]
 
     def __call__(self, td: TensorDictBase) -> TensorDictBase:
@@ -110,7 +137,8 @@ class SocialForceRobotPolicy:
         active[:, 0] = True
         new = social_force_velocities(pos, a["vel"], goal, a["radius"], v_pref, A=cfg.sf_A,
                                       B=cfg.sf_B, KI=cfg.sf_KI, dt=cfg.dt, mask=a["mask"],
-                                      active=active)
+                                      active=active, obstacles=td.get("obstacles", None),
+                                      obstacle_vertices=td.get("obstacle_vertices", None))
         return new[:, 0]
 
     def __call__(self, td: TensorDictBase) -> TensorDictBase:

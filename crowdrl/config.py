@@ -70,6 +70,11 @@ class EnvConf:
     goal_change_chance: float = 0.5
     start_noise: str = "reference"
     spawn_clearance: float = -1.0  # < 0: the reward's d_disc (reference discomfort_dist), or m
+    # sensing in scenes with static obstacles (crowdrl.sim.config.SimConfig; docs/simulator.md)
+    occlusion: bool = False
+    lidar_rays: int = 0
+    lidar_range: float = 5.0
+    lidar_humans: bool = False
 
 
 @dataclass
@@ -133,6 +138,10 @@ def register_configs() -> None:
 
 
 ENV_FIELDS = tuple(f.name for f in fields(EnvConf) if f.name not in ("name", "kinematics"))
+# env fields added after runs were made, with the value those runs behaved as: left out of a
+# run's env_overrides at that value, so its spec (a checkpoint's identity) is as before
+ADDED_ENV_FIELDS: dict[str, Any] = {"occlusion": False, "lidar_rays": 0, "lidar_range": 5.0,
+                                    "lidar_humans": False}
 
 
 def run_name(cfg: DictConfig | dict) -> str:
@@ -259,7 +268,8 @@ def resolve(cfg: DictConfig) -> ResolvedRun:
     if method.predictor not in PREDICTORS:
         raise ValueError(f"method {method.name} uses unknown predictor {method.predictor}")
     humans = data["humans"]["model"]
-    env_over = {k: data["env"][k] for k in ENV_FIELDS}
+    env_over = {k: data["env"][k] for k in ENV_FIELDS
+                if k not in ADDED_ENV_FIELDS or data["env"][k] != ADDED_ENV_FIELDS[k]}
     from crowdrl.sim.humans import HUMAN_MODELS
 
     if humans not in HUMAN_MODELS:

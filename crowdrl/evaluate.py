@@ -43,12 +43,14 @@ SCHEMA_VERSION = 1
 Policy = Callable[[TensorDictBase], TensorDictBase]
 
 OUTCOME_NAMES = {int(Outcome.GOAL): "goal", int(Outcome.COLLISION): "collision",
-                 int(Outcome.TIMEOUT): "timeout"}
+                 int(Outcome.TIMEOUT): "timeout",
+                 int(Outcome.COLLISION_OBSTACLE): "collision_obstacle"}
 
 EPISODE_COLUMNS: dict[str, str] = {
     "case_id": "test case id",
-    "outcome": "final outcome code (2 goal, 3 collision, 4 timeout)",
-    "outcome_name": "goal / collision / timeout",
+    "outcome": "final outcome code (2 goal, 3 collision with a human, 4 timeout, 5 collision "
+               "with a static obstacle)",
+    "outcome_name": "goal / collision / timeout / collision_obstacle",
     "steps": "number of env steps of the episode",
     "nav_time": "info.time of the terminal step (s, assessed state's clock)",
     "path_length": "sum of robot displacements (m), terminal move included",
@@ -225,15 +227,18 @@ class _HumansAlone:
         self.rng.counter = torch.where(mask, self.env.rng.counter, self.rng.counter)
 
     def step(self) -> tuple[torch.Tensor, torch.Tensor]:
-        """One step of the humans alone, after the env's; returns ``(velocities, arrived)``."""
-        c, s = self.core, self.state
+        """One step of the humans alone, after the env's; returns ``(velocities, arrived)``.
+        Static obstacles are the env's (its layouts do not change within an episode)."""
+        c = self.core
+        s = dict(self.state, **{k: self.env.state[k] for k in c.OBSTACLE_KEYS
+                                if k in self.env.state})
         vel = c.human_velocities(s, self.cfg)
         zero = torch.zeros_like(s["robot_v"])
         new = c.move(s, s["robot_vel"], zero, zero, vel, self.cfg)
         new["robot_pos"] = self.env.state["robot_pos"].clone()
         arrived = c.step_humans_events(new, self.rng, self.cfg)
         self.rng.advance()
-        self.state = new
+        self.state = {k: v for k, v in new.items() if k not in c.OBSTACLE_KEYS}
         return vel, arrived
 
 
@@ -480,7 +485,7 @@ def evaluate(
     summary = make_summary(df, env_info=_env_info(env), term_names=terms,
                            case_offset=case_offset)
     counts = summary["counts"]
-    if counts["goal"] + counts["collision"] + counts["timeout"] != num_cases:
+    if sum(counts.values()) != num_cases:
         raise RuntimeError(f"outcome counts {counts} do not sum to {num_cases}")
     result = EvalResult(summary=summary, episodes=df)
     if out_dir is not None:

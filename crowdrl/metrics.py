@@ -10,9 +10,10 @@ Two kinds of function live here:
   They are the exact definitions; tests check the streaming evaluation against them.
 
 Reference metrics (CrowdNav++ ``rl/evaluation.py``, see ``docs/evaluation.md``): SR, CR, TR, NT,
-PL, ITR, SD. Extra metrics, after Francis et al. 2023 ("Principles and guidelines for
-evaluating social robot navigation algorithms"): minimum distance to a human, personal-space
-compliance, minimum time-to-collision, path irregularity, jerk, SPL.
+PL, ITR, SD; in scenes with static obstacles also CR_obstacle (CR stays the human collisions).
+Extra metrics, after Francis et al. 2023 ("Principles and guidelines for evaluating social robot
+navigation algorithms"): minimum distance to a human, personal-space compliance, minimum
+time-to-collision, path irregularity, jerk, SPL.
 
 Inputs may be torch tensors, numpy arrays or sequences; everything is computed in float64.
 """
@@ -127,9 +128,17 @@ def success_rate(outcome: ArrayLike) -> float:
 
 
 def collision_rate(outcome: ArrayLike) -> float:
-    """CR (reference): fraction of episodes whose final outcome is ``COLLISION``."""
+    """CR (reference): fraction of episodes whose final outcome is ``COLLISION`` (with a human;
+    collisions with static obstacles are :func:`obstacle_collision_rate`'s)."""
     o = _t(outcome, torch.int64)
     return float((o == Outcome.COLLISION).double().mean())
+
+
+def obstacle_collision_rate(outcome: ArrayLike) -> float:
+    """CR_obstacle: fraction of episodes ending in ``COLLISION_OBSTACLE`` (the robot touched a
+    static obstacle); SR + CR + CR_obstacle + TR = 1."""
+    o = _t(outcome, torch.int64)
+    return float((o == Outcome.COLLISION_OBSTACLE).double().mean())
 
 
 def timeout_rate(outcome: ArrayLike) -> float:
@@ -258,7 +267,10 @@ def spl(success: ArrayLike, start_goal_dist: ArrayLike, path_len: ArrayLike) -> 
 # ---------------------------------------------------------------------------- summary
 METRIC_DOCS: dict[str, str] = {
     "SR": "reference: fraction of episodes ending in GOAL",
-    "CR": "reference: fraction of episodes ending in COLLISION",
+    "CR": "reference: fraction of episodes ending in COLLISION (with a human)",
+    "CR_obstacle": "fraction of episodes ending in COLLISION_OBSTACLE (the robot touched a "
+                   "static obstacle; 0 in scenes without obstacles); SR + CR + CR_obstacle + "
+                   "TR = 1",
     "TR": "reference: fraction of episodes ending in TIMEOUT",
     "NT": "reference (s): mean terminal-step info.time over successful episodes; time_limit "
           "if none",
@@ -287,7 +299,8 @@ METRIC_DOCS: dict[str, str] = {
     "SPL": "extra: mean over episodes of success * L / max(L, PL), L = start-goal distance",
     "return": "mean undiscounted episode return (sum of reward)",
     "reward_terms": "mean over episodes of the episode sum of each reward term",
-    "counts": "number of episodes per final outcome (goal, collision, timeout)",
+    "counts": "number of episodes per final outcome (goal, collision, collision_obstacle, "
+              "timeout)",
     "humans": "what the robot costs the humans (paired robot-free rollout, docs/evaluation.md): "
               "per episode column {mean over the episodes where it is finite, Student-t 95% CI "
               "over them, their number}; delay (s) and delay_max to the first goal, extra_path "
@@ -333,8 +346,10 @@ def summarize(episodes: Mapping[str, ArrayLike], *, time_limit: float,
     jk = e["jerk"]
     out: dict[str, Any] = {
         "counts": {"goal": int(ok.sum()), "collision": int((o == Outcome.COLLISION).sum()),
+                   "collision_obstacle": int((o == Outcome.COLLISION_OBSTACLE).sum()),
                    "timeout": int((o == Outcome.TIMEOUT).sum())},
-        "SR": success_rate(o), "CR": collision_rate(o), "TR": timeout_rate(o),
+        "SR": success_rate(o), "CR": collision_rate(o),
+        "CR_obstacle": obstacle_collision_rate(o), "TR": timeout_rate(o),
         "NT": navigation_time(o, e["nav_time"], time_limit),
         "PL": _mean(pl),
         "ITR": intrusion_time_ratio(e["intrusion_steps"], e["steps"]),

@@ -24,7 +24,7 @@ import yaml
 from hydra.experimental.callback import Callback
 from omegaconf import DictConfig
 
-from crowdrl.config import ConfigError, ResolvedRun, register_configs, resolve
+from crowdrl.config import ADDED_ENV_FIELDS, ConfigError, ResolvedRun, register_configs, resolve
 from crowdrl.io import LockHeld, UnreadableFile, code_commit, exclusive_lock, write_text_atomic
 
 COMPLETE = "COMPLETE"
@@ -43,7 +43,8 @@ SERIES_COLUMNS = ("update", "frames", "cases", "SR", "CR", "TR", "NT", "PL", "PL
 # whose config.yaml lacks one reads as having that value, so a new field with a behaviour-
 # preserving default does not turn finished runs into "made by a different config"
 ADDED_FIELDS: dict[str, Any] = {"plugins": [], "reward.extra_terms": [],
-                                "reward.term_params": {}, "eval.grid": []}
+                                "reward.term_params": {}, "eval.grid": [],
+                                **{f"env.{k}": v for k, v in ADDED_ENV_FIELDS.items()}}
 
 
 def _with_added_fields(rec: dict[str, Any]) -> dict[str, Any]:

@@ -136,5 +136,6 @@ def test_summarize_keys_and_nulls():
     assert s["jerk"] == pytest.approx(1.0)
     assert s["SPL"] == pytest.approx(0.5)
     assert s["reward_terms"] == {"r_goal": 5.0}
-    assert s["counts"] == {"goal": 1, "collision": 1, "timeout": 0}
+    assert s["counts"] == {"goal": 1, "collision": 1, "collision_obstacle": 0, "timeout": 0}
+    assert s["CR_obstacle"] == 0.0
     assert set(M.METRIC_DOCS) >= {k for k in s}

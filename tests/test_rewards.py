@@ -18,7 +18,7 @@ from crowdrl.rewards import (
     tgrf,
 )
 
-NOTHING, DANGER, GOAL, COLLISION, TIMEOUT = (int(o) for o in Outcome)
+NOTHING, DANGER, GOAL, COLLISION, TIMEOUT = (int(o) for o in list(Outcome)[:5])
 
 
 def make_fn(name="tgrf", *, has_predictions=True, kinematics="holonomic", **overrides):

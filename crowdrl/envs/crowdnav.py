@@ -28,8 +28,15 @@ from crowdrl.sim import core
 from crowdrl.sim.config import SimConfig
 from crowdrl.sim.core import Outcome
 from crowdrl.sim.rng import BatchRNG, derive_key
-from crowdrl.sim.scenario import get_scenario, neighbor_dist_draw, sample_robot, spawn_humans
-from crowdrl.sim.sensing import robot_node, spatial_edges, visibility
+from crowdrl.sim.scenario import (
+    check_clear,
+    get_scenario,
+    neighbor_dist_draw,
+    sample_obstacles,
+    sample_robot,
+    spawn_humans,
+)
+from crowdrl.sim.sensing import lidar, robot_node, spatial_edges, visibility
 
 PHASES = {"train": 2, "test": 1, "val": 0}
 TEST_CASE_SEED = 1000  # test cases do not depend on the training seed
@@ -109,6 +116,8 @@ class CrowdNavEnv(EnvBase):
         self.reward_fn = self._make_reward(reward)
         self.rng = BatchRNG(self.num_envs, self.device)
         self._seed = int(seed)
+        # (P, V) of the scenario's obstacle layouts (None: no obstacles); checks case 0's scene
+        self.obstacle_shape = self._probe_obstacles()
         self.episode_count = torch.zeros(self.num_envs, dtype=torch.int64, device=self.device)
         self.case_id = torch.zeros(self.num_envs, dtype=torch.int64, device=self.device)
         self.state: dict[str, torch.Tensor] = self._empty_state()
@@ -138,6 +147,25 @@ class CrowdNavEnv(EnvBase):
         self.cfg = self.cfg.with_reward_clearance(fn.config.d_disc)
         return fn
 
+    def _probe_obstacles(self) -> tuple[int, int] | None:
+        """The padded shape ``(P, V)`` of the scenario's obstacle layouts, from test case 0's
+        (drawn on a scratch generator; the layouts of a config keep one shape), which also
+        checks that its robot start and goal are clear of them: a scene that cannot be placed
+        fails here, at construction, with a one-line ValueError. None without obstacles."""
+        if get_scenario(self.cfg.scenario).obstacles is None:
+            return None
+        rng = BatchRNG(1, self.device)
+        idx = torch.zeros(1, dtype=torch.int64, device=self.device)
+        rng.seed(idx, derive_key(TEST_CASE_SEED, PHASES["test"], idx, device=self.device))
+        layout = sample_obstacles(rng, idx, self.cfg, self.dtype)
+        self._check_robot(layout, *sample_robot(rng, idx, self.cfg, self.dtype)[:2], idx)
+        return int(layout[0].shape[1]), int(layout[0].shape[2])
+
+    def _check_robot(self, layout: tuple[torch.Tensor, torch.Tensor], pos: torch.Tensor,
+                     goal: torch.Tensor, cases: torch.Tensor) -> None:
+        for field, p in (("robot start (robot_pos)", pos), ("robot_goal", goal)):
+            check_clear(self.cfg, layout, field, p[:, None], self.cfg.robot_radius, cases)
+
     def _empty_state(self) -> dict[str, torch.Tensor]:
         b, n, dev, dt = self.num_envs, self.cfg.num_humans, self.device, self.dtype
         z2 = torch.zeros(b, 2, dtype=dt, device=dev)
@@ -163,7 +191,19 @@ class CrowdNavEnv(EnvBase):
         if self.K:
             s["pred_pos"] = torch.zeros(b, n, self.K, 2, dtype=dt, device=dev)
             s["pred_mask"] = torch.zeros(b, n, dtype=torch.bool, device=dev)
+        if self.obstacle_shape is not None:  # empty layouts until the first reset
+            p, v = self.obstacle_shape
+            s["obstacles"] = torch.zeros(b, p, v, 2, dtype=dt, device=dev)
+            s["obstacle_vertices"] = torch.zeros(b, p, dtype=torch.int64, device=dev)
+            s["orca_obstacles"] = self._process(s["obstacles"], s["obstacle_vertices"])
         return s
+
+    def _process(self, obstacles: torch.Tensor, counts: torch.Tensor):
+        """The layouts processed for ORCA (RVO2's ``processObstacles``, host-side), in the
+        state's dtype (the ORCA computation dtype)."""
+        from crowdrl.sim.orca_obstacles import process_obstacles
+
+        return process_obstacles(obstacles, counts, dtype=self.dtype)
 
     @property
     def edge_dim(self) -> int:
@@ -185,7 +225,8 @@ class CrowdNavEnv(EnvBase):
             "is_init": Binary(n=1, shape=(*B, 1), dtype=torch.bool, device=dev),
             "case_id": Unbounded(shape=B, dtype=torch.int64, device=dev),
             "info": Composite(
-                outcome=Bounded(low=0, high=4, shape=B, dtype=torch.int64, device=dev),
+                outcome=Bounded(low=0, high=max(Outcome), shape=B, dtype=torch.int64,
+                                device=dev),
                 d_min=unb(), goal_dist=unb(), time=unb(),
                 intrusion=Categorical(2, shape=B, dtype=torch.bool, device=dev),
                 intrusion_dist=unb(), shape=B, device=dev),
@@ -201,6 +242,14 @@ class CrowdNavEnv(EnvBase):
                                                   device=dev)
         if self.predictor is not None and self.predictor.needs_velocity:
             obs["human_prev_velocity"] = unb(n, 2)
+        if self.obstacle_shape is not None:  # the static map (baselines read it)
+            p, v = self.obstacle_shape
+            obs["obstacles"] = unb(p, v, 2)
+            obs["obstacle_vertices"] = Bounded(low=0, high=v, shape=(*B, p), dtype=torch.int64,
+                                               device=dev)
+        if self.cfg.lidar_rays:
+            obs["lidar"] = Bounded(low=0.0, high=1.0, shape=(*B, self.cfg.lidar_rays), dtype=dt,
+                                   device=dev)
         self.observation_spec = Composite(obs, shape=B, device=dev)
         self.action_spec = Unbounded(shape=(*B, 2), dtype=dt, device=dev)
         self.reward_spec = Unbounded(shape=(*B, 1), dtype=dt, device=dev)
@@ -212,22 +261,27 @@ class CrowdNavEnv(EnvBase):
 
     # ------------------------------------------------------------------ checkpointing
     def get_state(self) -> dict[str, Any]:
-        """Everything needed to continue exactly where this env is (for training resume)."""
-        return {"state": {k: v.clone() for k, v in self.state.items()},
+        """Everything needed to continue exactly where this env is (for training resume); the
+        processed ORCA obstacles are derived from the layout and remade by `set_state`."""
+        return {"state": {k: v.clone() for k, v in self.state.items() if k != "orca_obstacles"},
                 "rng_key": self.rng.key.clone(), "rng_counter": self.rng.counter.clone(),
                 "episode_count": self.episode_count.clone(), "case_id": self.case_id.clone(),
                 "seed": self._seed}
 
     def set_state(self, saved: dict[str, Any]) -> None:
         """Restore :meth:`get_state`'s output (tensors are moved to this env's device)."""
-        if set(saved["state"]) != set(self.state):
+        mine = set(self.state) - {"orca_obstacles"}
+        if set(saved["state"]) != mine:
             raise ValueError("saved env state has keys "
-                             f"{sorted(saved['state'])}, this env has {sorted(self.state)}")
+                             f"{sorted(saved['state'])}, this env has {sorted(mine)}")
         for k, v in saved["state"].items():
             if v.shape != self.state[k].shape:
                 raise ValueError(f"saved env state {k!r} has shape {tuple(v.shape)}, "
                                  f"expected {tuple(self.state[k].shape)}")
             self.state[k] = v.to(self.device)
+        if "orca_obstacles" in self.state:
+            self.state["orca_obstacles"] = self._process(self.state["obstacles"],
+                                                         self.state["obstacle_vertices"])
         self.rng.key = saved["rng_key"].to(self.device)
         self.rng.counter = saved["rng_counter"].to(self.device)
         self.episode_count = saved["episode_count"].to(self.device)
@@ -324,8 +378,18 @@ class CrowdNavEnv(EnvBase):
         self.rng.seed(idx, self._episode_keys(idx, case_ids))
         if case_ids is None and self.phase == "train":
             self.episode_count[idx] += 1
+        layout = sample_obstacles(self.rng, idx, cfg, self.dtype)
         pos, goal, theta = sample_robot(self.rng, idx, cfg, self.dtype)
-        humans = spawn_humans(self.rng, idx, cfg, pos, goal, self.dtype)
+        if layout is not None:
+            cases = self.case_id[idx]
+            self._check_robot(layout, pos, goal, cases)
+            humans = spawn_humans(self.rng, idx, cfg, pos, goal, self.dtype, layout=layout)
+            check_clear(cfg, layout, "human_pos", humans["human_pos"], humans["human_radius"],
+                        cases)
+            s["obstacles"][idx], s["obstacle_vertices"][idx] = layout
+            s["orca_obstacles"] = s["orca_obstacles"].put(idx, self._process(*layout))
+        else:
+            humans = spawn_humans(self.rng, idx, cfg, pos, goal, self.dtype)
         s["robot_pos"][idx], s["robot_goal"][idx], s["robot_theta"][idx] = pos, goal, theta
         s["robot_vel"][idx] = 0.0
         s["robot_v"][idx] = 0.0
@@ -389,7 +453,7 @@ class CrowdNavEnv(EnvBase):
                      envs: torch.Tensor | None) -> dict[str, Any]:
         """The robot's and the humans' observation keys of state ``s`` (no predictions)."""
         b = vis.shape[0]
-        return {
+        out = {
             "robot_node": robot_node(s, self.cfg), "temporal_edges": s["robot_vel"].clone(),
             "visible_masks": vis,
             "detected_human_num": vis.sum(-1).clamp_min(1),
@@ -398,6 +462,12 @@ class CrowdNavEnv(EnvBase):
             "robot_goal": s["robot_goal"].clone(), "is_init": is_init.reshape(b, 1).clone(),
             "case_id": self.case_id.clone() if envs is None else self.case_id[envs],
         }
+        if "obstacles" in s:
+            out["obstacles"] = s["obstacles"].clone()
+            out["obstacle_vertices"] = s["obstacle_vertices"].clone()
+        if self.cfg.lidar_rays:
+            out["lidar"] = lidar(s, self.cfg)
+        return out
 
     def _observe(
         self, *, is_init: torch.Tensor, info: dict[str, torch.Tensor] | None = None,
@@ -410,7 +480,8 @@ class CrowdNavEnv(EnvBase):
         ``len(envs)`` and only their history and predictions advance (a partial reset).
         """
         full, cfg = self.state, self.cfg
-        s = full if envs is None else {k: v[envs] for k, v in full.items()}
+        s = full if envs is None else {
+            k: v.take(envs) if k == "orca_obstacles" else v[envs] for k, v in full.items()}
         b = s["robot_pos"].shape[0]
         vis = visibility(s, cfg)
         prev_vel = self._advance_history(s, vis)
@@ -452,13 +523,16 @@ class CrowdNavEnv(EnvBase):
 
     def _step_state(self, assessed: dict[str, torch.Tensor], outcome: torch.Tensor,
                     d_min: torch.Tensor, goal_dist: torch.Tensor, cmd_v: torch.Tensor,
-                    cmd_dtheta: torch.Tensor) -> TensorDict:
+                    cmd_dtheta: torch.Tensor, d_obst: torch.Tensor | None) -> TensorDict:
         """The TensorDict reward terms read (crowdrl.rewards.registry.STEP_KEYS): the assessed
-        state, its outcome and distances, D_prev, the command and the previous predictions."""
+        state, its outcome and distances, D_prev, the command and the previous predictions
+        (and ``d_obst`` in a scene with obstacles)."""
         s = self.state
         items = {k: assessed[k] for k in STEP_STATE_KEYS}
         items.update(outcome=outcome, d_min=d_min, goal_dist=goal_dist, potential=s["potential"],
                      cmd_v=cmd_v, cmd_dtheta=cmd_dtheta)
+        if d_obst is not None:
+            items["d_obst"] = d_obst
         if self.K and s.get("pred_pos") is not None:
             items.update(pred_pos=s["pred_pos"], pred_mask=s["pred_mask"])
         return TensorDict(items, batch_size=[self.num_envs], device=self.device)
@@ -472,15 +546,18 @@ class CrowdNavEnv(EnvBase):
             intrusion, intrusion_dist = self._intrusion(s)
         moved = core.move(s, robot_vel, robot_v, dtheta, human_vel, cfg)
         assessed = s if cfg.step_order == "reference" else moved
-        outcome, d_min, goal_dist = core.assess(assessed, cfg)
+        d_obst = core.obstacle_distance(assessed, cfg)
+        outcome, d_min, goal_dist = core.assess(assessed, cfg, d_obst)
         post_pred = bool(self.K) and self.pred_timing == "post_move"  # r_pred added after _observe
         r = self.reward_fn(self._step_state(assessed, outcome, d_min, goal_dist, robot_v,
-                                            dtheta), with_pred=not post_pred)
+                                            dtheta, d_obst), with_pred=not post_pred)
         moved["potential"] = r.potential
         self.state = s = moved
         if self.check_nan:
             core.check_finite(s)
         terminal = (r.outcome == Outcome.GOAL) | (r.outcome == Outcome.COLLISION)
+        if d_obst is not None:
+            terminal = terminal | (r.outcome == Outcome.COLLISION_OBSTACLE)
         truncated = r.outcome == Outcome.TIMEOUT
         done = terminal | truncated
         # "time" is the clock of the assessed state (reference NT reads it before the final move)

@@ -12,6 +12,7 @@ from crowdrl.rewards.compose import (
     step_state,
 )
 from crowdrl.rewards.config import RewardConfig
+from crowdrl.rewards.obstacle_term import R_OBST_DEFAULTS
 from crowdrl.rewards.presets import PRESETS, get_preset
 from crowdrl.rewards.registry import REWARD_TERMS, STEP_KEYS, RewardTerm, get_term, register_term
 from crowdrl.rewards.terms import (
@@ -21,6 +22,7 @@ from crowdrl.rewards.terms import (
     r_col,
     r_disc,
     r_goal,
+    r_obst,
     r_pot,
     r_pred,
     r_spin,
@@ -32,6 +34,7 @@ from crowdrl.rewards.tgrf import normal_pdf, tgrf
 __all__ = [
     "PRESETS",
     "REWARD_TERMS",
+    "R_OBST_DEFAULTS",
     "STEP_KEYS",
     "TERM_NAMES",
     "Outcome",
@@ -48,6 +51,7 @@ __all__ = [
     "r_col",
     "r_disc",
     "r_goal",
+    "r_obst",
     "r_pot",
     "r_pred",
     "r_spin",

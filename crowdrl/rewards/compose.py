@@ -4,9 +4,10 @@ Every term, built-in or added, is a registered `crowdrl.rewards.registry.RewardT
 the TensorDict of the assessed step; `RewardFunction` applies the outcome precedence once and
 sums the terms.
 
-Precedence (reference §1.4): timeout (r_timeout = 0) > collision (r_col) > goal (r_goal) >
-danger (r_disc) > otherwise (r_pot). r_pred is added on every step, terminal ones included, and
-the unicycle penalties r_spin / r_back on every step of a unicycle robot. With the post-move
+Precedence (reference §1.4): timeout (r_timeout = 0) > collision (r_col; with a human or, in a
+scene with static obstacles, an obstacle) > goal (r_goal) > danger (r_disc) > otherwise (r_pot).
+r_pred is added on every step, terminal ones included, and the unicycle penalties r_spin /
+r_back on every step of a unicycle robot. With the post-move
 r_pred timing (the reference's GST) the caller adds r_pred after the move with
 `RewardFunction.add_post_move_pred`, which gives 0 on done steps.
 """
@@ -22,7 +23,7 @@ from torch import Tensor
 from crowdrl.rewards import terms as T
 from crowdrl.rewards.config import PRED_TIMINGS, RewardConfig
 from crowdrl.rewards.registry import get_term, register_term
-from crowdrl.sim.outcome import Outcome
+from crowdrl.sim.outcome import Outcome, is_collision
 
 KINEMATICS = ("holonomic", "unicycle")
 # the built-in terms, in the order they are summed; a config's extra_terms follow them
@@ -47,8 +48,8 @@ def resolve_pred_timing(timing: str, predictor_name: str | None) -> str:
 
 
 def done_mask(outcome: Tensor) -> Tensor:
-    """Where an outcome code ends the episode (goal, collision, timeout)."""
-    return (outcome == Outcome.GOAL) | (outcome == Outcome.COLLISION) | (outcome == Outcome.TIMEOUT)
+    """Where an outcome code ends the episode (goal, collision of either kind, timeout)."""
+    return (outcome == Outcome.GOAL) | is_collision(outcome) | (outcome == Outcome.TIMEOUT)
 
 
 @dataclass
@@ -75,7 +76,7 @@ def _r_goal(state: TensorDictBase, reward: RewardFunction) -> Tensor:
 
 @register_term("r_col", when="collision")
 def _r_col(state: TensorDictBase, reward: RewardFunction) -> Tensor:
-    """-10 (TGRF) / -20 (CN++) on collision."""
+    """-10 (TGRF) / -20 (CN++) on collision (with a human or a static obstacle)."""
     return _constant(state, reward.config.r_col)
 
 
@@ -193,7 +194,7 @@ class RewardFunction:
         cfg = self.config
         outcome, d_min = state["outcome"], state["d_min"]
         timeout = outcome == Outcome.TIMEOUT
-        collision = (outcome == Outcome.COLLISION) & ~timeout
+        collision = is_collision(outcome) & ~timeout
         goal = (outcome == Outcome.GOAL) & ~timeout & ~collision
         running = ~(timeout | collision | goal)
         state = state.clone(False).set("d_zone", self._danger_distance(state))

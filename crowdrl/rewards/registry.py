@@ -37,6 +37,8 @@ STEP_KEYS = {
     "outcome": "[B] int64, the simulator's outcome code (crowdrl.sim.outcome.Outcome)",
     "d_min": "[B] surface distance to the closest human (m)",
     "d_zone": "[B] the distance compared with d_disc (d_min, or the warning-zone distance)",
+    "d_obst": "[B] surface distance robot - nearest static obstacle (m; scenes with obstacles "
+              "only, crowdrl.sim.core.obstacle_distance)",
     "goal_dist": "[B] D_t, the robot centre's distance to its goal",
     "potential": "[B] D_prev, the goal distance of the last step that updated it",
     "robot_pos": "[B, 2]", "robot_vel": "[B, 2]", "robot_goal": "[B, 2]",

@@ -160,3 +160,11 @@ def warning_zone_distance(
     depth = torch.where(inside, reach - surface, torch.full_like(surface, -math.inf))
     best = torch.cat([depth, depth.new_full((depth.shape[0], 1), -math.inf)], dim=1).amax(dim=1)
     return d_disc - best
+
+
+def r_obst(d_obst: Tensor, *, height: float, sigma: float, reach: float) -> Tensor:
+    """Obstacle discomfort: ``TGRF(height, 0, sigma; d_obst)`` where the robot's surface
+    distance to the nearest static obstacle ``d_obst < reach``, 0 elsewhere: r_disc's
+    Gaussian (eq. 3) applied to the obstacles (``height`` the value at contact)."""
+    value = tgrf(d_obst, height, 0.0, sigma)
+    return torch.where(d_obst < reach, value, torch.zeros_like(value))

@@ -50,6 +50,10 @@ class SimConfig:
     # sensing
     sensor_range: float = 5.0  # surface to surface (reference)
     fov: float = 2.0 * math.pi
+    occlusion: bool = False  # humans behind a static obstacle are not detected (line of sight)
+    lidar_rays: int = 0  # > 0: a "lidar" observation [B, lidar_rays] (0: no lidar key)
+    lidar_range: float = 5.0  # m, from the robot centre; the lidar reads hit distance / range
+    lidar_humans: bool = False  # the lidar's rays also hit human discs (else obstacles only)
     # time
     dt: float = 0.25
     time_limit: float = 50.0
@@ -126,9 +130,11 @@ class SimConfig:
                 raise ValueError(f"{name}={getattr(self, name)!r} is not one of {allowed}")
         if int(self.num_humans) < 1:
             raise ValueError(f"num_humans must be >= 1, got {self.num_humans}")
+        if int(self.lidar_rays) != self.lidar_rays or self.lidar_rays < 0:
+            raise ValueError(f"lidar_rays must be an integer >= 0, got {self.lidar_rays}")
         positive = ("arena_size", "circle_radius", "square_width", "robot_radius", "robot_v_pref",
                     "human_radius", "human_v_pref", "dt", "time_limit", "orca_time_horizon",
-                    "fov", "goal_change_interval")
+                    "fov", "goal_change_interval", "lidar_range")
         for name in positive:
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")

@@ -7,7 +7,7 @@ per-env RNG). The environment (``crowdrl.envs.crowdnav``) orders these calls as 
 
 from __future__ import annotations
 
-from typing import TypedDict
+from typing import TYPE_CHECKING, TypedDict
 
 import torch
 from torch import Tensor
@@ -23,6 +23,9 @@ from crowdrl.sim.humans import get_human_model
 from crowdrl.sim.outcome import Outcome
 from crowdrl.sim.rng import BatchRNG
 from crowdrl.sim.scenario import arrive_humans, get_scenario, goal_change_draw, resample_humans
+
+if TYPE_CHECKING:
+    from crowdrl.sim.orca_obstacles import RVOObstacles
 
 
 class SimState(TypedDict):
@@ -57,10 +60,17 @@ class EnvState(SimState, total=False):
     pred_pos: Tensor  # [B, N, K, 2] the last predictions (methods with a predictor)
     pred_mask: Tensor  # [B, N] bool
     human_start_time: Tensor  # [B, N] a scenario's key (delayed circular crossing): wait until
+    obstacles: Tensor  # [B, P, V, 2] static obstacles (scenarios with an obstacle hook)
+    obstacle_vertices: Tensor  # [B, P] int64 vertex counts (0 padding, 2 a wall segment)
+    orca_obstacles: RVOObstacles  # the layouts processed for ORCA (derived, redone at resets)
 
 
 State = SimState
 STATE_KEYS = tuple(SimState.__annotations__)
+OBSTACLE_KEYS = ("obstacles", "obstacle_vertices", "orca_obstacles")
+"""The state keys of a scene with static obstacles (absent without): the layout and its
+processed form for ORCA (`crowdrl.sim.orca_obstacles.process_obstacles`, recomputed where the
+layout changes, i.e. for the envs that reset; not checkpointed, see `CrowdNavEnv.get_state`)."""
 
 
 def human_velocities(state: State, cfg: SimConfig) -> torch.Tensor:
@@ -89,7 +99,7 @@ def human_future(state: State, cfg: SimConfig, steps: int) -> torch.Tensor:
     """
     s = {k: state[k] for k in ("human_pos", "human_vel", "human_goal", "human_radius",
                                "human_v_pref", "neighbor_dist", "robot_pos", "robot_vel",
-                               "robot_goal")}
+                               "robot_goal", *OBSTACLE_KEYS) if k in state}
     if "human_start_time" in state:  # waiting humans start inside the horizon on time
         s["human_start_time"], s["time"] = state["human_start_time"], state["time"]
     out = []
@@ -144,11 +154,26 @@ def move(
     return new
 
 
-def assess(state: State, cfg: SimConfig) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+def obstacle_distance(state: State, cfg: SimConfig) -> Tensor | None:
+    """The robot's surface distance to the nearest static obstacle ``[B]`` (m; the distance of
+    its centre minus ``robot_radius``, so ``< 0`` is a touch), None in a scene without
+    obstacles (``inf`` in an env whose layout is empty)."""
+    if "obstacles" not in state:
+        return None
+    from crowdrl.sim.obstacles import point_distance
+
+    d = point_distance(state["robot_pos"].unsqueeze(-2), state["obstacles"],
+                       state["obstacle_vertices"])
+    return d.squeeze(-1) - cfg.robot_radius
+
+
+def assess(state: State, cfg: SimConfig, d_obst: Tensor | None = None,
+           ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """Termination on a state: ``(outcome [B] int64, d_min [B], goal_dist [B])``.
 
-    Precedence timeout > collision > goal (reference ``calc_reward``). ``d_min`` is the smallest
-    surface distance to any human with the actual (randomised) radii.
+    Precedence timeout > collision (a human) > collision with an obstacle (``d_obst < 0``,
+    `obstacle_distance`, given in a scene with obstacles) > goal (reference ``calc_reward``).
+    ``d_min`` is the smallest surface distance to any human with the actual (randomised) radii.
     """
     d = surface_distance(state["robot_pos"], cfg.robot_radius, state["human_pos"],
                          state["human_radius"])
@@ -157,6 +182,8 @@ def assess(state: State, cfg: SimConfig) -> tuple[torch.Tensor, torch.Tensor, to
     limit = cfg.time_limit - (1.0 if cfg.timeout == "reference" else 0.0)
     outcome = torch.full_like(goal_dist, int(Outcome.NOTHING), dtype=torch.int64)
     outcome = torch.where(goal_dist < cfg.effective_goal_radius, int(Outcome.GOAL), outcome)
+    if d_obst is not None:
+        outcome = torch.where(d_obst < 0, int(Outcome.COLLISION_OBSTACLE), outcome)
     outcome = torch.where(d_min < 0, int(Outcome.COLLISION), outcome)
     outcome = torch.where(state["time"] >= limit - 1e-6, int(Outcome.TIMEOUT), outcome)
     return outcome, d_min, goal_dist

@@ -65,7 +65,8 @@ def agents_with_robot(state: State, cfg: SimConfig) -> tuple[torch.Tensor, ...]:
 
 @register_human_model("orca")
 def orca(state: State, cfg: SimConfig) -> torch.Tensor:
-    """ORCA (RVO2) towards each human's goal at its preferred speed."""
+    """ORCA (RVO2) towards each human's goal at its preferred speed, with RVO2's static
+    obstacles where the state has them."""
     n = cfg.num_humans
     pos, vel, radius = agents_with_robot(state, cfg)
     pref = preferred_velocity(state["human_pos"], state["human_goal"])
@@ -77,13 +78,26 @@ def orca(state: State, cfg: SimConfig) -> torch.Tensor:
     new = orca_velocities(
         pos, vel, pref, radius + 0.01 + cfg.orca_safety_space, max_speed,
         neighbor_dist=state["neighbor_dist"], max_neighbors=max_nb,
-        time_horizon=cfg.orca_time_horizon, dt=cfg.dt)
+        time_horizon=cfg.orca_time_horizon, dt=cfg.dt, **orca_obstacle_args(state))
     return new[:, :n]
+
+
+def orca_obstacle_args(state: State) -> dict[str, object]:
+    """The static obstacles of ``state`` as `orca_velocities` keywords: the processed layouts
+    (``orca_obstacles``, made at the resets) where the state has them, else the raw layout
+    (processed on the call), nothing in a scene without obstacles (RVO2's ``timeHorizonObst``
+    is the agents' time horizon, 5 s, as CrowdNav sets it)."""
+    if "orca_obstacles" in state:
+        return {"obstacles": state["orca_obstacles"]}
+    if "obstacles" in state:
+        return {"obstacles": state["obstacles"], "obstacle_vertices": state["obstacle_vertices"]}
+    return {}
 
 
 @register_human_model("sf")
 def social_force(state: State, cfg: SimConfig) -> torch.Tensor:
-    """Social force (the reference's A, B, KI); a visible robot repels but is not driven."""
+    """Social force (the reference's A, B, KI); a visible robot repels but is not driven; the
+    wall term of the static obstacles where the state has them."""
     n = cfg.num_humans
     pos, vel, radius = agents_with_robot(state, cfg)
     goal, v_pref = state["human_goal"], state["human_v_pref"]
@@ -94,5 +108,7 @@ def social_force(state: State, cfg: SimConfig) -> torch.Tensor:
         active = torch.ones(pos.shape[:2], dtype=torch.bool, device=pos.device)
         active[:, n:] = False
     new = social_force_velocities(pos, vel, goal, radius, v_pref, A=cfg.sf_A, B=cfg.sf_B,
-                                  KI=cfg.sf_KI, dt=cfg.dt, active=active)
+                                  KI=cfg.sf_KI, dt=cfg.dt, active=active,
+                                  obstacles=state.get("obstacles"),
+                                  obstacle_vertices=state.get("obstacle_vertices"))
     return new[:, :n]

@@ -66,6 +66,34 @@ class RVOObstacles(NamedTuple):
             raise ValueError(f"obstacles: {self.count.shape[0]} layouts for {b} batch elements")
         return RVOObstacles(*(t.expand(b, *t.shape[1:]) for t in self))
 
+    def take(self, idx: Tensor) -> RVOObstacles:
+        """The layouts of batch elements ``idx`` (an index tensor)."""
+        return RVOObstacles(*(t.index_select(0, idx) for t in self))
+
+    def padded(self, edges: int, depth: int) -> RVOObstacles:
+        """The same layouts padded to ``edges`` edge slots and tree ``depth`` (padding edges are
+        never a neighbour: beyond ``count``, no tree node links them, zero ancestors)."""
+        e, d = self.edge_f.shape[1], self.path.shape[2]
+        if e == edges and d == depth:
+            return self
+        de, dd = edges - e, depth - d
+        pad_i = self.edge_i.new_tensor([0, 0, -1, -1]).expand(self.edge_i.shape[0], de, _I)
+        return RVOObstacles(
+            torch.nn.functional.pad(self.edge_f, (0, 0, 0, de)),
+            torch.cat((self.edge_i, pad_i), 1), self.root, self.count,
+            torch.nn.functional.pad(self.path, (0, dd, 0, de)),
+            torch.nn.functional.pad(self.side, (0, dd, 0, de)),
+            torch.nn.functional.pad(self.size, (0, 0, 0, de)))
+
+    def put(self, idx: Tensor, other: RVOObstacles) -> RVOObstacles:
+        """A copy with the layouts of batch elements ``idx`` replaced by ``other``'s (one per
+        index; both padded to the larger edge count and depth): a partial reset's update."""
+        edges = max(self.edge_f.shape[1], other.edge_f.shape[1])
+        depth = max(self.path.shape[2], other.path.shape[2])
+        mine, new = self.padded(edges, depth), other.padded(edges, depth)
+        return RVOObstacles(*(a.index_copy(0, idx, b.to(a.dtype)) for a, b in zip(mine, new,
+                                                                                 strict=True)))
+
 
 def _process_one(polygons: list[np.ndarray], ft: type) -> tuple[list, list]:
     """RVO2's ``addObstacle`` for each polygon then ``buildObstacleTree``, in float type ``ft``.

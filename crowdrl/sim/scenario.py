@@ -17,7 +17,10 @@ sampler, its human spawner, what happens when a human reaches its goal, whether 
 goal changes apply, and its drawing extent. The two crossings above are registered at the end of
 this file; the field's named scenarios are one file each in :mod:`crowdrl.sim.scenarios`, and a
 plugin adds one with ``register_scenario(Scenario("my_scene", ...))``. The env and the simulator
-call only :func:`sample_robot`, :func:`spawn_humans` and :func:`arrive_humans`, which dispatch.
+call only :func:`sample_obstacles`, :func:`sample_robot`, :func:`spawn_humans` and
+:func:`arrive_humans`, which dispatch. A scenario with static obstacles has an ``obstacles``
+hook (a fixed layout or one sampled per case, `crowdrl.sim.obstacles`'s padded polygons); its
+humans, robot start and goal keep :func:`obstacle_clearance` from them.
 """
 
 from __future__ import annotations
@@ -394,6 +397,8 @@ RobotSampler = Callable[[BatchRNG, torch.Tensor, SimConfig, torch.dtype],
 HumanSpawner = Callable[[BatchRNG, torch.Tensor, SimConfig, torch.Tensor, torch.Tensor,
                          torch.dtype], dict[str, torch.Tensor]]
 ArrivalRule = Callable[[BatchRNG, dict[str, torch.Tensor], torch.Tensor, SimConfig], None]
+ObstacleSampler = Callable[[BatchRNG, torch.Tensor, SimConfig, torch.dtype],
+                           tuple[torch.Tensor, torch.Tensor]]
 
 
 @dataclass(frozen=True)
@@ -410,6 +415,14 @@ class Scenario:
     apply; ``extent(cfg)``: half-width of the square that holds the scene (drawing). Every draw
     must come from ``rng`` with slot numbers of the scenario's own, so test case ``k`` is the
     same scene in every run.
+
+    ``obstacles(rng, idx, cfg, dtype) -> (obstacles [b, P, V, 2], obstacle_vertices [b, P])``
+    (optional): the static obstacles of each env's episode (`crowdrl.sim.obstacles`: convex
+    polygons counterclockwise, 2 vertices = a wall segment, 0 = padding), with ``P`` and ``V``
+    fixed by the config (the env's state keeps its shape). It is drawn first; ``spawn`` is then
+    called with the keyword ``layout=(obstacles, obstacle_vertices)`` of those envs, and the
+    state holds the layout for ``arrive``. The env checks that the robot's start and goal and
+    every human keep :func:`obstacle_clearance` from the obstacles (ValueError otherwise).
     """
 
     name: str
@@ -419,6 +432,7 @@ class Scenario:
     extent: Callable[[SimConfig], float]
     goal_changes: bool = True
     human_keys: tuple[str, ...] = ()
+    obstacles: ObstacleSampler | None = None
 
 
 SCENARIOS: dict[str, Scenario] = {}
@@ -450,12 +464,52 @@ def sample_robot(
     return get_scenario(cfg.scenario).robot(rng, idx, cfg, dtype)
 
 
+def sample_obstacles(
+    rng: BatchRNG, idx: torch.Tensor, cfg: SimConfig, dtype: torch.dtype
+) -> tuple[torch.Tensor, torch.Tensor] | None:
+    """The static obstacles ``([b, P, V, 2], [b, P])`` of the envs ``idx`` (``cfg.scenario``),
+    None for a scenario without obstacles."""
+    hook = get_scenario(cfg.scenario).obstacles
+    return None if hook is None else hook(rng, idx, cfg, dtype)
+
+
+def obstacle_clearance(cfg: SimConfig) -> float:
+    """The margin (m) every placed disc keeps from the obstacles beyond its radius: the spawn
+    clearance of the human-human and human-robot checks (``effective_spawn_clearance``)."""
+    return cfg.effective_spawn_clearance
+
+
+def check_clear(cfg: SimConfig, layout: tuple[torch.Tensor, torch.Tensor], field: str,
+                centers: torch.Tensor, radii: torch.Tensor | float,
+                case_ids: torch.Tensor) -> None:
+    """Raise a one-line ValueError naming ``field`` and the first case where a disc
+    (``centers [b, M, 2]``, ``radii``) does not keep :func:`obstacle_clearance` from the
+    obstacles ``layout`` of its env (one host sync; at resets only)."""
+    from crowdrl.sim.obstacles import circles_clear
+
+    ok = circles_clear(centers, radii, *layout, margin=obstacle_clearance(cfg))
+    if bool(ok.all()):
+        return
+    env, k = (int(i) for i in (~ok).nonzero()[0])
+    where = [round(float(x), 3) for x in centers[env, k]]
+    what = field if centers.shape[1] == 1 else f"{field}[{k}]"
+    raise ValueError(
+        f"scenario {cfg.scenario!r}, case {int(case_ids[env])}: {what} at {where} is not clear "
+        f"of the obstacles (radius + {obstacle_clearance(cfg):g} m spawn clearance; "
+        f"num_humans={cfg.num_humans})")
+
+
 def spawn_humans(
     rng: BatchRNG, idx: torch.Tensor, cfg: SimConfig, robot_pos: torch.Tensor,
     robot_goal: torch.Tensor, dtype: torch.dtype,
+    layout: tuple[torch.Tensor, torch.Tensor] | None = None,
 ) -> dict[str, torch.Tensor]:
-    """All humans of the envs ``idx`` (``cfg.scenario``): attributes, starts, goals."""
-    return get_scenario(cfg.scenario).spawn(rng, idx, cfg, robot_pos, robot_goal, dtype)
+    """All humans of the envs ``idx`` (``cfg.scenario``): attributes, starts, goals (clear of
+    the obstacles ``layout`` of those envs, for a scenario that has them)."""
+    spawn = get_scenario(cfg.scenario).spawn
+    if layout is None:
+        return spawn(rng, idx, cfg, robot_pos, robot_goal, dtype)
+    return spawn(rng, idx, cfg, robot_pos, robot_goal, dtype, layout=layout)
 
 
 def arrive_humans(rng: BatchRNG, state: dict[str, torch.Tensor], which: torch.Tensor,

@@ -17,10 +17,35 @@ def robot_heading(state: dict[str, torch.Tensor], cfg: SimConfig) -> torch.Tenso
 
 
 def visibility(state: dict[str, torch.Tensor], cfg: SimConfig) -> torch.Tensor:
-    """``[B, N]`` bool: the human is inside the robot's FOV and sensor range."""
-    return visible(state["robot_pos"], robot_heading(state, cfg), cfg.robot_radius,
-                   state["human_pos"], state["human_radius"], sensor_range=cfg.sensor_range,
-                   fov=cfg.fov)
+    """``[B, N]`` bool: the human is inside the robot's FOV and sensor range and, with
+    ``cfg.occlusion`` in a scene with static obstacles, no obstacle edge crosses the segment
+    from the robot's centre to the human's (`crowdrl.sim.lidar.line_of_sight`)."""
+    vis = visible(state["robot_pos"], robot_heading(state, cfg), cfg.robot_radius,
+                  state["human_pos"], state["human_radius"], sensor_range=cfg.sensor_range,
+                  fov=cfg.fov)
+    if cfg.occlusion and "obstacles" in state:
+        from crowdrl.sim.lidar import line_of_sight
+
+        vis = vis & line_of_sight(state["robot_pos"], state["human_pos"], state["obstacles"],
+                                  state["obstacle_vertices"])
+    return vis
+
+
+def lidar(state: dict[str, torch.Tensor], cfg: SimConfig) -> torch.Tensor:
+    """The ``"lidar"`` observation ``[B, cfg.lidar_rays]``: each ray's hit distance from the
+    robot's centre divided by ``lidar_range``, clipped to ``[0, 1]`` (1: nothing within range;
+    0: the centre is inside an obstacle). Ray ``i`` points at ``robot_heading + 2 pi i / R``
+    (`crowdrl.sim.lidar.ray_angles`), so the scan turns with a unicycle robot; the rays hit the
+    static obstacles and, with ``lidar_humans``, the human discs."""
+    from crowdrl.sim.lidar import lidar_scan
+
+    humans = {}
+    if cfg.lidar_humans:
+        humans = {"human_pos": state["human_pos"], "human_radius": state["human_radius"]}
+    ranges = lidar_scan(state["robot_pos"], state.get("obstacles"),
+                        state.get("obstacle_vertices"), num_rays=cfg.lidar_rays,
+                        max_range=cfg.lidar_range, heading=robot_heading(state, cfg), **humans)
+    return (ranges / cfg.lidar_range).clamp(0.0, 1.0)
 
 
 def spatial_edges(

@@ -1,10 +1,13 @@
 """Shared pieces of the named scenarios (:mod:`crowdrl.sim.scenarios`): scene sizes that grow with
-the crowd, a fixed robot, clear placement by rejection sampling, and the traffic re-entry rule.
+the crowd, a fixed robot, clear placement by rejection sampling, the traffic re-entry rule, and
+fixed obstacle layouts.
 
 All of it is torch only (any device); the draws come from the per-env
 :class:`~crowdrl.sim.rng.BatchRNG` with the calling scenario's slot numbers. The clearance rule
 is the built-in scenarios' one: a start keeps ``r_i + r_j + c`` from every other human's start
-and ``r_i + r_robot + c`` from the robot's start and goal, ``c = cfg.effective_spawn_clearance``.
+and ``r_i + r_robot + c`` from the robot's start and goal, ``c = cfg.effective_spawn_clearance``;
+in a scene with obstacles also ``r_i + c`` from every obstacle
+(:func:`crowdrl.sim.scenario.obstacle_clearance`).
 """
 
 from __future__ import annotations
@@ -16,16 +19,21 @@ import torch
 from torch import Tensor
 
 from crowdrl.sim.config import SimConfig
+from crowdrl.sim.obstacles import circles_clear, make_layout
 from crowdrl.sim.rng import BatchRNG
 from crowdrl.sim.scenario import (
     CANDIDATES,
     MAX_ROUNDS,
     SLOT_ATTR,
+    ObstacleSampler,
     Scenario,
     _first_valid,
     _sq_dist,
+    obstacle_clearance,
     sample_attributes,
 )
+
+Layout = tuple[Tensor, Tensor]  # (obstacles [b, P, V, 2], obstacle_vertices [b, P])
 
 AREA_PER_SPACING2 = 2.0  # free area per human, in units of spacing**2 (RSA jams near 1.4)
 
@@ -54,19 +62,22 @@ def fixed_robot(start: tuple[float, float], goal: tuple[float, float], idx: Tens
 def place_clear(
     rng: BatchRNG, idx: Tensor, cfg: SimConfig, slot: int, radius: Tensor, robot_pos: Tensor,
     robot_goal: Tensor, propose: Callable[[Tensor], Tensor], draws: int,
+    layout: Layout | None = None,
 ) -> Tensor:
-    """Starts ``[b, N, 2]`` clear of each other and of the robot (the module's rule).
+    """Starts ``[b, N, 2]`` clear of each other, of the robot and of the obstacles ``layout``
+    (the module's rule).
 
     Round ``r`` draws ``CANDIDATES`` proposals per pending human from slot ``slot + r``
     (``propose``: uniforms ``[P, C, draws]`` -> points ``[P, C, 2]``) and keeps the first clear
     one; a human whose choice clashes with a lower-indexed human's choice of the same round
     retries, as :func:`crowdrl.sim.scenario.place_humans` does. After ``MAX_ROUNDS`` the last
     proposal is taken (a scene too dense for its area; the scenarios size their areas so that
-    it does not happen).
+    it does not happen; with obstacles the env then refuses the scene, ValueError).
     """
     b, n = radius.shape
     dev, dt = radius.device, radius.dtype
     c = cfg.effective_spawn_clearance
+    margin = obstacle_clearance(cfg)
     lim_hh = (radius[:, :, None] + radius[:, None, :] + c) ** 2  # [b, N, N]
     lim_hr = (radius + cfg.robot_radius + c) ** 2  # [b, N]
     lower = torch.ones(n, n, dtype=torch.bool, device=dev).tril(-1)
@@ -82,6 +93,10 @@ def place_clear(
         for pt in (robot_pos, robot_goal):
             d = p - pt[e].unsqueeze(-2)
             bad = bad | ((d * d).sum(-1) < lim_hr[e, i].unsqueeze(-1))
+        if layout is not None:
+            verts, counts = layout
+            bad = bad | ~circles_clear(p, radius[e, i].unsqueeze(-1), verts[e], counts[e],
+                                       margin)
         placed = (~pending[e] & (humans != i[:, None])).unsqueeze(-2)  # [P, 1, N]
         bad = bad | ((_sq_dist(p, pos[e]) < lim_hh[e, i].unsqueeze(-2)) & placed).any(-1)
         valid = ~bad
@@ -106,11 +121,13 @@ def place_clear(
 def spawn_clear(
     rng: BatchRNG, idx: Tensor, cfg: SimConfig, robot_pos: Tensor, robot_goal: Tensor,
     dtype: torch.dtype, *, slot: int, propose: Callable[[Tensor], Tensor], draws: int,
+    layout: Layout | None = None,
 ) -> dict[str, Tensor]:
-    """Attributes (``randomize_attributes`` as everywhere), clear starts, velocity 0; the goal
-    is left at the start for the scenario to set."""
+    """Attributes (``randomize_attributes`` as everywhere), clear starts (of the obstacles
+    ``layout`` too), velocity 0; the goal is left at the start for the scenario to set."""
     radius, v_pref = sample_attributes(rng, idx, cfg, SLOT_ATTR, dtype)
-    pos = place_clear(rng, idx, cfg, slot, radius, robot_pos, robot_goal, propose, draws)
+    pos = place_clear(rng, idx, cfg, slot, radius, robot_pos, robot_goal, propose, draws,
+                      layout)
     return {"human_pos": pos, "human_goal": pos.clone(), "human_vel": torch.zeros_like(pos),
             "human_radius": radius, "human_v_pref": v_pref}
 
@@ -171,3 +188,18 @@ def traffic(name: str, *, robot_start: tuple[float, float], robot_goal: tuple[fl
         return max(length / 2 + 3, x0 + width(cfg)) + 0.5
 
     return Scenario(name, robot, spawn, arrive, extent, goal_changes=False)
+
+
+def fixed_layout(polygons: Callable[[SimConfig], list], *, num_polygons: int | None = None,
+                 max_vertices: int | None = None) -> ObstacleSampler:
+    """An obstacle hook (``Scenario.obstacles``) giving every env the same layout: the polygons
+    ``polygons(cfg)`` (vertex lists, counterclockwise; two vertices: a wall segment), padded to
+    ``num_polygons`` x ``max_vertices`` (`crowdrl.sim.obstacles.make_layout`). No draws."""
+
+    def sample(rng: BatchRNG, idx: Tensor, cfg: SimConfig, dtype: torch.dtype) -> Layout:
+        verts, counts = make_layout(polygons(cfg), num_polygons=num_polygons,
+                                    max_vertices=max_vertices, dtype=dtype, device=idx.device)
+        b = idx.shape[0]
+        return verts.expand(b, *verts.shape).clone(), counts.expand(b, *counts.shape).clone()
+
+    return sample
