@@ -36,7 +36,8 @@ in a snapshot, and `next` says so).
 Order: the runs behind the shipped policies, then seed 0 of Tables I and II, then seeds 1 and 2,
 then Fig. 8 and the [13]-constants sensitivity; then the labelled extras (`EXTRA`): the
 SF-trained GST row and Truth with the fork's [13] constants. Last the follow-up
-(`FOLLOWUP`, docs/analysis-plan.md): first a DS-RNN policy to ship (`shipped`), then seeds 3-7
+(`FOLLOWUP`, docs/analysis-plan.md): first a DS-RNN policy to ship (`shipped`) and the lidar
+policy for scenes with obstacles beside its no-lidar twin (`obstacles`), then seeds 3-7
 of the eight Tier-1 groups, one seed at a time over all eight (so a contrast's arms at a seed
 tend to share a sitting and its machine), then
 the fair tuning of Const vel + HH Attn (`results/tuning/`), seed by seed, then the
@@ -73,16 +74,17 @@ SNAPSHOTS = ".campaign"  # under ROOT: the launched lanes' code snapshots (git w
 RESULTS = ROOT / "results"
 TRAIN = "cpu"  # the default training preset
 GRIDS = ("table1", "table2", "fig8", "table1_fork", "table2_sfgst", "table1_fork_truth",
-         "shipped", "seeds8", "seeds8_sf", "tune_lr1e-3", "tune_lr5e-4", "tune_lr2e-3",
+         "shipped", "obstacles", "seeds8", "seeds8_sf", "tune_lr1e-3", "tune_lr5e-4", "tune_lr2e-3",
          "cross_eval", "budget8m", "claim3_paper")
 EXTRA = ("table2_sfgst", "table1_fork_truth")  # labelled extra rows: run last, not in the 66
 # the decisive-verdicts follow-up (docs/analysis-plan.md): seeds 3-7, then the fair tuning
 SEEDS8 = ("seeds8", "seeds8_sf")
 SHIPPED = ("shipped",)  # a policy to ship (results/shipped/, not a campaign row): run first
+OBSTACLES = ("obstacles",)  # the lidar policy to ship and its no-lidar twin (results/obstacles/)
 TUNING = ("tune_lr1e-3", "tune_lr5e-4", "tune_lr2e-3")
 BUDGET = ("budget8m", "claim3_paper")  # budget and profile (docs/analysis-plan.md section 2)
 CROSS_EVAL = ("cross_eval",)  # trained with one crowd, tested with another (plan section 3)
-FOLLOWUP = SHIPPED + SEEDS8 + TUNING + CROSS_EVAL + BUDGET
+FOLLOWUP = SHIPPED + OBSTACLES + SEEDS8 + TUNING + CROSS_EVAL + BUDGET
 FIXED_TRAIN = {"budget8m": "cpu8m", "claim3_paper": "paper"}  # grids with a preset of their own
 # default minutes relative to the cpu preset's, until a finished run gives measured ones
 # (cpu8m: 4x the env-steps; paper: ~7x, its small batches at one busy thread)
@@ -181,7 +183,8 @@ def campaign(train: str = TRAIN) -> list[Run]:
         first = r.name in PRETRAINED and r.grid in ("table1", "table2")
         phase = (4 + BUDGET.index(r.grid) if r.grid in BUDGET else 3.5 if r.grid in CROSS_EVAL
                  else 3 if r.grid in TUNING
-                 else 2 if r.grid in SEEDS8 else 1.5 if r.grid in SHIPPED
+                 else 2 if r.grid in SEEDS8 else 1.6 if r.grid in OBSTACLES
+                 else 1.5 if r.grid in SHIPPED
                  else int(r.grid in EXTRA))
         return (not first, phase, r.grid not in FOLLOWUP and GRIDS.index(r.grid) >= 2, seed,
                 GRIDS.index(r.grid))

@@ -20,16 +20,18 @@ def test_run_list_matches_the_grids():
     assert counts == {"table1": 30, "table2": 24, "fig8": 6, "table1_fork": 6,
                       "table2_sfgst": 6, "table1_fork_truth": 3, "seeds8": 30, "seeds8_sf": 10,
                       "tune_lr1e-3": 6, "tune_lr5e-4": 9, "tune_lr2e-3": 9, "budget8m": 9,
-                      "claim3_paper": 6, "shipped": 1, "cross_eval": 12}
+                      "claim3_paper": 6, "shipped": 1, "cross_eval": 12,
+                      "obstacles": 2}
     runs = campaign.campaign()
-    assert len({(r.dir, r.name) for r in runs}) == 75 + 40 + 24 + 15 + 1 + 12
+    assert len({(r.dir, r.name) for r in runs}) == 75 + 40 + 24 + 15 + 1 + 12 + 2
     assert len(campaign.core(runs)) == 66
     assert [r.name for r in runs[:4]] == list(campaign.PRETRAINED)
     assert all("+sfgst" in r.name for r in runs if r.grid == "table2_sfgst")
     phase = [3 + campaign.BUDGET.index(r.grid) if r.grid in campaign.BUDGET
              else 2.5 if r.grid in campaign.CROSS_EVAL else 2 if r.grid in campaign.TUNING
              else 1 if r.grid in campaign.SEEDS8
-             else 0.5 if r.grid in campaign.SHIPPED else 0 if r.grid in campaign.EXTRA
+             else 0.6 if r.grid in campaign.OBSTACLES else 0.5 if r.grid in campaign.SHIPPED
+             else 0 if r.grid in campaign.EXTRA
              else -1 for r in runs]
     # the 66, the 9 extras, seeds 3-7, the tuning, the cross-evaluation, 8 M env-steps, the
     # paper's profile

@@ -99,10 +99,6 @@ def test_registry_and_cost() -> None:
 
 def test_run_factory_passes_the_env_rays() -> None:
     """`make_actor_critic` sizes the branch from the run's ``env.lidar_rays``."""
-    from crowdrl.sim.config import SimConfig
-
-    if not hasattr(SimConfig(), "lidar_rays"):
-        pytest.skip("SimConfig has no lidar_rays yet")
     spec = RunSpec(method="constvel_lidar", env_overrides={"lidar_rays": 24, "num_humans": N})
     ac = make_actor_critic(spec, "small")
     net = next(m for m in ac.modules() if hasattr(m, "lidar_rays"))
