@@ -309,9 +309,12 @@ def resolve(cfg: DictConfig) -> ResolvedRun:
     grid = None
     if data["eval"].get("grid"):
         from crowdrl.evaluate_grid import check_grid_layout, parse_grid
+        from crowdrl.experiment import make_actor_critic
 
         grid = parse_grid(data["eval"]["grid"])
-        _in_group("eval", lambda: check_grid_layout(spec, grid))
+        # an untrained net of the run's size answers whether it runs on other crowd sizes
+        any_n = make_actor_critic(spec, train.net_size, device="cpu").trunk.base.any_crowd_size
+        _in_group("eval", lambda: check_grid_layout(spec, grid, any_crowd_size=any_n))
     run_dir = Path(data["results_dir"]) / data["sweep"] / run_name(data)
     return ResolvedRun(spec, train, int(data["eval"]["num_cases"]),
                        int(data["eval"]["batch_size"]), run_dir, data, data["logger"], grid)

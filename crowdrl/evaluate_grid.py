@@ -103,10 +103,12 @@ def cell_row(episodes: pd.DataFrame) -> dict[str, float]:
     return {**row, "num_cases": len(episodes)}
 
 
-def check_grid_layout(spec: Any, grid: dict[str, list[Any]]) -> None:
-    """Every cell's observation has the layout of ``spec``'s policy (`RunSpec`; the networks are
-    sized for one crowd and one predictor horizon), else a ValueError naming the cell. Needs no
-    env and no weights, so a run checks its ``eval.grid`` before training."""
+def check_grid_layout(spec: Any, grid: dict[str, list[Any]], *,
+                      any_crowd_size: bool = False) -> None:
+    """Every cell's observation has the layout of ``spec``'s policy (`RunSpec`: the predictor
+    horizon, and the crowd size unless the net runs on any, ``any_crowd_size``: HH Attn), else
+    a ValueError naming the cell. Needs no env and no weights, so a run checks its
+    ``eval.grid`` before training."""
     import dataclasses
 
     from crowdrl.experiment import observation_layout
@@ -115,7 +117,7 @@ def check_grid_layout(spec: Any, grid: dict[str, list[Any]]) -> None:
     for cell in grid_cells(grid):
         over = cell_overrides(cell, spec.env_overrides)
         got = observation_layout(dataclasses.replace(spec, **over))
-        if got != want:
+        if got != want and not (any_crowd_size and got[1] == want[1]):
             raise ValueError(f"grid cell {cell}: the policy reads {want[0]} humans x {want[1]} "
                              f"edge columns, this cell gives {got[0]} x {got[1]}")
 
@@ -126,8 +128,8 @@ def evaluate_grid(policy: Any, grid: dict[str, list[Any]], *,
 
     ``policy`` is a `crowdrl.policy.LoadedPolicy`; ``evaluate_cell(make_env)`` returns the
     cell's per-case table (``evaluate(...).episodes``). A cell whose observation the policy
-    cannot read (e.g. another ``env.num_humans`` than it was trained with) is a ValueError
-    naming the cell, raised before any cell runs.
+    cannot read (e.g. another ``env.num_humans`` than a DS-RNN policy was trained with; HH Attn
+    runs on any crowd size) is a ValueError naming the cell, raised before any cell runs.
     """
     cells = [(cell, cell_overrides(cell, policy.spec.env_overrides)) for cell in grid_cells(grid)]
     for cell, over in cells:  # every cell's env is valid for the policy before any runs

@@ -50,6 +50,8 @@ class LoadedPolicy:
             model.load_state_dict(state_dict)
         self.ac = model
         self.ac.eval()
+        # the net runs on another crowd size than it was trained with (HH Attn; not DS-RNN)
+        self.any_crowd_size = bool(getattr(model.trunk.base, "any_crowd_size", False))
 
     def _spec(self, overrides: dict[str, Any]) -> RunSpec:
         unknown = sorted(set(overrides) - set(RunSpec.__dataclass_fields__))
@@ -157,7 +159,7 @@ class LoadedPolicy:
         """Raise ``ValueError`` naming both layouts if ``td``'s observation is not this policy's
         (e.g. a GST policy in an env without predictions), instead of a matmul shape error."""
         got = tuple(td.get("spatial_edges").shape[-2:])
-        if got != self.edges_shape:
+        if got != self.edges_shape and not (self.any_crowd_size and got[1] == self.edges_shape[1]):
             want, m = self.edges_shape, self.method
             raise ValueError(
                 f"observation spatial_edges is [{got[0]} humans, {got[1]}] but this policy "

@@ -60,9 +60,25 @@ def test_grid_cli_smoke(tmp_path, capsys):
     assert len(res["cells"]) == 2
     with pytest.raises(SystemExit):  # refuses to replace the table without --overwrite
         main(["pretrained:constvel-tgrf-orca", "--grid", "humans=orca", "--out", str(out)])
-    with pytest.raises(SystemExit, match="env.num_humans"):  # caught before any cell runs
-        main(["pretrained:constvel-tgrf-orca", "--cases", "1", "--no-progress", "--grid",
-              "env.num_humans=3", "--out", str(tmp_path / "bad")])
+    # HH Attn runs on another crowd size than it was trained with (20)
+    res = main(["pretrained:constvel-tgrf-orca", "--cases", "2", "--batch", "2",
+                "--no-progress", "--grid", "env.num_humans=3,30", "--out", str(tmp_path / "n")])
+    assert [c["env.num_humans"] for c in res["cells"]] == [3, 30]
+
+
+def test_a_net_sized_for_its_crowd_refuses_other_crowds_before_any_cell_runs():
+    from crowdrl.experiment import RunSpec, make_actor_critic
+    from crowdrl.policy import LoadedPolicy
+
+    spec = RunSpec(method="dsrnn", env_overrides={"num_humans": 4})
+    pol = LoadedPolicy(spec, {"net_size": "small"}, model=make_actor_critic(spec, "small"))
+    assert not pol.any_crowd_size
+
+    def never(make_env):
+        raise AssertionError("a cell ran")
+
+    with pytest.raises(ValueError, match=r"grid cell \{'env.num_humans': 5\}.*\[4 humans"):
+        G.evaluate_grid(pol, G.parse_grid(["env.num_humans=4,5"]), evaluate_cell=never)
 
 
 def test_cell_row_has_the_human_costs_where_measured():
@@ -82,6 +98,7 @@ def test_grid_layout_is_checked_from_the_spec_alone():
     G.check_grid_layout(spec, G.parse_grid(["humans=orca,sf", "scenario=parallel_traffic"]))
     with pytest.raises(ValueError, match="grid cell {'env.num_humans': 6}.*5 humans"):
         G.check_grid_layout(spec, G.parse_grid(["env.num_humans=5,6"]))
+    G.check_grid_layout(spec, G.parse_grid(["env.num_humans=5,6"]), any_crowd_size=True)
 
 
 def test_a_run_evaluates_its_eval_grid_before_it_is_complete(tmp_path):
@@ -106,7 +123,9 @@ def test_a_run_evaluates_its_eval_grid_before_it_is_complete(tmp_path):
     assert "grid_eval_wall_s" in json.loads((d / "COMPLETE").read_text())
     for bad, word in (('eval.grid=["speed=1"]', "eval.grid"),
                       ('eval.grid=["env.num_humans=6"]', "env.num_humans")):
-        out = _run(*FAST, bad, f"results_dir={tmp_path}", "sweep=bad", check=False)
+        # DS-RNN: its spatial-edge states are sized for its crowd (HH Attn would run)
+        out = _run(*FAST, "method=dsrnn", bad, f"results_dir={tmp_path}", "sweep=bad",
+                   check=False)
         assert out.returncode != 0 and word in out.stderr
         assert not (tmp_path / "bad").exists()
 

@@ -195,12 +195,15 @@ class TrunkBase(nn.Module):
     """Interface of a recurrent actor-critic base (the part shared by actor and critic).
 
     Subclasses set `obs_keys` (root TensorDict keys they read), `state_shapes` (hidden-state name
-    -> per-env shape) and `feature_dim`, and implement `forward`.
+    -> per-env shape), `feature_dim` and, if true, `any_crowd_size`, and implement `forward`.
     """
 
     obs_keys: tuple[str, ...] = ()
     state_shapes: dict[str, tuple[int, ...]] = {}
     feature_dim: int = 0
+    # True when neither the parameters nor the state depend on the number of spatial-edge rows
+    # N, so the trained net runs on another crowd size (HH Attn: attention over any N)
+    any_crowd_size: bool = False
 
     def forward(
         self, obs: Mapping[str, Tensor], state: Mapping[str, Tensor], is_init: Tensor

@@ -141,6 +141,7 @@ class HHAttnNet(TrunkBase):
     """The HH Attn trunk (see the module docstring); features = EndRNN output."""
 
     obs_keys = ("robot_node", "temporal_edges", "spatial_edges", "detected_human_num")
+    any_crowd_size = True  # per-human layers and attention over however many rows N there are
 
     def __init__(
         self,
