@@ -21,20 +21,32 @@ if (not os.environ.get("MPLBACKEND") and sys.platform.startswith("linux")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import torch  # noqa: E402
-from matplotlib.patches import Circle  # noqa: E402
+from matplotlib.patches import Circle, Polygon  # noqa: E402
 
 from crowdrl.io import atomic_write
 from crowdrl.sim.scenario import get_scenario  # noqa: E402
 
 
 def snapshot(env: Any, i: int = 0) -> dict[str, np.ndarray]:
-    """Copy what a frame needs of env ``i`` to numpy (rendering is off the hot path)."""
-    from crowdrl.sim.sensing import visibility
+    """Copy what a frame needs of env ``i`` to numpy (rendering is off the hot path): the
+    agents, the static obstacles (``obstacles`` ``[P, V, 2]`` / ``obstacle_vertices``) and the
+    lidar scan (``lidar`` ranges in m, ``lidar_angles`` world-frame ray angles,
+    ``lidar_range``) if the env has them."""
+    from crowdrl.sim.lidar import ray_angles
+    from crowdrl.sim.sensing import lidar, robot_heading, visibility
 
-    s = env.state
+    s, cfg = env.state, env.cfg
     snap = {k: s[k][i].detach().cpu().numpy() for k in
             ("robot_pos", "robot_goal", "robot_theta", "human_pos", "human_radius", "human_goal")}
-    snap["visible"] = visibility(s, env.cfg)[i].cpu().numpy()
+    snap["visible"] = visibility(s, cfg)[i].cpu().numpy()
+    if "obstacles" in s:
+        snap["obstacles"] = s["obstacles"][i].detach().cpu().numpy()
+        snap["obstacle_vertices"] = s["obstacle_vertices"][i].cpu().numpy()
+    if cfg.lidar_rays:
+        snap["lidar"] = (lidar(s, cfg)[i] * cfg.lidar_range).detach().cpu().numpy()
+        snap["lidar_range"] = float(cfg.lidar_range)
+        heading = float(robot_heading(s, cfg)[i])
+        snap["lidar_angles"] = heading + ray_angles(cfg.lidar_rays, dtype=torch.float64).numpy()
     if getattr(env, "K", 0):
         snap["pred_pos"] = s["pred_pos"][i].detach().cpu().numpy()
         snap["pred_mask"] = s["pred_mask"][i].cpu().numpy()
@@ -42,9 +54,32 @@ def snapshot(env: Any, i: int = 0) -> dict[str, np.ndarray]:
     return snap
 
 
-def draw(ax: plt.Axes, snap: dict[str, np.ndarray], cfg: Any, title: str = "") -> None:
+def draw_obstacles(ax: plt.Axes, obstacles: np.ndarray, counts: np.ndarray,
+                   color: str = "0.55") -> None:
+    """Static obstacles: polygons filled grey, wall segments (2 vertices) as thick lines."""
+    for verts, n in zip(obstacles, counts, strict=True):
+        if n == 2:
+            ax.plot(verts[:2, 0], verts[:2, 1], color=color, lw=3, solid_capstyle="butt",
+                    zorder=2)
+        elif n >= 3:
+            ax.add_patch(Polygon(verts[:n], closed=True, color=color, zorder=2))
+
+
+def draw_lidar(ax: plt.Axes, snap: dict[str, np.ndarray], color: str = "tab:green") -> None:
+    """The lidar rays from the robot centre to their hits (a dot where a ray hit something)."""
+    p, ranges, ang = snap["robot_pos"], snap["lidar"], snap["lidar_angles"]
+    ends = p + ranges[:, None] * np.stack((np.cos(ang), np.sin(ang)), -1)
+    for e in ends:
+        ax.plot([p[0], e[0]], [p[1], e[1]], color=color, lw=0.5, alpha=0.6, zorder=1)
+    hit = ranges < snap["lidar_range"] - 1e-6
+    ax.plot(ends[hit, 0], ends[hit, 1], ".", color=color, ms=3, zorder=3)
+
+
+def draw(ax: plt.Axes, snap: dict[str, np.ndarray], cfg: Any, title: str = "",
+         rays: bool = True) -> None:
     """Robot (yellow), goal (red star), visible (blue) / undetected (red) humans, sensor circle,
-    and predicted positions (orange) when present."""
+    predicted positions (orange) when present, static obstacles (grey) and, with ``rays``, the
+    lidar scan (green) when the snapshot has them."""
     ax.clear()
     lim = get_scenario(cfg.scenario).extent(cfg) + 1.0
     ax.set_xlim(-lim, lim)
@@ -55,6 +90,10 @@ def draw(ax: plt.Axes, snap: dict[str, np.ndarray], cfg: Any, title: str = "") -
     rp = snap["robot_pos"]
     ax.add_patch(Circle(rp, cfg.robot_radius + cfg.sensor_range, fill=False, ls="--",
                         color="gold", lw=0.8))
+    if "obstacles" in snap:
+        draw_obstacles(ax, snap["obstacles"], snap["obstacle_vertices"])
+    if rays and "lidar" in snap:
+        draw_lidar(ax, snap)
     if "pred_pos" in snap:
         for j in np.nonzero(snap["pred_mask"])[0]:
             for k, p in enumerate(snap["pred_pos"][j]):

@@ -84,17 +84,32 @@ def test_batched_layouts(backend):
     assert r[0, 0] == 2.0 and r[1, 0] == 10.0
 
 
-def test_line_of_sight():
+@pytest.mark.parametrize("backend", _backends())
+def test_line_of_sight(backend):
+    line_of_sight_ = functools.partial(line_of_sight, backend=backend)
     origin = torch.tensor([0.0, 0.0])
     targets = torch.tensor([[3.0, 0.0], [1.5, 0.0], [-5.0, 0.0], [-5.0, 3.0], [-3.0, 0.0]])
-    vis = line_of_sight(origin, targets, OBST, NV)
+    vis = line_of_sight_(origin, targets, OBST, NV)
     # behind the wall, before it, behind the square, beside the square, inside the square
     assert vis.tolist() == [False, True, False, True, False]
-    batched = line_of_sight(origin.expand(3, 2), targets.expand(3, -1, -1),
-                            OBST.expand(3, -1, -1, -1), torch.tensor([[2, 4], [0, 4], [0, 0]]))
+    batched = line_of_sight_(origin.expand(3, 2), targets.expand(3, -1, -1),
+                             OBST.expand(3, -1, -1, -1), torch.tensor([[2, 4], [0, 4], [0, 0]]))
     assert batched.tolist() == [[False, True, False, True, False],
                                 [True, True, False, True, False],
                                 [True] * 5]
+
+
+def _random_layout(g: torch.Generator, b: int, dtype: torch.dtype) -> tuple[torch.Tensor,
+                                                                          torch.Tensor]:
+    """``b`` layouts of two boxes and a wall segment in [-4, 4]^2, some box slots padding."""
+    centre = torch.rand(b, 3, 1, 2, generator=g, dtype=dtype) * 8 - 4
+    half = 0.2 + torch.rand(b, 3, 1, 1, generator=g, dtype=dtype)
+    square = torch.tensor([[-1.0, -1.0], [1.0, -1.0], [1.0, 1.0], [-1.0, 1.0]], dtype=dtype)
+    obst = centre + half * square  # [B, 3, 4, 2]
+    obst[:, 2, 2:] = 0.0  # the third polygon a wall segment
+    nv = torch.tensor([4, 4, 2]).expand(b, 3).clone()
+    nv[::3, 1] = 0  # some padding
+    return obst, nv
 
 
 @pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
@@ -104,13 +119,7 @@ def test_native_agrees_with_torch(dtype):
         pytest.skip(f"native lidar unavailable: {lidar_native.native_error}")
     g = torch.Generator().manual_seed(0)
     b = 64
-    centre = torch.rand(b, 3, 1, 2, generator=g, dtype=dtype) * 8 - 4
-    half = 0.2 + torch.rand(b, 3, 1, 1, generator=g, dtype=dtype)
-    square = torch.tensor([[-1.0, -1.0], [1.0, -1.0], [1.0, 1.0], [-1.0, 1.0]], dtype=dtype)
-    obst = centre + half * square  # [B, 3, 4, 2]
-    obst[:, 2, 2:] = 0.0  # the third polygon a wall segment
-    nv = torch.tensor([4, 4, 2]).expand(b, 3).clone()
-    nv[::3, 1] = 0  # some padding
+    obst, nv = _random_layout(g, b, dtype)
     kw = dict(num_rays=16, max_range=6.0, fov=4.0,
               heading=torch.rand(b, generator=g, dtype=dtype) * 6.3,
               human_pos=torch.rand(b, 5, 2, generator=g, dtype=dtype) * 8 - 4,
@@ -121,3 +130,31 @@ def test_native_agrees_with_torch(dtype):
     n = lidar(origin, obst, nv, backend="native", **kw)
     assert ((a > 0) & (a < 6.0)).float().mean() > 0.2  # the scenes are not empty (26% hits)
     torch.testing.assert_close(n, a, rtol=0, atol=1e-5 if dtype == torch.float32 else 1e-12)
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_native_line_of_sight_and_distance_agree_with_torch(dtype):
+    """The native line of sight and distance to the nearest obstacle equal the torch functions'
+    on random layouts (points inside, beside and far from the boxes; shared and per-env
+    layouts)."""
+    from crowdrl.sim.obstacles import point_distance
+
+    if not lidar_native.native_available():
+        pytest.skip(f"native lidar unavailable: {lidar_native.native_error}")
+    g = torch.Generator().manual_seed(1)
+    b = 128
+    obst, nv = _random_layout(g, b, dtype)
+    origin = torch.rand(b, 2, generator=g, dtype=dtype) * 10 - 5
+    targets = torch.rand(b, 7, 2, generator=g, dtype=dtype) * 10 - 5
+    vis = [line_of_sight(origin, targets, obst, nv, backend=k) for k in ("torch", "native")]
+    assert vis[1].dtype == torch.bool and torch.equal(vis[0], vis[1])
+    assert 0.2 < vis[0].float().mean() < 0.95  # both hidden and visible targets occur
+    dist = [point_distance(targets, obst, nv, backend=k) for k in ("torch", "native")]
+    torch.testing.assert_close(dist[1], dist[0], rtol=0,
+                               atol=1e-5 if dtype == torch.float32 else 1e-12)
+    assert (dist[0] == 0).any() and (dist[0] > 1).any()  # inside a box and far from all
+    shared = point_distance(targets, obst[0], nv[0], backend="native")
+    torch.testing.assert_close(shared, point_distance(targets, obst[0], nv[0], backend="torch"),
+                               rtol=0, atol=1e-5 if dtype == torch.float32 else 1e-12)
+    empty = point_distance(targets, obst[:, :0], nv[:, :0], backend="native")
+    assert torch.isinf(empty).all()

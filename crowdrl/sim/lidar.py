@@ -2,8 +2,9 @@
 
 Layouts are `crowdrl.sim.obstacles`'s ``obstacles [..., P, V, 2]`` / ``obstacle_vertices
 [..., P]`` (or one unbatched layout for all); everything broadcasts over the leading dimensions
-and stays on the inputs' device and dtype. :func:`lidar_scan` has a native CPU twin
-(:mod:`crowdrl.sim.lidar_native`, the ``backend`` keyword as everywhere in crowdrl).
+and stays on the inputs' device and dtype. :func:`lidar_scan` and :func:`line_of_sight` have a
+native CPU twin (:mod:`crowdrl.sim.lidar_native`, the ``backend`` keyword as everywhere in
+crowdrl).
 """
 
 from __future__ import annotations
@@ -101,10 +102,14 @@ def lidar_scan(
 
 
 def line_of_sight(origin: Tensor, targets: Tensor, obstacles: Tensor,
-                  obstacle_vertices: Tensor) -> Tensor:
+                  obstacle_vertices: Tensor, *, backend: str | None = None) -> Tensor:
     """Whether the segment from ``origin [..., 2]`` to each target ``[..., N, 2]`` crosses no
     obstacle edge: ``[..., N]`` bool (centre to centre: a target behind an obstacle is hidden,
-    one inside a polygon too)."""
+    one inside a polygon too). ``backend`` as :func:`lidar_scan`'s (the same C++ extension)."""
+    from crowdrl.sim import lidar_native
+
+    if lidar_native.EXT.applies(backend, origin, targets, obstacles, dtype=origin.dtype):
+        return lidar_native.line_of_sight_native(origin, targets, obstacles, obstacle_vertices)
     a, b, valid = edges(obstacles.to(origin.dtype), obstacle_vertices)
     p0 = origin.unsqueeze(-2).unsqueeze(-2).unsqueeze(-2)  # [..., 1, 1, 1, 2]
     p1 = targets.unsqueeze(-2).unsqueeze(-2)  # [..., N, 1, 1, 2]

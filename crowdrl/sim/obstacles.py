@@ -4,7 +4,9 @@ An obstacle layout is ``obstacles [B, P, V, 2]`` (vertices counterclockwise, pad
 ``obstacle_vertices [B, P]`` (integer vertex counts): 0 = no polygon (padding), 2 = a wall
 segment, 3..V = a convex polygon. The unbatched ``[P, V, 2]`` / ``[P]`` form is one layout shared
 by every batch element. Vertices past a polygon's count are ignored. Everything here is pure
-torch, on the inputs' device and in their float dtype, and broadcasts over leading dimensions.
+torch, on the inputs' device and in their float dtype, and broadcasts over leading dimensions;
+:func:`point_distance` (what the env asks every step) also has a native CPU twin
+(:mod:`crowdrl.sim.lidar_native`).
 """
 
 from __future__ import annotations
@@ -189,8 +191,16 @@ def wall_normals(points: Tensor, obstacles: Tensor,
     return off * scale.unsqueeze(-1), dist * sign
 
 
-def point_distance(points: Tensor, obstacles: Tensor, obstacle_vertices: Tensor) -> Tensor:
-    """Distance from each point to the nearest obstacle, ``[..., M]`` (0 inside, inf if none)."""
+def point_distance(points: Tensor, obstacles: Tensor, obstacle_vertices: Tensor, *,
+                   backend: str | None = None) -> Tensor:
+    """Distance from each point to the nearest obstacle, ``[..., M]`` (0 inside, inf if none).
+    ``backend``: "auto" (the C++ kernel of `crowdrl.sim.lidar_native` for CPU float tensors
+    when it builds), "torch", "native", or None: the process default (``"torch"`` with
+    ``CROWDRL_LIDAR_NATIVE=0``); they agree to rounding."""
+    from crowdrl.sim import lidar_native
+
+    if lidar_native.EXT.applies(backend, points, obstacles, dtype=points.dtype):
+        return lidar_native.point_distance_native(points, obstacles, obstacle_vertices)
     dist = closest_points(points, obstacles, obstacle_vertices)[1]
     return dist.amin(-1) if dist.shape[-1] else torch.full_like(points[..., 0], float("inf"))
 

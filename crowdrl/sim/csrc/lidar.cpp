@@ -1,17 +1,23 @@
-// Native CPU backend of crowdrl.sim.lidar.lidar_scan: a 2-D lidar against static obstacles and
-// human discs.
+// Native CPU backend of crowdrl.sim.lidar.lidar_scan (a 2-D lidar against static obstacles and
+// human discs), crowdrl.sim.lidar.line_of_sight and crowdrl.sim.obstacles.point_distance.
 //
-// For each batch element s and ray r (unit direction u, from the torch code, so both backends
-// cast the same rays) from origin o:
+// lidar_scan: for each batch element s and ray r (unit direction u, from the torch code, so both
+// backends cast the same rays) from origin o:
 //   range = min(max_range, first obstacle edge hit, first human disc hit), 0 inside a polygon,
 // with the torch code's expressions: an edge a -> b is hit where the segment o -> o + max_range u
 // crosses it (parameter t in [0, 1], range t * max_range; parallel never hits); a disc (c, rho)
 // at b - sqrt(b^2 - (|w|^2 - rho^2)), w = c - o, b = w.u, 0 when o is inside it. One pass per
-// ray instead of [B, R, P, V] temporaries; agrees with the torch function to rounding.
+// ray instead of [B, R, P, V] temporaries; the range tests are made on the numerators (no
+// division unless an edge is hit, no root unless a disc is ahead), so it agrees with the torch
+// function to rounding.
 //
 // op crowdrl_lidar::lidar_scan(origin [S,2], dirs [S,R,2], obstacles [S,P,V,2],
 //     obstacle_vertices [S,P] int64, human_pos [S,N,2], human_radius [S,N], human_mask [S,N] bool,
 //     float max_range) -> ranges [S,R]; contiguous CPU tensors of one float dtype (P or N may be 0).
+// op crowdrl_lidar::line_of_sight(origin [S,2], targets [S,N,2], obstacles, obstacle_vertices)
+//     -> [S,N] bool: the segment origin -> target crosses no obstacle edge (touching counts).
+// op crowdrl_lidar::point_distance(points [S,M,2], obstacles, obstacle_vertices) -> [S,M]:
+//     distance to the nearest polygon (0 inside one, inf without any).
 
 #include <ATen/Dispatch.h>
 #include <ATen/Parallel.h>
@@ -24,6 +30,8 @@
 #include <algorithm>
 #include <cmath>
 #include <cstdint>
+#include <limits>
+#include <vector>
 
 namespace {
 
@@ -48,46 +56,121 @@ bool inside(T ox, T oy, const T* vt, int64_t nv) {
   return true;
 }
 
+// Whether the segment p0 -> p0 + (rx, ry) crosses the edge a -> a + (sx, sy), with w = a - p0:
+// the torch code's segment_intersection (t, u in [0, 1] for t = det(w, s) / det(r, s),
+// u = det(w, r) / det(r, s); parallel never hits), tested on the numerators.
 template <typename T>
-void scan(const Scene<T>& sc, int64_t s, T* out) {
+inline bool crosses(T rx, T ry, T sx, T sy, T wx, T wy, T& tn, T& denom) {
+  denom = rx * sy - ry * sx;
+  if (denom == T(0)) return false;
+  tn = wx * sy - wy * sx;
+  const T un = wx * ry - wy * rx;
+  if (denom > T(0)) return tn >= T(0) && tn <= denom && un >= T(0) && un <= denom;
+  return tn <= T(0) && tn >= denom && un <= T(0) && un >= denom;
+}
+
+// The obstacles of one batch element: the valid edges as (a, b - a) (a wall segment has one
+// edge, a polygon nv) and per polygon a circle holding it (centre, radius padded so rounding
+// never puts a vertex outside) with its edge range, which lets a ray or segment that passes
+// the circle skip the polygon's edges (a cull only: every edge test that counts is made).
+template <typename T>
+struct Polys {
+  std::vector<T> edges, circles;  // [E, 4]; [Q, 3] (cx, cy, radius)
+  std::vector<int64_t> first;  // [Q + 1] edge ranges
+  int64_t q = 0;
+
+  Polys(int64_t p, int64_t v) : edges(4 * p * v), circles(3 * p), first(p + 1) {}
+
+  void gather(const T* verts, const int64_t* counts, int64_t p, int64_t v) {
+    int64_t k = 0;
+    q = 0;
+    first[0] = 0;
+    for (int64_t i = 0; i < p; ++i) {
+      const int64_t nv = counts[i];
+      const T* vt = verts + 2 * v * i;
+      const int64_t ne = nv == 2 ? 1 : (nv >= 3 ? nv : 0);
+      if (ne == 0) continue;
+      T cx = T(0), cy = T(0);
+      for (int64_t e = 0; e < nv; ++e) {
+        cx += vt[2 * e];
+        cy += vt[2 * e + 1];
+      }
+      cx /= T(nv);
+      cy /= T(nv);
+      T rad = T(0);
+      for (int64_t e = 0; e < nv; ++e) {
+        const T dx = vt[2 * e] - cx, dy = vt[2 * e + 1] - cy;
+        rad = std::max(rad, std::sqrt(dx * dx + dy * dy));
+      }
+      circles[3 * q] = cx;
+      circles[3 * q + 1] = cy;
+      circles[3 * q + 2] = rad * T(1.001) + T(1e-4) * (std::abs(cx) + std::abs(cy) + T(1));
+      for (int64_t e = 0; e < ne; ++e) {
+        const int64_t f = e + 1 < nv ? e + 1 : 0;
+        edges[4 * k] = vt[2 * e];
+        edges[4 * k + 1] = vt[2 * e + 1];
+        edges[4 * k + 2] = vt[2 * f] - vt[2 * e];
+        edges[4 * k + 3] = vt[2 * f + 1] - vt[2 * e + 1];
+        ++k;
+      }
+      first[++q] = k;
+    }
+  }
+};
+
+// Whether the segment p0 -> p0 + (rx, ry) passes within rad of the centre (cx, cy) - p0 =
+// (wx, wy), i.e. may cross a polygon inside that circle.
+template <typename T>
+inline bool nearSegment(T rx, T ry, T wx, T wy, T rad) {
+  const T len = rx * rx + ry * ry;
+  T t = len > T(0) ? (wx * rx + wy * ry) / len : T(0);
+  t = std::min(std::max(t, T(0)), T(1));
+  const T dx = wx - t * rx, dy = wy - t * ry;
+  return dx * dx + dy * dy <= rad * rad;
+}
+
+template <typename T>
+void scan(const Scene<T>& sc, int64_t s, T* out, Polys<T>& polys) {
   const T ox = sc.origin[2 * s], oy = sc.origin[2 * s + 1];
   const T* verts = sc.verts + 2 * sc.v * sc.p * s;
   const int64_t* counts = sc.counts + sc.p * s;
   bool in = false;
   for (int64_t q = 0; q < sc.p && !in; ++q) in = inside(ox, oy, verts + 2 * sc.v * q, counts[q]);
+  polys.gather(verts, counts, sc.p, sc.v);
+  T* edges = polys.edges.data();
+  for (int64_t k = 0; k < polys.first[polys.q]; ++k) {  // w = a - o
+    edges[4 * k] -= ox;
+    edges[4 * k + 1] -= oy;
+  }
   for (int64_t k = 0; k < sc.r; ++k) {
     const T ux = sc.dirs[2 * (s * sc.r + k)], uy = sc.dirs[2 * (s * sc.r + k) + 1];
     T best = in ? T(0) : sc.maxRange;
     const T rx = (ox + sc.maxRange * ux) - ox, ry = (oy + sc.maxRange * uy) - oy;
-    for (int64_t q = 0; q < sc.p && best > T(0); ++q) {
-      const int64_t nv = counts[q];
-      const T* vt = verts + 2 * sc.v * q;
-      const int64_t edges = nv == 2 ? 1 : nv;
-      for (int64_t e = 0; e < edges; ++e) {
-        const int64_t f = e + 1 < nv ? e + 1 : 0;
-        const T ax = vt[2 * e], ay = vt[2 * e + 1];
-        const T sx = vt[2 * f] - ax, sy = vt[2 * f + 1] - ay;
-        const T wx = ax - ox, wy = ay - oy;
-        const T denom = rx * sy - ry * sx;
-        if (denom == T(0)) continue;
-        const T t = (wx * sy - wy * sx) / denom;
-        const T u = (wx * ry - wy * rx) / denom;
-        if (t >= T(0) && t <= T(1) && u >= T(0) && u <= T(1)) best = std::min(best, t * sc.maxRange);
+    for (int64_t q = 0; q < polys.q && best > T(0); ++q) {
+      const T* c = polys.circles.data() + 3 * q;
+      const T wx = c[0] - ox, wy = c[1] - oy, b = wx * ux + wy * uy;
+      if (b - c[2] > best || !nearSegment(rx, ry, wx, wy, c[2])) continue;
+      for (int64_t e = polys.first[q]; e < polys.first[q + 1]; ++e) {
+        const T* ed = edges + 4 * e;
+        T tn, denom;
+        if (crosses(rx, ry, ed[2], ed[3], ed[0], ed[1], tn, denom))
+          best = std::min(best, (tn / denom) * sc.maxRange);
       }
     }
-    for (int64_t j = 0; j < sc.n; ++j) {
+    for (int64_t j = 0; j < sc.n && best > T(0); ++j) {
       const int64_t h = s * sc.n + j;
       if (!sc.hmask[h]) continue;
       const T wx = sc.hpos[2 * h] - ox, wy = sc.hpos[2 * h + 1] - oy;
       const T b = wx * ux + wy * uy;
       const T c = (wx * wx + wy * wy) - sc.hrad[h] * sc.hrad[h];
-      const T disc = b * b - c;
-      const T t = b - std::sqrt(std::max(disc, T(0)));
       if (c <= T(0)) {
         best = T(0);
-      } else if (disc >= T(0) && t >= T(0)) {
-        best = std::min(best, t);
+        continue;
       }
+      const T disc = b * b - c;
+      if (disc < T(0) || b < T(0)) continue;  // missed, or behind (then t < 0)
+      const T t = b - std::sqrt(disc);
+      if (t >= T(0)) best = std::min(best, t);
     }
     out[s * sc.r + k] = best;
   }
@@ -125,7 +208,108 @@ at::Tensor lidarScan(const at::Tensor& origin, const at::Tensor& dirs, const at:
                              r, p, v, n, scalar_t(max_range)};
     scalar_t* o = out.mutable_data_ptr<scalar_t>();
     at::parallel_for(0, s, grain, [&](int64_t s0, int64_t s1) {
-      for (int64_t b = s0; b < s1; ++b) scan(sc, b, o);
+      Polys<scalar_t> polys(p, v);
+      for (int64_t b = s0; b < s1; ++b) scan(sc, b, o, polys);
+    });
+  });
+  return out;
+}
+
+void checkLayout(const at::Tensor& obstacles, const at::Tensor& counts, int64_t s,
+                 at::ScalarType dtype) {
+  TORCH_CHECK(obstacles.dim() == 4, "obstacles must be [S, P, V, 2]");
+  crowdrl::checkTensor(obstacles, "obstacles", {s, obstacles.size(1), obstacles.size(2), 2},
+                       dtype);
+  crowdrl::checkTensor(counts, "obstacle_vertices", {s, obstacles.size(1)}, at::kLong);
+}
+
+at::Tensor lineOfSight(const at::Tensor& origin, const at::Tensor& targets,
+                       const at::Tensor& obstacles, const at::Tensor& counts) {
+  TORCH_CHECK(origin.dim() == 2 && targets.dim() == 3, "origin [S,2], targets [S,N,2] required");
+  const int64_t s = origin.size(0), n = targets.size(1);
+  const auto dtype = origin.scalar_type();
+  TORCH_CHECK(dtype == at::kFloat || dtype == at::kDouble, "float32 or float64 required");
+  crowdrl::checkTensor(origin, "origin", {s, 2}, dtype);
+  crowdrl::checkTensor(targets, "targets", {s, n, 2}, dtype);
+  checkLayout(obstacles, counts, s, dtype);
+  const int64_t p = obstacles.size(1), v = obstacles.size(2);
+  at::Tensor out = at::empty({s, n}, origin.options().dtype(at::kBool));
+  const int64_t grain = std::max<int64_t>(1, 200000 / std::max<int64_t>(1, n * p * v));
+  AT_DISPATCH_FLOATING_TYPES(dtype, "line_of_sight", [&] {
+    const scalar_t* o = origin.const_data_ptr<scalar_t>();
+    const scalar_t* tg = targets.const_data_ptr<scalar_t>();
+    const scalar_t* vs = obstacles.const_data_ptr<scalar_t>();
+    const int64_t* cs = counts.const_data_ptr<int64_t>();
+    bool* res = out.mutable_data_ptr<bool>();
+    at::parallel_for(0, s, grain, [&](int64_t s0, int64_t s1) {
+      Polys<scalar_t> polys(p, v);
+      for (int64_t b = s0; b < s1; ++b) {
+        const scalar_t ox = o[2 * b], oy = o[2 * b + 1];
+        polys.gather(vs + 2 * v * p * b, cs + p * b, p, v);
+        for (int64_t j = 0; j < n; ++j) {
+          const scalar_t rx = tg[2 * (b * n + j)] - ox, ry = tg[2 * (b * n + j) + 1] - oy;
+          bool clear = true;
+          for (int64_t q = 0; q < polys.q && clear; ++q) {
+            const scalar_t* c = polys.circles.data() + 3 * q;
+            if (!nearSegment(rx, ry, c[0] - ox, c[1] - oy, c[2])) continue;
+            for (int64_t e = polys.first[q]; e < polys.first[q + 1] && clear; ++e) {
+              const scalar_t* ed = polys.edges.data() + 4 * e;
+              scalar_t tn, denom;
+              clear = !crosses(rx, ry, ed[2], ed[3], ed[0] - ox, ed[1] - oy, tn, denom);
+            }
+          }
+          res[b * n + j] = clear;
+        }
+      }
+    });
+  });
+  return out;
+}
+
+at::Tensor pointDistance(const at::Tensor& points, const at::Tensor& obstacles,
+                         const at::Tensor& counts) {
+  TORCH_CHECK(points.dim() == 3, "points must be [S, M, 2]");
+  const int64_t s = points.size(0), m = points.size(1);
+  const auto dtype = points.scalar_type();
+  TORCH_CHECK(dtype == at::kFloat || dtype == at::kDouble, "float32 or float64 required");
+  crowdrl::checkTensor(points, "points", {s, m, 2}, dtype);
+  checkLayout(obstacles, counts, s, dtype);
+  const int64_t p = obstacles.size(1), v = obstacles.size(2);
+  at::Tensor out = at::empty({s, m}, points.options());
+  const int64_t grain = std::max<int64_t>(1, 200000 / std::max<int64_t>(1, m * p * v));
+  AT_DISPATCH_FLOATING_TYPES(dtype, "point_distance", [&] {
+    const scalar_t* pt = points.const_data_ptr<scalar_t>();
+    const scalar_t* vs = obstacles.const_data_ptr<scalar_t>();
+    const int64_t* cs = counts.const_data_ptr<int64_t>();
+    scalar_t* res = out.mutable_data_ptr<scalar_t>();
+    at::parallel_for(0, s, grain, [&](int64_t s0, int64_t s1) {
+      for (int64_t b = s0; b < s1; ++b) {
+        for (int64_t j = 0; j < m; ++j) {
+          const scalar_t px = pt[2 * (b * m + j)], py = pt[2 * (b * m + j) + 1];
+          scalar_t best = std::numeric_limits<scalar_t>::infinity();
+          for (int64_t q = 0; q < p && best > scalar_t(0); ++q) {
+            const int64_t nv = cs[b * p + q];
+            const scalar_t* vt = vs + 2 * v * (b * p + q);
+            if (inside(px, py, vt, nv)) {
+              best = scalar_t(0);
+              break;
+            }
+            const int64_t edges = nv == 2 ? 1 : (nv >= 3 ? nv : 0);
+            for (int64_t e = 0; e < edges; ++e) {  // the torch code's projection
+              const int64_t f = e + 1 < nv ? e + 1 : 0;
+              const scalar_t ax = vt[2 * e], ay = vt[2 * e + 1];
+              const scalar_t ex = vt[2 * f] - ax, ey = vt[2 * f + 1] - ay;
+              const scalar_t len = std::max(ex * ex + ey * ey,
+                                            std::numeric_limits<scalar_t>::min());
+              const scalar_t t = std::min(std::max(((px - ax) * ex + (py - ay) * ey) / len,
+                                                   scalar_t(0)), scalar_t(1));
+              const scalar_t dx = px - (ax + t * ex), dy = py - (ay + t * ey);
+              best = std::min(best, std::sqrt(dx * dx + dy * dy));
+            }
+          }
+          res[b * m + j] = best;
+        }
+      }
     });
   });
   return out;
@@ -137,6 +321,13 @@ TORCH_LIBRARY(crowdrl_lidar, m) {
   m.def(
       "lidar_scan(Tensor origin, Tensor dirs, Tensor obstacles, Tensor obstacle_vertices, "
       "Tensor human_pos, Tensor human_radius, Tensor human_mask, float max_range) -> Tensor");
+  m.def("line_of_sight(Tensor origin, Tensor targets, Tensor obstacles, "
+        "Tensor obstacle_vertices) -> Tensor");
+  m.def("point_distance(Tensor points, Tensor obstacles, Tensor obstacle_vertices) -> Tensor");
 }
 
-TORCH_LIBRARY_IMPL(crowdrl_lidar, CPU, m) { m.impl("lidar_scan", &lidarScan); }
+TORCH_LIBRARY_IMPL(crowdrl_lidar, CPU, m) {
+  m.impl("lidar_scan", &lidarScan);
+  m.impl("line_of_sight", &lineOfSight);
+  m.impl("point_distance", &pointDistance);
+}

@@ -64,15 +64,19 @@ def corners(c: Tensor, size: Tensor, angle: Tensor) -> Tensor:
     return c.unsqueeze(-2) + torch.stack((x, y), -1)
 
 
-def obstacles(rng: BatchRNG, idx: Tensor, cfg: SimConfig, dtype: torch.dtype) -> Layout:
-    """4 to 6 boxes per env ``[b, 6, 4, 2]`` / ``[b, 6]`` (unused slots: count 0), placed one
-    after the other by rejection sampling against the robot's start and goal (the robot's own
-    draws, so the env's robot is the same) and the boxes before."""
+def obstacles(rng: BatchRNG, idx: Tensor, cfg: SimConfig, dtype: torch.dtype, *,
+              boxes: tuple[int, int] = (MIN_BOXES, MAX_BOXES)) -> Layout:
+    """``boxes`` (4 to 6) boxes per env ``[b, 6, 4, 2]`` / ``[b, 6]`` (unused slots: count 0),
+    placed one after the other by rejection sampling against the robot's start and goal (the
+    robot's own draws, so the env's robot is the same) and the boxes before."""
     b, dev = idx.shape[0], idx.device
+    lo_n, hi_n = boxes
+    if not 0 <= lo_n <= hi_n <= MAX_BOXES:
+        raise ValueError(f"boxes must satisfy 0 <= low <= high <= {MAX_BOXES}, got {boxes}")
     start, goal, _ = robot(rng, idx, cfg, dtype)
     keep = cfg.robot_radius + obstacle_clearance(cfg)
-    n_boxes = MIN_BOXES + (rng.uniform(idx, (1,), SLOT_COUNT, dtype)[:, 0]
-                           * (MAX_BOXES - MIN_BOXES + 1)).long().clamp_max(MAX_BOXES - MIN_BOXES)
+    n_boxes = lo_n + (rng.uniform(idx, (1,), SLOT_COUNT, dtype)[:, 0]
+                      * (hi_n - lo_n + 1)).long().clamp_max(hi_n - lo_n)
     centre = torch.zeros(b, MAX_BOXES, 2, dtype=dtype, device=dev)
     reach = torch.zeros(b, MAX_BOXES, dtype=dtype, device=dev)  # circumradius (0: no box)
     verts = torch.zeros(b, MAX_BOXES, 4, 2, dtype=dtype, device=dev)
