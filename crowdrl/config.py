@@ -20,7 +20,13 @@ from typing import Any
 from hydra.core.config_store import ConfigStore
 from omegaconf import MISSING, DictConfig, OmegaConf
 
-from crowdrl.experiment.spec import ConfigError, ResolvedSpec, RunSpec, import_plugins
+from crowdrl.experiment.spec import (
+    ConfigError,
+    ResolvedSpec,
+    RunSpec,
+    import_plugins,
+    is_added_default,
+)
 from crowdrl.io import notice
 from crowdrl.rewards import RewardConfig
 from crowdrl.sim.config import SimConfig
@@ -71,7 +77,9 @@ class HumansConf:
 # types and reference defaults; the kinematics is the env group's, the human model the humans')
 ENV_FIELDS = ("scenario", "num_humans", "sensor_range", "fov", "time_limit", "timeout",
               "step_order", "robot_visible", "randomize_attributes", "random_goal_changing",
-              "goal_change_chance", "start_noise", "spawn_clearance")
+              "goal_change_chance", "start_noise", "spawn_clearance",
+              # sensing in scenes with static obstacles (docs/simulator.md)
+              "occlusion", "lidar_rays", "lidar_range", "lidar_humans")
 _SIM_TYPES = typing.get_type_hints(SimConfig)
 EnvConf = make_dataclass("EnvConf", [
     ("name", str, field(default="default")),
@@ -93,6 +101,9 @@ class EvalConf:
 
     num_cases: int = 500
     batch_size: int = 100
+    # after training, also evaluate on every cell of this grid (crowdrl.evaluate_grid), e.g.
+    # ["humans=orca,sf", "scenario=circle_crossing,parallel_traffic"]: grid.csv in the run folder
+    grid: list[str] = field(default_factory=list)
 
 
 def config_schema(method: type | None = None) -> type:
@@ -187,6 +198,7 @@ class ResolvedRun:
     run_dir: Path
     record: dict[str, Any]  # the resolved config as plain data (written to config.yaml)
     logger: str = "csv"
+    eval_grid: dict[str, list[Any]] | None = None  # eval.grid parsed (crowdrl.evaluate_grid)
 
 
 def _in_group(group: str, check: Any) -> Any:
@@ -230,6 +242,13 @@ def check_run_fields(data: dict[str, Any]) -> None:
     for key in ("num_cases", "batch_size"):
         if int(data["eval"][key]) < 1:
             raise ConfigError(f"eval.{key} must be >= 1, got {data['eval'][key]}")
+    if data["eval"].get("grid"):
+        from crowdrl.evaluate_grid import parse_grid
+
+        try:
+            parse_grid(data["eval"]["grid"])
+        except ValueError as e:
+            raise ConfigError(f"eval.grid: {e}") from None
 
 
 def resolve(cfg: DictConfig) -> ResolvedRun:
@@ -246,7 +265,10 @@ def resolve(cfg: DictConfig) -> ResolvedRun:
     if data["method"].get("budget_factor") is None:
         data["method"]["budget_factor"] = method.budget_factor
     humans = data["humans"]["model"]
-    env_over = {k: data["env"][k] for k in ENV_FIELDS}
+    # an env field added after runs were made is left out at the value those runs behaved as,
+    # so their spec (a checkpoint's identity) is as before
+    env_over = {k: data["env"][k] for k in ENV_FIELDS
+                if not is_added_default(f"env.{k}", data["env"][k])}
     if humans not in HUMAN_MODELS:
         raise ConfigError(f"humans.model={humans!r} is not one of {tuple(HUMAN_MODELS)} "
                           "(a plugin's register_human_model adds one)")
@@ -273,6 +295,15 @@ def resolve(cfg: DictConfig) -> ResolvedRun:
                    reward_overrides=reward_over, method_options=method_options(data["method"]),
                    plugins=list(data.get("plugins") or []) or None)
     spec.prime(ResolvedSpec(sim, reward, method, options))
+    grid = None
+    if data["eval"].get("grid"):
+        from crowdrl.evaluate_grid import check_grid_layout, parse_grid
+        from crowdrl.experiment.build import make_actor_critic
+
+        grid = parse_grid(data["eval"]["grid"])
+        # an untrained net of the run's size answers whether it runs on other crowd sizes
+        any_n = make_actor_critic(spec, train.net_size, device="cpu").trunk.base.any_crowd_size
+        _in_group("eval", lambda: check_grid_layout(spec, grid, any_crowd_size=any_n))
     run_dir = Path(data["results_dir"]) / data["sweep"] / run_name(data)
     return ResolvedRun(spec, train, int(data["eval"]["num_cases"]),
-                       int(data["eval"]["batch_size"]), run_dir, data, data["logger"])
+                       int(data["eval"]["batch_size"]), run_dir, data, data["logger"], grid)

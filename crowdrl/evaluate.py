@@ -43,12 +43,14 @@ SCHEMA_VERSION = 1
 Policy = Callable[[TensorDictBase], TensorDictBase]
 
 OUTCOME_NAMES = {int(Outcome.GOAL): "goal", int(Outcome.COLLISION): "collision",
-                 int(Outcome.TIMEOUT): "timeout"}
+                 int(Outcome.TIMEOUT): "timeout",
+                 int(Outcome.COLLISION_OBSTACLE): "collision_obstacle"}
 
 EPISODE_COLUMNS: dict[str, str] = {
     "case_id": "test case id",
-    "outcome": "final outcome code (2 goal, 3 collision, 4 timeout)",
-    "outcome_name": "goal / collision / timeout",
+    "outcome": "final outcome code (2 goal, 3 collision with a human, 4 timeout, 5 collision "
+               "with a static obstacle)",
+    "outcome_name": "goal / collision / timeout / collision_obstacle",
     "steps": "number of env steps of the episode",
     "nav_time": "info.time of the terminal step (s, assessed state's clock)",
     "path_length": "sum of robot displacements (m), terminal move included",
@@ -225,15 +227,18 @@ class _HumansAlone:
         self.rng.counter = torch.where(mask, self.env.rng.counter, self.rng.counter)
 
     def step(self) -> tuple[torch.Tensor, torch.Tensor]:
-        """One step of the humans alone, after the env's; returns ``(velocities, arrived)``."""
-        c, s = self.core, self.state
+        """One step of the humans alone, after the env's; returns ``(velocities, arrived)``.
+        Static obstacles are the env's (its layouts do not change within an episode)."""
+        c = self.core
+        s = dict(self.state, **{k: self.env.state[k] for k in c.OBSTACLE_KEYS
+                                if k in self.env.state})
         vel = c.human_velocities(s, self.cfg)
         zero = torch.zeros_like(s["robot_v"])
         new = c.move(s, s["robot_vel"], zero, zero, vel, self.cfg)
         new["robot_pos"] = self.env.state["robot_pos"].clone()
         arrived = c.step_humans_events(new, self.rng, self.cfg)
         self.rng.advance()
-        self.state = new
+        self.state = {k: v for k, v in new.items() if k not in c.OBSTACLE_KEYS}
         return vel, arrived
 
 
@@ -380,6 +385,55 @@ class _EtaEstimate:
         return elapsed * (total - self.env_steps) / self.env_steps
 
 
+def _progress_bar(num_cases: int):
+    """A bar on a terminal, else a line now and then; with an ETA (`crowdrl.progress`)."""
+    from crowdrl.progress import Progress
+
+    return Progress(num_cases, desc="evaluate", unit="ep")
+
+
+def _hand_out_cases(nxt: TensorDictBase, done: torch.Tensor, active: torch.Tensor,
+                    next_case: int, end: int, case_offset: int) -> tuple[torch.Tensor, int]:
+    """Give the done envs the next cases, in env order (``active`` updated in place: False
+    where none is left); returns every env's case id for the reset and the next free case."""
+    done_idx = done.nonzero().squeeze(-1)
+    new = next_case + torch.arange(done_idx.numel(), device=done.device)
+    has_work = new < end
+    next_case += int(has_work.sum())
+    active[done_idx] = has_work
+    cases = nxt.get("case_id").reshape(-1).clone()
+    cases[done_idx] = torch.where(has_work, new + case_offset, cases[done_idx])
+    return cases, next_case
+
+
+def _episode_table(records: list[dict[str, torch.Tensor]], env: Any, case_offset: int,
+                   num_cases: int) -> pd.DataFrame:
+    """The finished episodes' rows as ``episodes.csv``'s table, by case id, with the
+    reference's path length (which needs each next case's start)."""
+    cols = {k: torch.cat([r[k] for r in records]).numpy() for k in records[0]}
+    df = pd.DataFrame(cols)
+    df.insert(2, "outcome_name", df["outcome"].map(OUTCOME_NAMES).fillna("other"))
+    df = df.sort_values("case_id", kind="stable").reset_index(drop=True)
+    expected = list(range(case_offset, case_offset + num_cases))
+    if df["case_id"].tolist() != expected:
+        raise RuntimeError("evaluation bookkeeping error: case ids are not each run once")
+    nxt_starts = case_starts(env, torch.as_tensor(df["case_id"].to_numpy() + 1))
+    df.insert(df.columns.get_loc("path_length") + 1, "path_length_ref",
+              reference_path_length(df, nxt_starts))
+    return df.drop(columns=["_last_seg", "_pre_final_x", "_pre_final_y"])
+
+
+def _summary(df: pd.DataFrame, env: Any, terms: list[str], case_offset: int,
+             num_cases: int) -> dict[str, Any]:
+    """``eval.json``'s summary of the episodes (checked: every case has one outcome)."""
+    summary = make_summary(df, env_info=_env_info(env), term_names=terms,
+                           case_offset=case_offset)
+    counts = summary["counts"]
+    if sum(counts.values()) != num_cases:
+        raise RuntimeError(f"outcome counts {counts} do not sum to {num_cases}")
+    return summary
+
+
 def evaluate(
     policy: Policy,
     make_env: Callable[[int], Any],
@@ -419,11 +473,7 @@ def evaluate(
     hum = _HumanAccumulators(b, int(env.cfg.num_humans), env_dev, float(env.cfg.dt))
     next_case, end = b, int(num_cases)
     records: list[dict[str, torch.Tensor]] = []
-    bar = None
-    if progress:  # a bar on a terminal, else a line now and then; with an ETA
-        from crowdrl.progress import Progress
-
-        bar = Progress(num_cases, desc="evaluate", unit="ep")
+    bar = _progress_bar(num_cases) if progress else None
     eta = _EtaEstimate(int(num_cases), max_steps=round(float(env.cfg.time_limit) / dt))
     with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
         n_active = b
@@ -446,43 +496,19 @@ def evaluate(
                 eta.finished(records[-1])
                 if bar is not None:
                     bar.update(int(finished.numel()), eta=eta.seconds())
-            # hand out the next cases to the done envs, in env order
-            done_idx = done.nonzero().squeeze(-1)
-            new = next_case + torch.arange(done_idx.numel(), device=env_dev)
-            has_work = new < end
-            next_case += int(has_work.sum())
-            active[done_idx] = has_work
+            cases, next_case = _hand_out_cases(nxt, done, active, next_case, end, case_offset)
             n_active = int(active.sum())
             if n_active == 0:
                 break
-            cases = nxt.get("case_id").reshape(-1).clone()
-            cases[done_idx] = torch.where(has_work, new + case_offset, cases[done_idx])
             td = step_mdp(td, keep_other=True, exclude_action=False)
-            td.set("case_id", cases)
-            td.set("_reset", done.reshape(b, 1))
-            td = env.reset(td)
+            td = env.reset(td.set("case_id", cases).set("_reset", done.reshape(b, 1)))
             acc.start(done, td)
             alone.start(done)
             hum.start(done)
     if bar is not None:
         bar.close()
-    cols = {k: torch.cat([r[k] for r in records]).numpy() for k in records[0]}
-    df = pd.DataFrame(cols)
-    df.insert(2, "outcome_name", df["outcome"].map(OUTCOME_NAMES).fillna("other"))
-    df = df.sort_values("case_id", kind="stable").reset_index(drop=True)
-    expected = list(range(case_offset, case_offset + num_cases))
-    if df["case_id"].tolist() != expected:
-        raise RuntimeError("evaluation bookkeeping error: case ids are not each run once")
-    nxt_starts = case_starts(env, torch.as_tensor(df["case_id"].to_numpy() + 1))
-    df.insert(df.columns.get_loc("path_length") + 1, "path_length_ref",
-              reference_path_length(df, nxt_starts))
-    df = df.drop(columns=["_last_seg", "_pre_final_x", "_pre_final_y"])
-    summary = make_summary(df, env_info=_env_info(env), term_names=terms,
-                           case_offset=case_offset)
-    counts = summary["counts"]
-    if counts["goal"] + counts["collision"] + counts["timeout"] != num_cases:
-        raise RuntimeError(f"outcome counts {counts} do not sum to {num_cases}")
-    result = EvalResult(summary=summary, episodes=df)
+    df = _episode_table(records, env, case_offset, num_cases)
+    result = EvalResult(summary=_summary(df, env, terms, case_offset, num_cases), episodes=df)
     if out_dir is not None:
         result.write(out_dir)
     return result

@@ -12,6 +12,8 @@ from typing import Any
 from crowdrl.viz import (  # noqa: F401 - the drawing's old home
     HumanViewer,
     draw,
+    draw_lidar,
+    draw_obstacles,
     frame_rgb,
     record_episode,
     save_episode,

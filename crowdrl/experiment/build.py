@@ -46,13 +46,20 @@ def observation_layout(spec: RunSpec) -> tuple[int, int]:
 
 
 def make_actor_critic(spec: RunSpec, net_size: str, device: str | None = None):
-    """The run's actor-critic (untrained), sized from its spec (`observation_layout`)."""
-    from crowdrl.policies import build_actor_critic
+    """The run's actor-critic (untrained), sized from its spec (`observation_layout`, and the
+    env fields its policy declares, `crowdrl.policies.policy_env_fields`)."""
+    from crowdrl.policies import build_actor_critic, policy_env_fields
 
     num_humans, edge_dim = observation_layout(spec)
-    return build_actor_critic(spec.resolved.method.policy, size=net_size,
-                              num_humans=num_humans, edge_dim=edge_dim,
-                              device=device or spec.device)
+    policy = spec.resolved.method.policy
+    fields = policy_env_fields(policy)
+    cfg = spec.resolved.sim
+    for f in fields:
+        if not hasattr(cfg, f):
+            raise ValueError(f"policy {policy!r} reads env.{f}, which SimConfig does not have")
+    return build_actor_critic(policy, size=net_size, num_humans=num_humans, edge_dim=edge_dim,
+                              device=device or spec.device,
+                              **{f: getattr(cfg, f) for f in fields})
 
 
 def with_recurrent_state(env: CrowdNavEnv, ac) -> TransformedEnv:

@@ -1,6 +1,7 @@
 """A run folder from start to ``COMPLETE``: the folder's identity check, the lock, training,
-the final evaluation of the model in memory, the checkpoint series' evaluations, the marker,
-and the rendered test episode (``python -m crowdrl.run`` executes every run through here).
+the final evaluation of the model in memory, the checkpoint series' evaluations, the
+evaluation grid (``eval.grid``), the marker, and the rendered test episode (``python -m
+crowdrl.run`` executes every run through here).
 
 A folder holds ``config.yaml`` (resolved), ``progress.csv``, ``curve.csv``, ``checkpoints/``
 (with the kept series ``u<update>.pt``), ``model.pt``, ``eval.json``, ``episodes.csv``,
@@ -104,9 +105,14 @@ def train_and_evaluate(run: Any) -> tuple[dict[str, Any], Any]:
     series = evaluate_series(run, ev.summary)
     t_series = time.time() - t_series
     log_series(run, series, ev.summary)
+    t_grid = time.time()
+    if run.eval_grid:
+        evaluate_grid(run, policy)
+    t_grid = time.time() - t_grid
     marker = {"run": run.run_dir.name, "finished": time.strftime("%Y-%m-%dT%H:%M:%S"),
               "wall_s": time.time() - t0, "train_wall_s": result.wall_s,
               "series_eval_wall_s": t_series,
+              **({"grid_eval_wall_s": t_grid} if run.eval_grid else {}),
               "frames": result.frames, "updates": result.updates,
               "episodes": result.episodes, "torch": torch.__version__,
               "python": platform.python_version(), "commit": process_commit(),
@@ -120,6 +126,17 @@ def train_and_evaluate(run: Any) -> tuple[dict[str, Any], Any]:
           f"NT {s.get('NT', float('nan')):.2f} PL {s.get('PL', float('nan')):.2f} "
           f"ITR {s.get('ITR', float('nan')):.2f}")
     return marker, policy
+
+
+def evaluate_grid(run: Any, policy: Any) -> None:
+    """``policy`` on every cell of the run's ``eval.grid`` (`crowdrl.evaluate_grid`), into the
+    run folder's ``grid.csv`` (and its SR heatmap)."""
+    from crowdrl.evaluate_grid import run_grid, write_grid
+
+    table = run_grid(policy, run.eval_grid, num_cases=run.eval_cases, batch_size=run.eval_batch,
+                     device=run.spec.device, progress=run.train.progress)
+    write_grid(table, list(run.eval_grid), run.run_dir)
+    print(f"[crowdrl] {run.run_dir.name}: {len(table)} grid cells -> grid.csv")
 
 
 def _trained_policy(run: Any, model: Any):

@@ -141,10 +141,24 @@ RUN_FIELDS: dict[str, FieldRule] = {
     "results_dir": FREE, "report": FREE, "device": FREE, "logger": FREE,
     "train.name": FREE,  # a label: a renamed preset (cpu -> cpu_v1) still owns its runs
     **{f"train.{k}": FREE for k in BUDGET_FIELDS},
+    "eval.grid": FieldRule(free=True, added=[]),  # what else is evaluated, not what is trained
     "plugins": FieldRule(added=[]),
     "reward.extra_terms": FieldRule(added=[]),
     "reward.term_params": FieldRule(added={}),
+    # sensing in scenes with static obstacles (an env field at this value is also left out of a
+    # spec's env_overrides, so the identity of the runs made before is as it was)
+    "env.occlusion": FieldRule(added=False),
+    "env.lidar_rays": FieldRule(added=0),
+    "env.lidar_range": FieldRule(added=5.0),
+    "env.lidar_humans": FieldRule(added=False),
 }
+
+
+def is_added_default(dotted: str, value: Any) -> bool:
+    """Whether ``value`` of the field ``dotted`` is what runs saved before it was added behaved
+    as (`RUN_FIELDS`), so a record or spec may leave it out."""
+    rule = RUN_FIELDS.get(dotted)
+    return rule is not None and rule.added is not None and value == rule.added
 
 
 def _fill_added(node: dict[str, Any], prefix: str = "") -> dict[str, Any]:
