@@ -41,15 +41,9 @@ from crowdrl.predict.collect import (
     save_data,
     split_envs,
 )
-from crowdrl.predict.gst import (
-    GST,
-    GSTConfig,
-    gst_nll_loss,
-    gst_position_error,
-    load_gst,
-    read_gst_checkpoint,
-    save_gst,
-)
+from crowdrl.predict.gst import GST, GSTConfig
+from crowdrl.predict.gst_io import load_gst, read_gst_checkpoint, save_gst
+from crowdrl.predict.gst_loss import gst_nll_loss, gst_position_error
 from crowdrl.predict.gst_predictor import HUMAN_MODELS, gst_weights_path
 
 CHECKPOINT = "checkpoint.pt"
@@ -288,6 +282,44 @@ def sidecar(cfg: GSTTrainConfig, ckpt: dict[str, Any], data_info: dict[str, Any]
     }
 
 
+def _data_info(cfg: GSTTrainConfig, meta: dict[str, Any], val_envs: Any, windows_train: int,
+               windows_val: int) -> dict[str, Any]:
+    """The sidecar's ``data`` entry: where the windows came from and how they were split."""
+    return {
+        "path": cfg.data, "envs": meta["envs"], "steps": meta["steps"], "seed": meta["seed"],
+        "episodes": meta.get("episodes"), "policy": meta.get("policy"),
+        "visible_fraction": meta.get("visible_fraction"),
+        "collect_seconds": meta.get("seconds"), "collect_commit": meta.get("commit"),
+        "val_envs": [int(val_envs[0]), int(val_envs[-1])],
+        "windows_train": windows_train, "windows_val": windows_val,
+    }
+
+
+def _start_or_resume(ckpt_path: Path, cfg: GSTTrainConfig, data: dict[str, Any], model: Any,
+                     opt: Any, sched: Any) -> dict[str, Any]:
+    """A fresh training record, or the one at ``ckpt_path`` (same config and data, else
+    ``ValueError``) with model, optimiser, scheduler and torch RNG restored from it."""
+    if not ckpt_path.exists():
+        return {"epoch": 0, "history": [], "best_epoch": 0, "best_state": None,
+                "config": cfg.identity(), "commit": git_commit(),
+                "torch": str(torch.__version__), "data": data_fingerprint(data)}
+    ckpt = torch.load(ckpt_path, map_location="cpu", weights_only=True)
+    diff = {k: (ckpt["config"].get(k), v) for k, v in cfg.identity().items()
+            if ckpt["config"].get(k) != v}
+    if diff:
+        raise ValueError(f"{ckpt_path} is a run with a different config (saved, requested): "
+                         f"{diff}; use another run_dir= or delete it")
+    if ckpt.get("data", data_fingerprint(data)) != data_fingerprint(data):
+        raise ValueError(f"{ckpt_path} was trained on different data than {cfg.data}; use "
+                         "another run_dir= or delete it")
+    model.load_state_dict(ckpt["model"])
+    opt.load_state_dict(ckpt["optimizer"])
+    sched.load_state_dict(ckpt["scheduler"])
+    torch.set_rng_state(ckpt["rng"])
+    print(f"resuming {ckpt_path} after epoch {ckpt['epoch']}", file=sys.stderr)
+    return ckpt
+
+
 def train(cfg: GSTTrainConfig) -> dict[str, Any]:
     """Train (or resume) and export; returns the sidecar dict."""
     command = _command(cfg)
@@ -298,15 +330,7 @@ def train(cfg: GSTTrainConfig) -> dict[str, Any]:
     train_envs, val_envs = split_envs(data["pos"].shape[0], cfg.val_frac)
     train_ds = WindowDataset(data, train_envs, future=cfg.future, goal_changes=cfg.goal_changes)
     val_ds = WindowDataset(data, val_envs, future=cfg.future, goal_changes=cfg.goal_changes)
-    meta = data["meta"]
-    data_info = {
-        "path": cfg.data, "envs": meta["envs"], "steps": meta["steps"], "seed": meta["seed"],
-        "episodes": meta.get("episodes"), "policy": meta.get("policy"),
-        "visible_fraction": meta.get("visible_fraction"),
-        "collect_seconds": meta.get("seconds"), "collect_commit": meta.get("commit"),
-        "val_envs": [int(val_envs[0]), int(val_envs[-1])],
-        "windows_train": len(train_ds), "windows_val": len(val_ds),
-    }
+    data_info = _data_info(cfg, data["meta"], val_envs, len(train_ds), len(val_ds))
     if len(train_ds) == 0 or len(val_ds) == 0:
         raise ValueError(f"{cfg.data}: no training or validation windows ({data_info})")
 
@@ -320,24 +344,7 @@ def train(cfg: GSTTrainConfig) -> dict[str, Any]:
     sched = torch.optim.lr_scheduler.StepLR(opt, step_size=max(1, cfg.epochs // 4),
                                             gamma=cfg.gamma)
     ckpt_path = run_dir / CHECKPOINT
-    ckpt: dict[str, Any] = {"epoch": 0, "history": [], "best_epoch": 0, "best_state": None,
-                            "config": cfg.identity(), "commit": git_commit(),
-                            "torch": str(torch.__version__), "data": data_fingerprint(data)}
-    if ckpt_path.exists():
-        ckpt = torch.load(ckpt_path, map_location="cpu", weights_only=True)
-        diff = {k: (ckpt["config"].get(k), v) for k, v in cfg.identity().items()
-                if ckpt["config"].get(k) != v}
-        if diff:
-            raise ValueError(f"{ckpt_path} is a run with a different config (saved, requested): "
-                             f"{diff}; use another run_dir= or delete it")
-        if ckpt.get("data", data_fingerprint(data)) != data_fingerprint(data):
-            raise ValueError(f"{ckpt_path} was trained on different data than {cfg.data}; use "
-                             "another run_dir= or delete it")
-        model.load_state_dict(ckpt["model"])
-        opt.load_state_dict(ckpt["optimizer"])
-        sched.load_state_dict(ckpt["scheduler"])
-        torch.set_rng_state(ckpt["rng"])
-        print(f"resuming {ckpt_path} after epoch {ckpt['epoch']}", file=sys.stderr)
+    ckpt = _start_or_resume(ckpt_path, cfg, data, model, opt, sched)
 
     done_now = 0
     for epoch in range(ckpt["epoch"] + 1, cfg.epochs + 1):

@@ -54,6 +54,7 @@ from crowdrl.report.tables import (
 
 REPRODUCED, NOT_REPRODUCED, UNCLEAR = "reproduced", "not reproduced", "unclear"
 COLLAPSE_SR = 20.0  # claim 3: "collapses" = seed-mean final SR below this (%); paper: 5.5
+PROPOSED = "gst"  # the paper's method (GST + HH Attn), the subject of claims 2 and 5
 WITHOUT = ("liu", "liu_fork")  # crowdrl's rewards that stand for the paper's "without TGRF" [13]
 FIG8_OTHERS = ("liu", "scan", "camrl")
 POI_MIN_SEEDS = 6  # P(A better) is shown from this many paired seeds on (markdown)
@@ -221,14 +222,14 @@ def claim_cells(summary: pd.DataFrame, campaign: str = ".") -> pd.DataFrame:
                 rows.append(_row(campaign, "4", h, scope, compare(a, b, FINAL_ITR),
                                  _paper(h, "tgrf", m, "ITR"), _paper(h, other, m, "ITR"),
                                  higher=False))
-        gst = _group(s, h, "tgrf", "gst")  # (2): GST vs every other method, with TGRF
+        gst = _group(s, h, "tgrf", PROPOSED)  # (2): GST vs every other method, with TGRF
         for m in _methods(s, h, "tgrf"):
-            if m == "gst" or gst.empty:
+            if m == PROPOSED or gst.empty:
                 continue
             b = _group(s, h, "tgrf", m)
             for score in _sr_scores(gst, b):
                 rows.append(_row(campaign, "2", h, f"GST + HH Attn vs {method_label(m)} (TGRF)",
-                                 compare(gst, b, score), _paper(h, "tgrf", "gst", "SR_mean"),
+                                 compare(gst, b, score), _paper(h, "tgrf", PROPOSED, "SR_mean"),
                                  _paper(h, "tgrf", m, "SR_mean")))
         for other in WITHOUT:  # (3): Truth without TGRF, against the threshold
             g = _group(s, h, other, "truth")
@@ -245,15 +246,15 @@ def claim_cells(summary: pd.DataFrame, campaign: str = ".") -> pd.DataFrame:
                 "poi_hi": math.nan, "verdict": decide(COLLAPSE_SR - hi, COLLAPSE_SR - lo,
                                                       int(sr.size))},
                 _paper(h, other, "truth", "SR_mean"), COLLAPSE_SR, higher=False))
-    tg = _group(s, "orca", "tgrf", "gst")  # (5): Fig. 8
+    tg = _group(s, "orca", "tgrf", PROPOSED)  # (5): Fig. 8
     for other in FIG8_OTHERS:
-        b = _group(s, "orca", other, "gst", reconstruction=None)
+        b = _group(s, "orca", other, PROPOSED, reconstruction=None)
         if tg.empty or b.empty:
             continue
         label = reward_label(other, bool(b["reconstruction"].astype(bool).any()))
         rows.append(_row(campaign, "5", "orca", f"faster: TGRF vs {label}",
-                         compare(tg, b, CKPT_SR), _paper("orca", "tgrf", "gst", "SR_mean"),
-                         _paper("orca", other, "gst", "SR_mean")))
+                         compare(tg, b, CKPT_SR), _paper("orca", "tgrf", PROPOSED, "SR_mean"),
+                         _paper("orca", other, PROPOSED, "SR_mean")))
         rows.append(_row(campaign, "5", "orca", f"higher: TGRF vs {label}",
                          compare(tg, b, FINAL_SR), FIG8_MAX_SR["tgrf"], FIG8_MAX_SR["others"]))
     return pd.DataFrame(rows, columns=COLUMNS)

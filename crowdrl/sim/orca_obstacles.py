@@ -95,6 +95,37 @@ class RVOObstacles(NamedTuple):
                                                                                  strict=True)))
 
 
+def _rvo_normalize(x, y, ft: type) -> tuple:
+    """RVO2 ``normalize`` in float type ``ft``: v / abs(v), multiplying with the inverse."""
+    inv = ft(1) / np.sqrt(x * x + y * y)
+    return x * inv, y * inv
+
+
+def _left_of(a, b, c):
+    """RVO2 ``leftOf(a, b, c)`` = det(a - c, b - a)."""
+    return (a[0] - c[0]) * (b[1] - a[1]) - (a[1] - c[1]) * (b[0] - a[0])
+
+
+def _best_split(ids: list[int], pts: list[tuple], nxt: list[int], eps) -> int:
+    """``buildObstacleTreeRecursive``'s choice: the index in ``ids`` of the edge whose line
+    splits the others most evenly (fewest on the larger side, then on the smaller)."""
+    best, best_key = 0, (len(ids), len(ids))
+    for i, oi in enumerate(ids):
+        a, b = pts[oi], pts[nxt[oi]]
+        left = right = 0
+        for j, oj in enumerate(ids):
+            if i != j:
+                l1, l2 = _left_of(a, b, pts[oj]), _left_of(a, b, pts[nxt[oj]])
+                lft = l1 >= -eps and l2 >= -eps
+                rgt = not lft and l1 <= eps and l2 <= eps
+                left += not rgt
+                right += not lft
+        key = (max(left, right), min(left, right))
+        if key < best_key:
+            best, best_key = i, key
+    return best
+
+
 def _process_one(polygons: list[np.ndarray], ft: type) -> tuple[list, list]:
     """RVO2's ``addObstacle`` for each polygon then ``buildObstacleTree``, in float type ``ft``.
 
@@ -106,13 +137,6 @@ def _process_one(polygons: list[np.ndarray], ft: type) -> tuple[list, list]:
     udir: list[tuple] = []
     convex: list[bool] = []
 
-    def normalize(x, y):  # RVO2: v / abs(v), a division by multiplying with the inverse
-        inv = ft(1) / np.sqrt(x * x + y * y)
-        return x * inv, y * inv
-
-    def left_of(a, b, c):  # RVO2 leftOf(a, b, c) = det(a - c, b - a)
-        return (a[0] - c[0]) * (b[1] - a[1]) - (a[1] - c[1]) * (b[0] - a[0])
-
     for poly in polygons:
         n, base = len(poly), len(pts)
         v = [(ft(x), ft(y)) for x, y in poly]
@@ -121,8 +145,8 @@ def _process_one(polygons: list[np.ndarray], ft: type) -> tuple[list, list]:
             pts.append(v[i])
             nxt.append(base + j)
             prv.append(base + h)
-            udir.append(normalize(v[j][0] - v[i][0], v[j][1] - v[i][1]))
-            convex.append(n == 2 or bool(left_of(v[h], v[i], v[j]) >= 0))
+            udir.append(_rvo_normalize(v[j][0] - v[i][0], v[j][1] - v[i][1], ft))
+            convex.append(n == 2 or bool(_left_of(v[h], v[i], v[j]) >= 0))
 
     eps = ft(1e-5)  # RVO_EPSILON
     children: dict[int, tuple[int, int]] = {}
@@ -130,20 +154,7 @@ def _process_one(polygons: list[np.ndarray], ft: type) -> tuple[list, list]:
     def build(ids: list[int]) -> int:
         if not ids:
             return -1
-        best, best_key = 0, (len(ids), len(ids))
-        for i, oi in enumerate(ids):
-            a, b = pts[oi], pts[nxt[oi]]
-            left = right = 0
-            for j, oj in enumerate(ids):
-                if i != j:
-                    l1, l2 = left_of(a, b, pts[oj]), left_of(a, b, pts[nxt[oj]])
-                    lft = l1 >= -eps and l2 >= -eps
-                    rgt = not lft and l1 <= eps and l2 <= eps
-                    left += not rgt
-                    right += not lft
-            key = (max(left, right), min(left, right))
-            if key < best_key:
-                best, best_key = i, key
+        best = _best_split(ids, pts, nxt, eps)
         oi = ids[best]
         a, b = pts[oi], pts[nxt[oi]]
         lefts: list[int] = []
@@ -152,7 +163,7 @@ def _process_one(polygons: list[np.ndarray], ft: type) -> tuple[list, list]:
             if j == best:
                 continue
             j1, j2 = pts[oj], pts[nxt[oj]]
-            l1, l2 = left_of(a, b, j1), left_of(a, b, j2)
+            l1, l2 = _left_of(a, b, j1), _left_of(a, b, j2)
             if l1 >= -eps and l2 >= -eps:
                 lefts.append(oj)
             elif l1 <= eps and l2 <= eps:
@@ -334,10 +345,8 @@ def _edge_line(f: Tensor, c1: Tensor, c2: Tensor, px: Tensor, py: Tensor, vx: Te
     agent's position, velocity, radius and ``1 / time_horizon_obst`` ``[M]``. Every branch is
     evaluated and merged with ``where``, with RVO2's expressions.
     """
-    from crowdrl.sim.orca_common import rvo_sqrt
-
     p1x, p1y, p2x, p2y = f[:, 0], f[:, 1], f[:, 2], f[:, 3]
-    d1x, d1y, d2x, d2y, dpx, dpy = f[:, 4], f[:, 5], f[:, 6], f[:, 7], f[:, 8], f[:, 9]
+    d1x, d1y, d2x, d2y = f[:, 4], f[:, 5], f[:, 6], f[:, 7]
     r1x, r1y = p1x - px, p1y - py  # relativePosition1
     r2x, r2y = p2x - px, p2y - py
     dist_sq1 = r1x * r1x + r1y * r1y
@@ -367,6 +376,45 @@ def _edge_line(f: Tensor, c1: Tensor, c2: Tensor, px: Tensor, py: Tensor, vx: Te
     same = obl1 | obl2
     skip = (obl1 & ~c1) | (obl2 & ~c2)  # a non-convex defining vertex: no line
 
+    legs = _edge_legs(f, c1, c2, r1x, r1y, r2x, r2y, dist_sq1, dist_sq2, rad, obl1, obl2)
+    fdx, fdy, fpx, fpy, fhas = _leg_projection(legs, same, px, py, vx, vy, rad, inv)
+    dx = torch.where(~free, hit_dx, fdx)
+    dy = torch.where(~free, hit_dy, fdy)
+    lpx = torch.where(~free, zero, fpx)
+    lpy = torch.where(~free, zero, fpy)
+    has = torch.where(~free, hit_line, ~skip & fhas)
+    return lpx, lpy, dx, dy, has
+
+
+class _Legs(NamedTuple):
+    """An edge's two legs (directions; ``*_foreign``: replaced by the neighbouring edge's) and
+    its effective obstacle1 / obstacle2 points, with obstacle1's direction."""
+
+    left_x: Tensor
+    left_y: Tensor
+    right_x: Tensor
+    right_y: Tensor
+    left_foreign: Tensor
+    right_foreign: Tensor
+    q1x: Tensor
+    q1y: Tensor
+    q2x: Tensor
+    q2y: Tensor
+    e1x: Tensor
+    e1y: Tensor
+
+
+def _edge_legs(f: Tensor, c1: Tensor, c2: Tensor, r1x: Tensor, r1y: Tensor, r2x: Tensor,
+               r2y: Tensor, dist_sq1: Tensor, dist_sq2: Tensor, rad: Tensor, obl1: Tensor,
+               obl2: Tensor) -> _Legs:
+    """`_edge_line`'s legs of an edge not collided with (RVO2's "compute legs" block; ``obl1``
+    / ``obl2``: viewed obliquely, one vertex defines both)."""
+    from crowdrl.sim.orca_common import rvo_sqrt
+
+    p1x, p1y, p2x, p2y = f[:, 0], f[:, 1], f[:, 2], f[:, 3]
+    d1x, d1y, d2x, d2y, dpx, dpy = f[:, 4], f[:, 5], f[:, 6], f[:, 7], f[:, 8], f[:, 9]
+    rad_sq = rad * rad
+
     def legs(rx: Tensor, ry: Tensor, dist_sq: Tensor) -> tuple[Tensor, ...]:
         leg = rvo_sqrt(dist_sq - rad_sq)
         inv_d = 1.0 / dist_sq
@@ -395,9 +443,17 @@ def _edge_line(f: Tensor, c1: Tensor, c2: Tensor, px: Tensor, py: Tensor, vx: Te
     right_foreign = cv2 & (right_x * e2y - right_y * e2x <= 0.0)
     right_x = torch.where(right_foreign, e2x, right_x)
     right_y = torch.where(right_foreign, e2y, right_y)
+    return _Legs(left_x, left_y, right_x, right_y, left_foreign, right_foreign,
+                 q1x, q1y, q2x, q2y, e1x, e1y)
 
-    lcx, lcy = inv * (q1x - px), inv * (q1y - py)  # cut-off centres
-    rcx, rcy = inv * (q2x - px), inv * (q2y - py)
+
+def _leg_projection(lg: _Legs, same: Tensor, px: Tensor, py: Tensor, vx: Tensor, vy: Tensor,
+                    rad: Tensor, inv: Tensor) -> tuple[Tensor, ...]:
+    """`_edge_line`'s line from the velocity's projection on the cut-off circles, the cut-off
+    segment or a leg (RVO2's last blocks): ``(direction x, y, point x, y, has_line)``."""
+    left_x, left_y, right_x, right_y = lg.left_x, lg.left_y, lg.right_x, lg.right_y
+    lcx, lcy = inv * (lg.q1x - px), inv * (lg.q1y - py)  # cut-off centres
+    rcx, rcy = inv * (lg.q2x - px), inv * (lg.q2y - py)
     cvx, cvy = rcx - lcx, rcy - lcy
     wlx, wly = vx - lcx, vy - lcy
     wrx, wry = vx - rcx, vy - rcy
@@ -426,20 +482,17 @@ def _edge_line(f: Tensor, c1: Tensor, c2: Tensor, px: Tensor, py: Tensor, vx: Te
     on_cut = (dist_cut <= dist_left) & (dist_cut <= dist_right)
     on_left = ~on_cut & (dist_left <= dist_right)
     on_right = ~on_cut & ~on_left
-    ldx = torch.where(on_cut, -e1x, torch.where(on_left, left_x, -right_x))
-    ldy = torch.where(on_cut, -e1y, torch.where(on_left, left_y, -right_y))
+    ldx = torch.where(on_cut, -lg.e1x, torch.where(on_left, left_x, -right_x))
+    ldy = torch.where(on_cut, -lg.e1y, torch.where(on_left, left_y, -right_y))
     base_x = torch.where(on_right, rcx, lcx)
     base_y = torch.where(on_right, rcy, lcy)
     leg_px, leg_py = base_x + ri * (-ldy), base_y + ri * ldx
-    leg_line = ~(on_left & left_foreign) & ~(on_right & right_foreign)
+    leg_line = ~(on_left & lg.left_foreign) & ~(on_right & lg.right_foreign)
 
     circle = on_left_circle | on_right_circle
-    dx = torch.where(~free, hit_dx, torch.where(circle, circ_uy, ldx))
-    dy = torch.where(~free, hit_dy, torch.where(circle, -circ_ux, ldy))
-    lpx = torch.where(~free, zero, torch.where(circle, circ_cx + ri * circ_ux, leg_px))
-    lpy = torch.where(~free, zero, torch.where(circle, circ_cy + ri * circ_uy, leg_py))
-    has = torch.where(~free, hit_line, ~skip & (circle | leg_line))
-    return lpx, lpy, dx, dy, has
+    return (torch.where(circle, circ_uy, ldx), torch.where(circle, -circ_ux, ldy),
+            torch.where(circle, circ_cx + ri * circ_ux, leg_px),
+            torch.where(circle, circ_cy + ri * circ_uy, leg_py), circle | leg_line)
 
 
 def _covers(lines: tuple[Tensor, ...], f: Tensor, real: Tensor, px: Tensor, py: Tensor,
