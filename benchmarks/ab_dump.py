@@ -128,6 +128,9 @@ HYDRA = {
     "constvel-latest": ["method=constvel", "method.velocity=latest", "env.num_humans=7"],
     "gst-sfweights": ["method=gst", "method.gst_weights=sf", "reward=tgrf",
                       "reward.r_pred_timing=pre_move"],
+    "lidar-obstacles-grid": ["method=constvel_lidar", "env.scenario=circular_crossing_obstacles",
+                             "env.lidar_rays=16", "env.occlusion=true",
+                             'eval.grid=["humans=orca,sf"]'],
 }
 
 ROLLOUTS = {
@@ -140,6 +143,13 @@ ROLLOUTS.update({
     "orca-gst-sfweights": {"method": "gst", "method_options": {"gst_weights": "sf"}},
     "orca-dsrnn-n6-unicycle": {"method": "dsrnn", "kinematics": "unicycle",
                                "env_overrides": {"num_humans": 6}},
+    # static obstacles: ORCA / social force humans avoiding them, occlusion and the lidar
+    "orca-constvel_lidar-obstacles": {"method": "constvel_lidar", "env_overrides": {
+        "scenario": "circular_crossing_obstacles", "lidar_rays": 16, "occlusion": True}},
+    "sf-nopred-corridor": {"method": "nopred", "humans": "sf",
+                           "env_overrides": {"scenario": "corridor"}},
+    "orca-truth-doorway": {"method": "truth", "env_overrides": {"scenario": "doorway",
+                                                                "lidar_rays": 8}},
 })
 
 
@@ -158,7 +168,7 @@ def main() -> None:
     ref = json.loads(args.compare.read_text())
     bad = [k for k in ref["rollouts"] if ref["rollouts"][k] != doc["rollouts"].get(k)]
     for k, r in ref.get("hydra", {}).items():
-        bad += [f"hydra.{k}.{f}" for f, v in r.items() if doc["hydra"][k].get(f) != v]
+        bad += [f"hydra.{k}.{f}" for f, v in r.items() if doc["hydra"].get(k, {}).get(f) != v]
     for m, r in ref["train"].items():
         for field, value in r.items():
             if doc["train"][m].get(field) != value:

@@ -46,14 +46,9 @@ from crowdrl.predict.collect import (
     goal_changes,
     teleports,
 )
-from crowdrl.predict.gst import (
-    build_rel_mask,
-    gst_nll_loss,
-    load_gst,
-    observed_displacements,
-    predict_positions,
-    read_gst_checkpoint,
-)
+from crowdrl.predict.gst_data import build_rel_mask, observed_displacements, predict_positions
+from crowdrl.predict.gst_io import load_gst, read_gst_checkpoint
+from crowdrl.predict.gst_loss import gst_nll_loss
 from crowdrl.predict.gst_predictor import gst_weights_path
 
 RESULT_KEYS = ("const_vel", "const_vel_latest", "gst", "humans", "episodes", "windows")

@@ -41,7 +41,7 @@ from tqdm import tqdm
 
 from crowdrl.io import save_torch_atomic
 from crowdrl.predict.base import HISTORY_STEPS, PRED_STEPS
-from crowdrl.predict.gst import build_rel_mask, observed_displacements
+from crowdrl.predict.gst_data import build_rel_mask, observed_displacements
 
 DATA_FORMAT = "crowdrl.gst_data/1"
 TELEPORT_M = 1.0  # > 2.6 x the fastest human's step (1.5 m/s * 0.25 s)
