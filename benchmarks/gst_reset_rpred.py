@@ -22,8 +22,9 @@ import torch
 from tensordict import TensorDict
 
 from crowdrl.envs import CrowdNavEnv
-from crowdrl.predict.gst import GST, GSTPredictor, load_npz_state_dict
-from crowdrl.predict.gst_predictor import make_gst_predictor
+from crowdrl.predict.gst import GST
+from crowdrl.predict.gst_io import load_npz_state_dict
+from crowdrl.predict.gst_predictor import GSTPredictor, make_gst_predictor
 from crowdrl.rewards import r_pred
 from crowdrl.sim.heuristics import goal_seeking_action
 from crowdrl.sim.sensing import visibility

@@ -24,7 +24,9 @@ import torch
 import crowdrl
 from crowdrl._native import native_status
 from crowdrl.machine import cpu_model
-from crowdrl.predict.gst import GST, GSTConfig, load_gst, predict_positions
+from crowdrl.predict.gst import GST, GSTConfig
+from crowdrl.predict.gst_data import predict_positions
+from crowdrl.predict.gst_io import load_gst
 
 
 def versions() -> dict[str, str]:

@@ -52,7 +52,7 @@ def check_backend(backend: str | None, what: str = "backend") -> None:
 _MODULES = {"orca": "crowdrl.sim.orca_native", "sf": "crowdrl.sim.social_force_native",
             "scenario": "crowdrl.sim.scenario_native", "gst": "crowdrl.predict.gst_native",
             "lidar": "crowdrl.sim.lidar_native",
-            "attn": "crowdrl.policies.attention", "gru": "crowdrl.policies.common"}
+            "attn": "crowdrl.policies.attention", "gru": "crowdrl.policies.gru"}
 _REGISTRY: dict[str, NativeExtension] = {}
 
 _log = logging.getLogger(__name__)

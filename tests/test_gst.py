@@ -7,20 +7,11 @@ import pytest
 import torch
 from tensordict import TensorDict
 
-from crowdrl.predict.gst import (
-    GST,
-    GSTConfig,
-    GSTPredictor,
-    build_rel_mask,
-    gst_nll_loss,
-    load_gst,
-    load_npz_state_dict,
-    masked_attention,
-    observed_displacements,
-    predict_positions,
-    read_gst_checkpoint,
-    save_gst,
-)
+from crowdrl.predict.gst import GST, GSTConfig, masked_attention
+from crowdrl.predict.gst_data import build_rel_mask, observed_displacements, predict_positions
+from crowdrl.predict.gst_io import load_gst, load_npz_state_dict, read_gst_checkpoint, save_gst
+from crowdrl.predict.gst_loss import gst_nll_loss
+from crowdrl.predict.gst_predictor import GSTPredictor
 
 
 @pytest.fixture(autouse=True, scope="module")

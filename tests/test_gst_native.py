@@ -12,14 +12,9 @@ import pytest
 import torch
 
 from crowdrl.predict import gst_native
-from crowdrl.predict.gst import (
-    GST,
-    GSTConfig,
-    build_rel_mask,
-    load_gst,
-    observed_displacements,
-    predict_positions,
-)
+from crowdrl.predict.gst import GST, GSTConfig
+from crowdrl.predict.gst_data import build_rel_mask, observed_displacements, predict_positions
+from crowdrl.predict.gst_io import load_gst
 
 SHIPPED = Path(__file__).resolve().parents[1] / "crowdrl" / "assets" / "gst_orca.pt"
 TOL = {torch.float32: 1e-5, torch.float64: 1e-10}

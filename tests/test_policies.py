@@ -13,7 +13,8 @@ from crowdrl.policies import (
     build_actor_critic,
     policy_mflops,
 )
-from crowdrl.policies.common import RecurrentTrunk, ResetGRU
+from crowdrl.policies.common import RecurrentTrunk
+from crowdrl.policies.gru import ResetGRU
 
 N = 6
 

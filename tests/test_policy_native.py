@@ -9,7 +9,7 @@ import torch
 
 from crowdrl.policies import attention
 from crowdrl.policies.attention import RaggedAttention, packed_attention
-from crowdrl.policies.common import GRU_EXT, GRURecurrence, ResetGRU
+from crowdrl.policies.gru import GRU_EXT, GRURecurrence, ResetGRU
 
 needs_attn = pytest.mark.skipif(not attention.EXT.available(),
                                 reason=f"native attention unavailable: {attention.EXT.error}")

@@ -24,14 +24,9 @@ from crowdrl.predict.collect import (
     split_envs,
     train_tensors,
 )
-from crowdrl.predict.gst import (
-    GST,
-    GSTConfig,
-    gst_nll_loss,
-    gst_position_error,
-    read_gst_checkpoint,
-    save_gst,
-)
+from crowdrl.predict.gst import GST, GSTConfig
+from crowdrl.predict.gst_io import read_gst_checkpoint, save_gst
+from crowdrl.predict.gst_loss import gst_nll_loss, gst_position_error
 from crowdrl.predict.gst_predictor import HUMAN_MODELS, gst_weights_path
 from crowdrl.predict.train_gst import main as train_main
 from crowdrl.predict.train_gst import parse_args
@@ -297,7 +292,7 @@ def test_shipped_gst_weights_load_safely(humans):
     assert path.stat().st_size < 400_000
     raw = torch.load(path, map_location="cpu", weights_only=True)
     pred = make_predictor("gst", humans=humans)
-    for k, v in pred.inner.model.state_dict().items():
+    for k, v in pred.model.state_dict().items():
         assert torch.equal(v, raw["state_dict"][k]), k
     info = json.loads(path.with_suffix(".json").read_text())
     assert info["humans"] == humans and info["params"] == 67269
@@ -320,7 +315,7 @@ def test_gst_in_env_shapes_and_determinism():
     again = env.predictor(TensorDict({k: td[k] for k in ("human_pos_history",
                                                           "human_visible_history")}, [2]))
     assert torch.equal(again["pred_pos"][td["pred_mask"]], td["pred_pos"][td["pred_mask"]])
-    assert not env.predictor.inner.model.training
+    assert not env.predictor.model.training
 
 
 def test_gst_missing_or_wrong_weights_fail_clearly(tmp_path):

@@ -258,13 +258,13 @@ def test_checkpoint_series_keeps_copies(tmp_path):
 def test_gst_weights_option_loads_that_file(humans, weights):
     """method.gst_weights picks the shipped file whatever the human model (the reference ran its
     ORCA-trained GST on SF humans too); the default is orca."""
-    from crowdrl.predict.gst import load_gst
+    from crowdrl.predict.gst_io import load_gst
     from crowdrl.predict.gst_predictor import gst_weights_path
     from crowdrl.train import make_env
 
     opts = {} if weights == "orca" and humans == "orca" else {"gst_weights": weights}
     env = make_env(RunSpec(method="gst", humans=humans, method_options=opts), 1)
-    got = env.predictor.inner.model.state_dict()
+    got = env.predictor.model.state_dict()
     want = load_gst(gst_weights_path(weights), "cpu").state_dict()
     assert got.keys() == want.keys() and all(torch.equal(got[k], want[k]) for k in got)
     other = load_gst(gst_weights_path("sf" if weights == "orca" else "orca"), "cpu").state_dict()

@@ -33,15 +33,9 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from .common import (
-    ResetGRU,
-    TrunkBase,
-    gru_macs,
-    head_macs,
-    init_,
-    linear_macs,
-    register_policy,
-)
+from .common import TrunkBase, gru_macs, head_macs, init_, linear_macs
+from .gru import ResetGRU
+from .registry import register_policy
 
 
 @dataclass(frozen=True)

@@ -44,16 +44,9 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from .attention import masked_attention, packed_attention
-from .common import (
-    ResetGRU,
-    TrunkBase,
-    gru_macs,
-    head_macs,
-    init_,
-    is_batched,
-    linear_macs,
-    register_policy,
-)
+from .common import TrunkBase, gru_macs, head_macs, init_, linear_macs
+from .gru import ResetGRU, is_batched
+from .registry import register_policy
 
 
 @dataclass(frozen=True)

@@ -24,8 +24,9 @@ from collections.abc import Mapping
 import torch
 from torch import Tensor, nn
 
-from .common import init_, linear_macs, register_policy
+from .common import init_, linear_macs
 from .hh_attn import SIZES, HHAttnNet, HHAttnSizes, hh_attn_macs
+from .registry import register_policy
 
 LIDAR_KEY = "lidar"
 
