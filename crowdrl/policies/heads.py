@@ -12,13 +12,7 @@ from tensordict.nn import (
 from torch import Tensor, nn
 from torch import distributions as D
 
-from crowdrl.policies.common import (
-    FEATURES_KEY,
-    VALUE_KEY,
-    RecurrentTrunk,
-    init_,
-    tanh_mlp,
-)
+from crowdrl.policies.common import FEATURES_KEY, VALUE_KEY, RecurrentTrunk, init_, tanh_mlp
 
 
 class DiagNormal(D.Independent):

@@ -3,15 +3,14 @@ registered policy (`build_actor_critic`) and the per-step cost model (`policy_mf
 
 from __future__ import annotations
 
+import inspect
 from collections.abc import Callable
 from typing import Any
 
 import torch
 
 from crowdrl.policies.actor_critic import ActorCritic
-from crowdrl.policies.common import (
-    TrunkBase,
-)
+from crowdrl.policies.common import TrunkBase
 from crowdrl.registry import add, lookup
 
 PolicyBuilder = Callable[..., tuple[TrunkBase, int]]
@@ -88,9 +87,9 @@ def policy_mflops(
     """Forward cost in MFLOP per env step (trunk + actor + critic heads; matmul MACs x 2).
 
     With the defaults this is the reference architecture computed densely over all N humans.
-    `detected` / `fused` (HH Attn) give the cost of what crowdrl actually runs: per-human layers
-    for detected rows only, and the Linear pairs q/k/v -> in_proj and out_proj -> spatial_linear
-    composed into one matmul each (see `hh_attn`).
+    `detected` / `fused` (HH Attn and its lidar variant) give the cost of what crowdrl actually
+    runs: per-human layers for detected rows only, and the Linear pairs q/k/v -> in_proj and
+    out_proj -> spatial_linear composed into one matmul each (see `hh_attn`).
 
     N = 20 (E = 12 for HH Attn, E = 2 for DS-RNN): HH Attn paper 83.7, small 1.70;
     DS-RNN paper 11.9, small 0.97 (E = 12: 12.0 and 0.98).
@@ -98,5 +97,12 @@ def policy_mflops(
     _policy(policy)
     if policy not in POLICY_MACS:
         raise ValueError(f"policy {policy!r} was registered without macs: no cost model")
-    extra = {"detected": detected, "fused": fused} if policy == "hh_attn" else {}
-    return 2.0 * POLICY_MACS[policy](size, num_humans, edge_dim, **extra) / 1e6
+    macs = POLICY_MACS[policy]
+    # the options of what is actually run, passed only when asked for (a cost model that has
+    # none, e.g. DS-RNN's, is dense already)
+    extra = {k: v for k, v in (("detected", detected), ("fused", fused)) if v not in (None, False)}
+    try:
+        inspect.signature(macs).bind(size, num_humans, edge_dim, **extra)
+    except TypeError:
+        raise ValueError(f"policy {policy!r}: its cost model takes no {sorted(extra)}") from None
+    return 2.0 * macs(size, num_humans, edge_dim, **extra) / 1e6
