@@ -166,6 +166,38 @@ def test_no_obstacles_is_unchanged(backend):
             *args, obstacles=obst, obstacle_vertices=nv, backend="torch"))
 
 
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_native_wall_term_agrees_with_torch_on_random_scenes(dtype):
+    """Many agents per env (more than a vector's lanes), boxes, triangles, walls, padding,
+    masked and inactive agents, some inside a box and one on an edge: the native kernel (its
+    wall term vectorised over the agents) equals the torch function to rounding."""
+    if not social_force_native.native_available():
+        pytest.skip(f"native social force unavailable: {social_force_native.native_error}")
+    g = torch.Generator().manual_seed(3)
+    b, n = 256, 19
+    pos = torch.rand(b, n, 2, generator=g, dtype=dtype) * 10 - 5
+    pos[:, 0] = torch.tensor([0.0, -1.0], dtype=dtype)  # on the edge y = -1 of the box below
+    centre = torch.rand(b, 5, 1, 2, generator=g, dtype=dtype) * 8 - 4
+    centre[:, 0] = 0.0
+    half = 0.2 + torch.rand(b, 5, 1, 1, generator=g, dtype=dtype)
+    half[:, 0] = 1.0
+    sq = torch.tensor([[-1.0, -1.0], [1.0, -1.0], [1.0, 1.0], [-1.0, 1.0]], dtype=dtype)
+    obst = centre + half * sq
+    obst[:, 4, 2:] = 0.0  # a wall segment
+    nv = torch.tensor([4, 4, 4, 0, 2]).expand(b, 5).clone()
+    nv[::2, 1] = 3  # a triangle
+    args = dict(vel=torch.rand(b, n, 2, generator=g, dtype=dtype) - 0.5,
+                goal=torch.rand(b, n, 2, generator=g, dtype=dtype) * 10 - 5,
+                radius=0.2 + 0.2 * torch.rand(b, n, generator=g, dtype=dtype),
+                v_pref=0.5 + torch.rand(b, n, generator=g, dtype=dtype),
+                mask=torch.rand(b, n, generator=g) < 0.9,
+                active=torch.rand(b, n, generator=g) < 0.95, obstacles=obst, obstacle_vertices=nv)
+    out = {k: social_force_velocities(pos, backend=k, **args) for k in ("torch", "native")}
+    torch.testing.assert_close(out["native"], out["torch"])
+    inside = (pos.abs() < 1.0).all(-1) & args["mask"] & args["active"]
+    assert inside.any()  # some agents are pushed out of the centre box
+
+
 def test_make_layout_and_box():
     square = box(0.0, 0.0, 2.0, 2.0)
     assert square == [(-1.0, -1.0), (1.0, -1.0), (1.0, 1.0), (-1.0, 1.0)]

@@ -14,7 +14,8 @@
 // op crowdrl_sf::social_force_velocities_obst(the same ..., obstacles [S,P,V,2],
 //     obstacle_vertices [S,P] int64, float wall_A, float wall_B): plus the wall term
 //     sum_W wall_A exp((r_i - d_iW) / wall_B) n_iW against the nearest point of each polygon
-//     (crowdrl.sim.social_force.wall_force; d_iW negative inside, n_iW the outward normal).
+//     (crowdrl.sim.social_force.wall_force; d_iW negative inside, n_iW the outward normal),
+//     each env's edges gathered once and the term vectorised over its agents (addWalls).
 
 #include <ATen/Dispatch.h>
 #include <ATen/Parallel.h>
@@ -70,33 +71,93 @@ struct Walls {
   T A = T(0), B = T(1);
 };
 
-// Adds the wall term of the polygon `verts` (nv vertices, counterclockwise; 2: a segment) on
-// the agent at (px, py) with radius ra to (fx, fy).
+// The valid edges of one batch element's polygons, computed once for all its agents: per edge
+// (a_x, a_y, e_x, e_y, max(|e|^2, min)) with e = b - a (a wall segment has one edge), and per
+// polygon its edge range and whether it is a polygon (3+ vertices: it has an inside).
 template <typename T>
-inline void addWallForce(T px, T py, T ra, const T* verts, int64_t nv, T A, T B, T& fx, T& fy) {
-  T best = std::numeric_limits<T>::infinity(), qx = T(0), qy = T(0);
-  bool inside = nv >= 3;
-  const int64_t edges = nv == 2 ? 1 : nv;
-  for (int64_t e = 0; e < edges; ++e) {
-    const T ax = verts[2 * e], ay = verts[2 * e + 1];
-    const int64_t f = e + 1 < nv ? e + 1 : 0;
-    const T ex = verts[2 * f] - ax, ey = verts[2 * f + 1] - ay;
-    const T lenSq = std::max(ex * ex + ey * ey, std::numeric_limits<T>::min());
-    const T t = std::min(std::max(((px - ax) * ex + (py - ay) * ey) / lenSq, T(0)), T(1));
-    const T cx = ax + t * ex, cy = ay + t * ey;
-    const T d = std::sqrt((px - cx) * (px - cx) + (py - cy) * (py - cy));
-    if (d < best) {
-      best = d;
-      qx = cx;
-      qy = cy;
+struct WallEdges {
+  std::vector<T> edges;  // [E, 5]
+  std::vector<int64_t> first;  // [Q + 1]
+  std::vector<char> closed;  // [Q]
+  int64_t q = 0;
+
+  void gather(const Walls<T>& walls, int64_t s) {
+    edges.resize(5 * walls.p * walls.v);
+    first.resize(walls.p + 1);
+    closed.resize(walls.p);
+    int64_t k = 0;
+    q = 0;
+    first[0] = 0;
+    for (int64_t i = 0; i < walls.p; ++i) {
+      const int64_t nv = walls.counts[s * walls.p + i];
+      if (nv <= 0) continue;
+      const T* vt = walls.verts + 2 * walls.v * (s * walls.p + i);
+      const int64_t ne = nv == 2 ? 1 : nv;
+      for (int64_t e = 0; e < ne; ++e, ++k) {
+        const T ax = vt[2 * e], ay = vt[2 * e + 1];
+        const int64_t f = e + 1 < nv ? e + 1 : 0;
+        const T ex = vt[2 * f] - ax, ey = vt[2 * f + 1] - ay;
+        T* ed = edges.data() + 5 * k;
+        ed[0] = ax;
+        ed[1] = ay;
+        ed[2] = ex;
+        ed[3] = ey;
+        ed[4] = std::max(ex * ex + ey * ey, std::numeric_limits<T>::min());
+      }
+      closed[q] = nv >= 3;
+      first[++q] = k;
     }
-    inside = inside && ex * (py - ay) - ey * (px - ax) >= T(0);
   }
-  if (!(best > T(0)) || !std::isfinite(best)) return;  // on the boundary: no direction
-  const T sign = inside ? T(-1) : T(1);
-  const T w = A * std::exp((ra - sign * best) / B) * (sign / best);
-  fx += w * (px - qx);
-  fy += w * (py - qy);
+};
+
+// Adds the wall term of every polygon of `wall` on the agents at `px`, `py` with radii `ra`
+// (n of them, the arrays padded to a whole number of vectors, np) to `fx`, `fy`, in polygon
+// order. Per polygon the nearest point is the first edge's of least distance, and an agent on
+// the boundary (distance 0) gets none. Branch-free loops over the agents, so they vectorise; the
+// exp is the shared vector one (crowdrl/csrc/vec_math.h). `buf` holds 6 np-long scratch rows.
+template <typename T>
+inline void addWalls(const T* px, const T* py, const T* ra, int64_t n, int64_t np,
+                     const WallEdges<T>& wall, T A, T B, T* fx, T* fy, T* buf) {
+  T *best = buf, *qx = buf + np, *qy = buf + 2 * np, *ins = buf + 3 * np, *arg = buf + 4 * np,
+    *sgn = buf + 5 * np;
+  const T inf = std::numeric_limits<T>::infinity();
+  for (int64_t q = 0; q < wall.q; ++q) {
+    const T closed = wall.closed[q] ? T(1) : T(0);
+    for (int64_t j = 0; j < np; ++j) {
+      best[j] = inf;
+      qx[j] = T(0);
+      qy[j] = T(0);
+      ins[j] = closed;
+    }
+    for (int64_t e = wall.first[q]; e < wall.first[q + 1]; ++e) {
+      const T* ed = wall.edges.data() + 5 * e;
+      const T ax = ed[0], ay = ed[1], ex = ed[2], ey = ed[3], len = ed[4];
+      for (int64_t j = 0; j < np; ++j) {
+        T t = ((px[j] - ax) * ex + (py[j] - ay) * ey) / len;
+        t = t < T(0) ? T(0) : t;
+        t = T(1) < t ? T(1) : t;
+        const T cx = ax + t * ex, cy = ay + t * ey;
+        const T dx = px[j] - cx, dy = py[j] - cy;
+        const T d = std::sqrt(dx * dx + dy * dy);
+        const bool nearer = d < best[j];
+        best[j] = nearer ? d : best[j];
+        qx[j] = nearer ? cx : qx[j];
+        qy[j] = nearer ? cy : qy[j];
+        ins[j] = ex * (py[j] - ay) - ey * (px[j] - ax) >= T(0) ? ins[j] : T(0);
+      }
+    }
+    for (int64_t j = 0; j < np; ++j) {
+      sgn[j] = ins[j] > T(0) ? T(-1) : T(1);
+      arg[j] = (ra[j] - sgn[j] * best[j]) / B;
+    }
+    for (int64_t j = 0; j < np; j += VT<T>::W) vstore(arg + j, vexp(vload(arg + j)));
+    for (int64_t j = 0; j < n; ++j) {
+      const bool ok = best[j] > T(0) && best[j] < inf;  // not on the boundary, an edge seen
+      const T w = ok ? A * arg[j] * (sgn[j] / best[j]) : T(0);
+      fx[j] += w * (px[j] - qx[j]);
+      fy[j] += w * (py[j] - qy[j]);
+    }
+  }
 }
 
 template <typename T>
@@ -106,6 +167,9 @@ inline void solveImpl(const T* pos, const T* vel, const T* goal, const T* radius
   const T tiny = T(1e-12);
   std::vector<T> fx(n), fy(n), keep(n), dxs(n), dys(n);
   std::vector<T> w(n + VT<T>::W), scale(n + VT<T>::W);  // whole vectors for vexp
+  WallEdges<T> wall;
+  const int64_t np = (n + VT<T>::W - 1) / VT<T>::W * VT<T>::W;
+  std::vector<T> wpos(walls.verts != nullptr ? 3 * np : 0, T(0)), wbuf(wpos.size() * 2);
   for (int64_t s = s0; s < s1; ++s) {
     const int64_t o = s * n;
     for (int64_t i = 0; i < n; ++i) {
@@ -131,6 +195,16 @@ inline void solveImpl(const T* pos, const T* vel, const T* goal, const T* radius
       fx[i] += sx;
       fy[i] += sy;
     }
+    if (walls.verts != nullptr) {  // the wall term of every polygon, vectorised over agents
+      wall.gather(walls, s);
+      for (int64_t i = 0; i < n; ++i) {
+        wpos[i] = pos[2 * (o + i)];
+        wpos[np + i] = pos[2 * (o + i) + 1];
+        wpos[2 * np + i] = radius[o + i];
+      }
+      addWalls(wpos.data(), wpos.data() + np, wpos.data() + 2 * np, n, np, wall, walls.A,
+               walls.B, fx.data(), fy.data(), wbuf.data());
+    }
     for (int64_t i = 0; i < n; ++i) {
       const int64_t a = o + i;
       T* res = out + 2 * a;
@@ -144,16 +218,6 @@ inline void solveImpl(const T* pos, const T* vel, const T* goal, const T* radius
         res[0] = vx;
         res[1] = vy;
         continue;
-      }
-      if (walls.verts != nullptr) {
-        for (int64_t q = 0; q < walls.p; ++q) {
-          const int64_t nv = walls.counts[s * walls.p + q];
-          if (nv > 0) {
-            addWallForce(pos[2 * a], pos[2 * a + 1], radius[a],
-                         walls.verts + 2 * walls.v * (s * walls.p + q), nv, walls.A, walls.B,
-                         fx[i], fy[i]);
-          }
-        }
       }
       const T gx = goal[2 * a] - pos[2 * a], gy = goal[2 * a + 1] - pos[2 * a + 1];
       const T dg = std::max(std::sqrt(gx * gx + gy * gy), tiny);
