@@ -26,7 +26,8 @@ __all__ = ["EXT", "lidar_scan_native", "line_of_sight_native", "native_available
 EXT = NativeExtension(
     "lidar", [Path(__file__).resolve().parent / "csrc" / "lidar.cpp"],
     ops_namespace("crowdrl_lidar", "lidar_scan", "line_of_sight", "point_distance"),
-    extra_cflags=["-O3", "-fopenmp", "-ffp-contract=off"], extra_ldflags=["-fopenmp"],
+    extra_cflags=["-O3", "-fopenmp", "-ffp-contract=off", "-fno-math-errno"],
+    extra_ldflags=["-fopenmp"],
     what="native lidar backend")
 
 native_error: str | None

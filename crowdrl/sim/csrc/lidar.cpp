@@ -33,6 +33,12 @@
 #include <limits>
 #include <vector>
 
+#if defined(__GNUC__) && !defined(__clang__) && defined(__x86_64__)
+#define LIDAR_CLONES __attribute__((target_clones("arch=x86-64-v4", "arch=x86-64-v3", "default")))
+#else
+#define LIDAR_CLONES
+#endif
+
 namespace {
 
 template <typename T>
@@ -129,51 +135,69 @@ inline bool nearSegment(T rx, T ry, T wx, T wy, T rad) {
   return dx * dx + dy * dy <= rad * rad;
 }
 
+// One batch element's scan, vectorised over the rays: every valid edge and every masked-in
+// human disc is tested against all rays in branch-free loops, each hit lowering the ray's range
+// (a minimum, so the order of the tests does not change it). `buf` holds 4 R scratch values.
 template <typename T>
-void scan(const Scene<T>& sc, int64_t s, T* out, Polys<T>& polys) {
-  const T ox = sc.origin[2 * s], oy = sc.origin[2 * s + 1];
+inline void scanRaysImpl(const Scene<T>& sc, int64_t s, T* best, Polys<T>& polys, T* buf) {
+  const T ox = sc.origin[2 * s], oy = sc.origin[2 * s + 1], range = sc.maxRange;
+  const int64_t nr = sc.r;
   const T* verts = sc.verts + 2 * sc.v * sc.p * s;
   const int64_t* counts = sc.counts + sc.p * s;
   bool in = false;
   for (int64_t q = 0; q < sc.p && !in; ++q) in = inside(ox, oy, verts + 2 * sc.v * q, counts[q]);
+  for (int64_t j = sc.n * s; j < sc.n * (s + 1) && !in; ++j) {  // or inside a human disc
+    const T wx = sc.hpos[2 * j] - ox, wy = sc.hpos[2 * j + 1] - oy;
+    in = sc.hmask[j] && (wx * wx + wy * wy) - sc.hrad[j] * sc.hrad[j] <= T(0);
+  }
+  for (int64_t k = 0; k < nr; ++k) best[k] = in ? T(0) : range;
+  if (in) return;
+  T *ux = buf, *uy = buf + nr, *rx = buf + 2 * nr, *ry = buf + 3 * nr;
+  const T* d = sc.dirs + 2 * nr * s;
+  for (int64_t k = 0; k < nr; ++k) {
+    ux[k] = d[2 * k];
+    uy[k] = d[2 * k + 1];
+    rx[k] = (ox + range * ux[k]) - ox;
+    ry[k] = (oy + range * uy[k]) - oy;
+  }
   polys.gather(verts, counts, sc.p, sc.v);
-  T* edges = polys.edges.data();
-  for (int64_t k = 0; k < polys.first[polys.q]; ++k) {  // w = a - o
-    edges[4 * k] -= ox;
-    edges[4 * k + 1] -= oy;
-  }
-  for (int64_t k = 0; k < sc.r; ++k) {
-    const T ux = sc.dirs[2 * (s * sc.r + k)], uy = sc.dirs[2 * (s * sc.r + k) + 1];
-    T best = in ? T(0) : sc.maxRange;
-    const T rx = (ox + sc.maxRange * ux) - ox, ry = (oy + sc.maxRange * uy) - oy;
-    for (int64_t q = 0; q < polys.q && best > T(0); ++q) {
-      const T* c = polys.circles.data() + 3 * q;
-      const T wx = c[0] - ox, wy = c[1] - oy, b = wx * ux + wy * uy;
-      if (b - c[2] > best || !nearSegment(rx, ry, wx, wy, c[2])) continue;
-      for (int64_t e = polys.first[q]; e < polys.first[q + 1]; ++e) {
-        const T* ed = edges + 4 * e;
-        T tn, denom;
-        if (crosses(rx, ry, ed[2], ed[3], ed[0], ed[1], tn, denom))
-          best = std::min(best, (tn / denom) * sc.maxRange);
-      }
+  const T* edges = polys.edges.data();
+  for (int64_t e = 0; e < polys.first[polys.q]; ++e) {
+    const T wx = edges[4 * e] - ox, wy = edges[4 * e + 1] - oy;
+    const T sx = edges[4 * e + 2], sy = edges[4 * e + 3];
+    for (int64_t k = 0; k < nr; ++k) {  // the segment o -> o + r crosses the edge (crosses())
+      const T denom = rx[k] * sy - ry[k] * sx;
+      const T tn = wx * sy - wy * sx, un = wx * ry[k] - wy * rx[k];
+      const bool hit = (denom > T(0) && tn >= T(0) && tn <= denom && un >= T(0) && un <= denom) ||
+                       (denom < T(0) && tn <= T(0) && tn >= denom && un <= T(0) && un >= denom);
+      const T at = (tn / denom) * range;
+      best[k] = hit && at < best[k] ? at : best[k];
     }
-    for (int64_t j = 0; j < sc.n && best > T(0); ++j) {
-      const int64_t h = s * sc.n + j;
-      if (!sc.hmask[h]) continue;
-      const T wx = sc.hpos[2 * h] - ox, wy = sc.hpos[2 * h + 1] - oy;
-      const T b = wx * ux + wy * uy;
-      const T c = (wx * wx + wy * wy) - sc.hrad[h] * sc.hrad[h];
-      if (c <= T(0)) {
-        best = T(0);
-        continue;
-      }
+  }
+  for (int64_t j = sc.n * s; j < sc.n * (s + 1); ++j) {
+    if (!sc.hmask[j]) continue;
+    const T wx = sc.hpos[2 * j] - ox, wy = sc.hpos[2 * j + 1] - oy;
+    const T c = (wx * wx + wy * wy) - sc.hrad[j] * sc.hrad[j];  // > 0: the origin is outside
+    for (int64_t k = 0; k < nr; ++k) {
+      const T b = wx * ux[k] + wy * uy[k];
       const T disc = b * b - c;
-      if (disc < T(0) || b < T(0)) continue;  // missed, or behind (then t < 0)
-      const T t = b - std::sqrt(disc);
-      if (t >= T(0)) best = std::min(best, t);
+      const T t = b - std::sqrt(disc);  // NaN where disc < 0: not a hit
+      const bool hit = disc >= T(0) && b >= T(0) && t >= T(0) && t < best[k];
+      best[k] = hit ? t : best[k];
     }
-    out[s * sc.r + k] = best;
   }
+}
+
+// one entry point per dtype, compiled for AVX-512 / AVX2 / baseline (dispatch at load time; no
+// FMA contraction, -ffp-contract=off, so every variant gives the same bits)
+LIDAR_CLONES void scanRays(const Scene<float>& sc, int64_t s, float* best, Polys<float>& polys,
+                           float* buf) {
+  scanRaysImpl(sc, s, best, polys, buf);
+}
+
+LIDAR_CLONES void scanRays(const Scene<double>& sc, int64_t s, double* best,
+                           Polys<double>& polys, double* buf) {
+  scanRaysImpl(sc, s, best, polys, buf);
 }
 
 at::Tensor lidarScan(const at::Tensor& origin, const at::Tensor& dirs, const at::Tensor& obstacles,
@@ -209,7 +233,8 @@ at::Tensor lidarScan(const at::Tensor& origin, const at::Tensor& dirs, const at:
     scalar_t* o = out.mutable_data_ptr<scalar_t>();
     at::parallel_for(0, s, grain, [&](int64_t s0, int64_t s1) {
       Polys<scalar_t> polys(p, v);
-      for (int64_t b = s0; b < s1; ++b) scan(sc, b, o, polys);
+      std::vector<scalar_t> buf(4 * r);
+      for (int64_t b = s0; b < s1; ++b) scanRays(sc, b, o + b * r, polys, buf.data());
     });
   });
   return out;
