@@ -9,14 +9,21 @@ from typing import Any
 
 
 def cpu_model() -> str:
-    """The CPU's model name (``/proc/cpuinfo``; else what ``platform`` knows)."""
+    """The CPU's model name (``/proc/cpuinfo``; else what ``platform`` knows) and the vector ISA
+    torch's kernels use on it, e.g. ``"AMD EPYC (AVX512)"``: machines sold under one name differ
+    in their vector units (an AMD EPYC with AVX-512 and one without run the kernels at other
+    speeds and round differently)."""
+    import torch
+
+    name = platform.processor() or platform.machine()
     try:
         for line in Path("/proc/cpuinfo").read_text().splitlines():
             if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
+                name = line.split(":", 1)[1].strip()
+                break
     except OSError:
         pass
-    return platform.processor() or platform.machine()
+    return f"{name} ({torch.backends.cpu.get_cpu_capability()})"
 
 
 def machine_info() -> dict[str, Any]:

@@ -333,15 +333,19 @@ class TrainResult:
 
 def training_parts(saved: dict[str, Any] | None, update: int, commit: str | None
                    ) -> list[dict[str, Any]]:
-    """The processes that trained a run, as ``{"from_update", "commit"}`` records: the saved
-    checkpoint's (one part of unknown commit, None, if it predates these records), then this
-    process's, which starts at ``update`` and runs ``commit``. A resumed run may span code
-    versions; its parts say which updates which code trained."""
+    """The processes that trained a run, as ``{"from_update", "commit", "cpu"}`` records: the
+    saved checkpoint's (one part of unknown commit, None, if it predates these records), then
+    this process's, which starts at ``update``, runs ``commit`` on this CPU
+    (`crowdrl.machine.cpu_model`, with its vector ISA). A resumed run may span code versions
+    and machines; its parts say which updates which code trained where (CPUs with other vector
+    units round differently, so a run resumed on another one follows another trajectory)."""
+    from crowdrl.machine import cpu_model
+
     if saved is None:
         earlier: list[dict[str, Any]] = []
     else:
         earlier = [dict(p) for p in saved.get("parts", [{"from_update": 0, "commit": None}])]
-    return [*earlier, {"from_update": int(update), "commit": commit}]
+    return [*earlier, {"from_update": int(update), "commit": commit, "cpu": cpu_model()}]
 
 
 def _td_to_cpu_dict(td: TensorDictBase) -> dict[str, Any]:
@@ -447,6 +451,9 @@ def train(spec: RunSpec, cfg: TrainConfig, run_dir: str | Path, *,
         truncate_csv(run_dir / "curve.csv", update)
     else:
         run_dir.mkdir(parents=True, exist_ok=True)
+        # rows of an attempt that was cut before its first checkpoint: this one starts over
+        truncate_csv(run_dir / "progress.csv", 0)
+        truncate_csv(run_dir / "curve.csv", 0)
         env.set_seed(spec.seed)
         td = collect_env.reset()
 

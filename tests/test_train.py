@@ -6,6 +6,7 @@ import math
 import pytest
 import torch
 
+from crowdrl.machine import cpu_model
 from crowdrl.train import RunSpec, TrainConfig, preset, train
 
 SMALL_ENV = {"num_humans": 5}
@@ -63,11 +64,13 @@ def test_resume_reproduces_uninterrupted_run(tmp_path):
     train(_spec(), _cfg(), full)
     part = tmp_path / "part"
     first = train(_spec(), _cfg(total_env_steps=4 * 6 * 2), part, commit="aaa")  # 2 updates
-    assert first.parts == [{"from_update": 0, "commit": "aaa"}]
+    cpu = cpu_model()
+    assert first.parts == [{"from_update": 0, "commit": "aaa", "cpu": cpu}]
     # a crashed run: the final model is missing, the checkpoint is there
     (part / "model.pt").unlink()
     res = train(_spec(), _cfg(), part, commit="bbb")  # resumes from update 2, other code
-    assert res.parts == [{"from_update": 0, "commit": "aaa"}, {"from_update": 2, "commit": "bbb"}]
+    assert res.parts == [{"from_update": 0, "commit": "aaa", "cpu": cpu},
+                         {"from_update": 2, "commit": "bbb", "cpu": cpu}]
     again = train(_spec(), _cfg(), part, commit="ccc")  # nothing left to train: no new part
     assert again.parts == res.parts
     a = torch.load(full / "model.pt", weights_only=True)["model"]
@@ -84,9 +87,27 @@ def test_resume_reproduces_uninterrupted_run(tmp_path):
 def test_training_parts_of_a_checkpoint_without_records():
     from crowdrl.train import training_parts
 
-    assert training_parts(None, 0, "x") == [{"from_update": 0, "commit": "x"}]
+    cpu = cpu_model()
+    assert "(" in cpu  # the vector ISA is named: CPUs of one model name differ in it
+    assert training_parts(None, 0, "x") == [{"from_update": 0, "commit": "x", "cpu": cpu}]
     assert training_parts({"update": 67}, 67, "y") == [{"from_update": 0, "commit": None},
-                                                        {"from_update": 67, "commit": "y"}]
+                                                        {"from_update": 67, "commit": "y",
+                                                         "cpu": cpu}]
+
+
+def test_an_attempt_cut_before_its_first_checkpoint_starts_over(tmp_path):
+    """A run folder with rows logged by an attempt that left no checkpoint (a machine shut down
+    early): the new attempt starts at update 0 and its progress.csv holds its own rows once."""
+    full = tmp_path / "full"
+    train(_spec(), _cfg(), full)
+    cut = tmp_path / "cut"
+    cut.mkdir()
+    rows = (full / "progress.csv").read_text().splitlines()
+    (cut / "progress.csv").write_text("\n".join(rows[:3]) + "\n")  # 2 rows, no checkpoint
+    train(_spec(), _cfg(), cut)
+    got, want = _rows(cut / "progress.csv"), _rows(full / "progress.csv")
+    assert [r["update"] for r in got] == [r["update"] for r in want] == ["1", "2", "3", "4"]
+    assert [r["loss_critic"] for r in got] == [r["loss_critic"] for r in want]
 
 
 def test_resume_with_different_config_is_refused(tmp_path):
