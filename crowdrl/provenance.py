@@ -21,12 +21,16 @@ def process_commit() -> str | None:
 
 def training_parts(saved: dict[str, Any] | None, update: int, commit: str | None
                    ) -> list[dict[str, Any]]:
-    """The processes that trained a run, as ``{"from_update", "commit"}`` records: the saved
-    checkpoint's (one part of unknown commit, None, if it predates these records), then this
-    process's, which starts at ``update`` and runs ``commit``. A resumed run may span code
-    versions; its parts say which updates which code trained."""
+    """The processes that trained a run, as ``{"from_update", "commit", "cpu"}`` records: the
+    saved checkpoint's (one part of unknown commit, None, if it predates these records), then
+    this process's, which starts at ``update``, runs ``commit`` on this CPU
+    (`crowdrl.machine.cpu_model`, with its vector ISA). A resumed run may span code versions
+    and machines; its parts say which updates which code trained where (CPUs with other vector
+    units round differently, so a run resumed on another one follows another trajectory)."""
+    from crowdrl.machine import cpu_model
+
     if saved is None:
         earlier: list[dict[str, Any]] = []
     else:
         earlier = [dict(p) for p in saved.get("parts", [{"from_update": 0, "commit": None}])]
-    return [*earlier, {"from_update": int(update), "commit": commit}]
+    return [*earlier, {"from_update": int(update), "commit": commit, "cpu": cpu_model()}]

@@ -371,11 +371,11 @@ def train(spec: RunSpec, cfg: TrainConfig, run_dir: str | Path, *,
         t.load_state_dict(saved)
         print(f"[crowdrl] {run_dir}: resuming from update {t.update} of {cfg.num_updates} "
               f"({t.frames:,} env-steps, last.pt)", flush=True)
-        truncate_csv(run_dir / "progress.csv", t.update)
-        truncate_csv(run_dir / "curve.csv", t.update)
     else:
         run_dir.mkdir(parents=True, exist_ok=True)
         t.reset(spec.seed)
+    for log in ("progress.csv", "curve.csv"):  # back to the checkpoint's update (an attempt
+        truncate_csv(run_dir / log, t.update)  # cut before its first one: to no rows)
     parts = training_parts(saved, t.update, process_commit() if commit is None else commit)
     ckpt = run_dir / "checkpoints" / "last.pt"
 
