@@ -88,13 +88,15 @@ HUMAN_METRICS = ("human_delay", "human_extra_path", "human_closest")
 
 
 def cell_row(episodes: pd.DataFrame) -> dict[str, float]:
-    """SR / CR / NT / PL / ITR of one cell's ``episodes.csv`` table, each with its CI over the
-    test cases, and the human-side costs (`HUMAN_METRICS`, CIs over the episodes that count
-    them) where the table has them."""
+    """SR / CR / CR_obstacle / TR / NT / PL / ITR of one cell's ``episodes.csv`` table, each
+    with its CI over the test cases, and the human-side costs (`HUMAN_METRICS`, CIs over the
+    episodes that count them) where the table has them."""
     o = episodes["outcome"]
     ok = o == int(Outcome.GOAL)
     row = {**_with_ci("SR", ok.astype(float)),
            **_with_ci("CR", (o == int(Outcome.COLLISION)).astype(float)),
+           **_with_ci("CR_obstacle", (o == int(Outcome.COLLISION_OBSTACLE)).astype(float)),
+           **_with_ci("TR", (o == int(Outcome.TIMEOUT)).astype(float)),
            **_with_ci("NT", episodes["nav_time"][ok]), **_with_ci("PL", episodes["path_length"]),
            **_with_ci("ITR", episodes["itr"])}
     for m in HUMAN_METRICS:

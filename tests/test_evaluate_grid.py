@@ -34,10 +34,16 @@ def test_parse_grid_errors_name_the_axis(items, word):
 
 
 def test_cell_row_with_cis_over_cases():
-    ep = pd.DataFrame({"outcome": [2, 2, 3, 4], "nav_time": [10.0, 12.0, 5.0, 50.0],
-                       "path_length": [1.0, 2.0, 3.0, 4.0], "itr": [0.0, 10.0, 0.0, 10.0]})
+    ep = pd.DataFrame({"outcome": [2, 2, 3, 4, 5], "nav_time": [10.0, 12.0, 5.0, 50.0, 7.0],
+                       "path_length": [1.0, 2.0, 3.0, 4.0, 2.5],
+                       "itr": [0.0, 10.0, 0.0, 10.0, 5.0]})
     row = G.cell_row(ep)
-    assert row["SR"] == 0.5 and row["CR"] == 0.25 and row["num_cases"] == 4
+    # the outcomes: goal, goal, a human, timeout, an obstacle
+    assert (row["SR"], row["CR"], row["TR"], row["CR_obstacle"]) == (0.4, 0.2, 0.2, 0.2)
+    assert row["num_cases"] == 5
+    ep = ep.iloc[:4]
+    row = G.cell_row(ep)
+    assert row["SR"] == 0.5 and row["CR"] == 0.25 and row["CR_obstacle"] == 0.0
     assert row["NT"] == 11.0 and row["PL"] == 2.5 and row["ITR"] == 5.0
     assert row["SR_lo"] < 0.5 < row["SR_hi"] and row["NT_lo"] < 11.0 < row["NT_hi"]
     one = G.cell_row(ep.iloc[:1])

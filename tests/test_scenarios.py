@@ -263,6 +263,15 @@ def test_crowd_navigation_goals_ahead_in_the_disc():
     assert abs(turn(p[3, 4], st["human_goal"][3, 4]).item()) <= math.pi / 4 + 1e-4
 
 
+@pytest.mark.parametrize("scenario", (*NAMED, "corridor", "doorway"))
+def test_a_holonomic_robot_reads_the_crossings_heading_in_every_scenario(scenario):
+    """theta = pi/2, as circle crossing's, so a policy trained there is in distribution."""
+    env = CrowdNavEnv(3, scenario=scenario, num_humans=5, phase="test")
+    td = env.reset()
+    assert torch.equal(env.state["robot_theta"], torch.full((3,), math.pi / 2))
+    assert torch.equal(td["robot_node"][:, 6], torch.full((3,), math.pi / 2))
+
+
 @pytest.mark.parametrize("scenario", NAMED)
 def test_named_scenarios_face_the_goal_and_run_unicycle_and_float64(scenario):
     env = CrowdNavEnv(3, scenario=scenario, num_humans=5, phase="test", kinematics="unicycle",

@@ -460,8 +460,16 @@ def get_scenario(name: str) -> Scenario:
 def sample_robot(
     rng: BatchRNG, idx: torch.Tensor, cfg: SimConfig, dtype: torch.dtype
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """Robot start, goal ``[b, 2]`` and heading ``[b]`` of the envs ``idx`` (``cfg.scenario``)."""
-    return get_scenario(cfg.scenario).robot(rng, idx, cfg, dtype)
+    """Robot start, goal ``[b, 2]`` and heading ``[b]`` of the envs ``idx`` (``cfg.scenario``).
+
+    A holonomic robot's heading is pi/2 in every scenario, as in the reference's crossings: its
+    motion never uses it, but the observation does (``robot_node``'s theta), so a policy
+    trained in one scenario reads the value it was trained with in every other. A unicycle
+    robot keeps the scenario's heading."""
+    start, goal, heading = get_scenario(cfg.scenario).robot(rng, idx, cfg, dtype)
+    if cfg.kinematics == "holonomic":
+        heading = torch.full_like(heading, math.pi / 2)
+    return start, goal, heading
 
 
 def sample_obstacles(
