@@ -17,7 +17,7 @@ from crowdrl.train import RunSpec, make_env, preset, train
 # the campaign's seed-0 runs behind them; gst-tgrf-orca / gst-tgrf-sf join when theirs finish
 REQUIRED = ("constvel-tgrf-orca", "gst-tgrf-orca", "constvel-tgrf-sf", "gst-tgrf-sf",
             # Table I's [13] row and its TGRF partner at the same preset and seed (issue #32)
-            "constvel-liu-orca-s3", "constvel-tgrf-orca-s3",
+            "constvel-liu-orca-s3", "constvel-tgrf-orca-s3", "dsrnn-tgrf-orca-s3",
             # the lidar policy trained with static obstacles (issue #30)
             "constvel_lidar-tgrf-orca")
 
