@@ -385,6 +385,55 @@ class _EtaEstimate:
         return elapsed * (total - self.env_steps) / self.env_steps
 
 
+def _progress_bar(num_cases: int):
+    """A bar on a terminal, else a line now and then; with an ETA (`crowdrl.progress`)."""
+    from crowdrl.progress import Progress
+
+    return Progress(num_cases, desc="evaluate", unit="ep")
+
+
+def _hand_out_cases(nxt: TensorDictBase, done: torch.Tensor, active: torch.Tensor,
+                    next_case: int, end: int, case_offset: int) -> tuple[torch.Tensor, int]:
+    """Give the done envs the next cases, in env order (``active`` updated in place: False
+    where none is left); returns every env's case id for the reset and the next free case."""
+    done_idx = done.nonzero().squeeze(-1)
+    new = next_case + torch.arange(done_idx.numel(), device=done.device)
+    has_work = new < end
+    next_case += int(has_work.sum())
+    active[done_idx] = has_work
+    cases = nxt.get("case_id").reshape(-1).clone()
+    cases[done_idx] = torch.where(has_work, new + case_offset, cases[done_idx])
+    return cases, next_case
+
+
+def _episode_table(records: list[dict[str, torch.Tensor]], env: Any, case_offset: int,
+                   num_cases: int) -> pd.DataFrame:
+    """The finished episodes' rows as ``episodes.csv``'s table, by case id, with the
+    reference's path length (which needs each next case's start)."""
+    cols = {k: torch.cat([r[k] for r in records]).numpy() for k in records[0]}
+    df = pd.DataFrame(cols)
+    df.insert(2, "outcome_name", df["outcome"].map(OUTCOME_NAMES).fillna("other"))
+    df = df.sort_values("case_id", kind="stable").reset_index(drop=True)
+    expected = list(range(case_offset, case_offset + num_cases))
+    if df["case_id"].tolist() != expected:
+        raise RuntimeError("evaluation bookkeeping error: case ids are not each run once")
+    nxt_starts = case_starts(env, torch.as_tensor(df["case_id"].to_numpy() + 1))
+    df.insert(df.columns.get_loc("path_length") + 1, "path_length_ref",
+              reference_path_length(df, nxt_starts))
+    return df.drop(columns=["_last_seg", "_pre_final_x", "_pre_final_y"])
+
+
+def _summary(df: pd.DataFrame, env: Any, terms: list[str], case_offset: int,
+             num_cases: int) -> dict[str, Any]:
+    """``eval.json``'s summary of the episodes (checked: every case has one outcome)."""
+    summary = make_summary(df, env_info=_env_info(env), term_names=terms,
+                           case_offset=case_offset)
+    counts = summary["counts"]
+    if sum(counts.values()) != num_cases:
+        raise RuntimeError(f"outcome counts {counts} do not sum to {num_cases}")
+    return summary
+
+
 def evaluate(
     policy: Policy,
     make_env: Callable[[int], Any],
@@ -424,11 +473,7 @@ def evaluate(
     hum = _HumanAccumulators(b, int(env.cfg.num_humans), env_dev, float(env.cfg.dt))
     next_case, end = b, int(num_cases)
     records: list[dict[str, torch.Tensor]] = []
-    bar = None
-    if progress:  # a bar on a terminal, else a line now and then; with an ETA
-        from crowdrl.progress import Progress
-
-        bar = Progress(num_cases, desc="evaluate", unit="ep")
+    bar = _progress_bar(num_cases) if progress else None
     eta = _EtaEstimate(int(num_cases), max_steps=round(float(env.cfg.time_limit) / dt))
     with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
         n_active = b
@@ -451,130 +496,25 @@ def evaluate(
                 eta.finished(records[-1])
                 if bar is not None:
                     bar.update(int(finished.numel()), eta=eta.seconds())
-            # hand out the next cases to the done envs, in env order
-            done_idx = done.nonzero().squeeze(-1)
-            new = next_case + torch.arange(done_idx.numel(), device=env_dev)
-            has_work = new < end
-            next_case += int(has_work.sum())
-            active[done_idx] = has_work
+            cases, next_case = _hand_out_cases(nxt, done, active, next_case, end, case_offset)
             n_active = int(active.sum())
             if n_active == 0:
                 break
-            cases = nxt.get("case_id").reshape(-1).clone()
-            cases[done_idx] = torch.where(has_work, new + case_offset, cases[done_idx])
             td = step_mdp(td, keep_other=True, exclude_action=False)
-            td.set("case_id", cases)
-            td.set("_reset", done.reshape(b, 1))
-            td = env.reset(td)
+            td = env.reset(td.set("case_id", cases).set("_reset", done.reshape(b, 1)))
             acc.start(done, td)
             alone.start(done)
             hum.start(done)
     if bar is not None:
         bar.close()
-    cols = {k: torch.cat([r[k] for r in records]).numpy() for k in records[0]}
-    df = pd.DataFrame(cols)
-    df.insert(2, "outcome_name", df["outcome"].map(OUTCOME_NAMES).fillna("other"))
-    df = df.sort_values("case_id", kind="stable").reset_index(drop=True)
-    expected = list(range(case_offset, case_offset + num_cases))
-    if df["case_id"].tolist() != expected:
-        raise RuntimeError("evaluation bookkeeping error: case ids are not each run once")
-    nxt_starts = case_starts(env, torch.as_tensor(df["case_id"].to_numpy() + 1))
-    df.insert(df.columns.get_loc("path_length") + 1, "path_length_ref",
-              reference_path_length(df, nxt_starts))
-    df = df.drop(columns=["_last_seg", "_pre_final_x", "_pre_final_y"])
-    summary = make_summary(df, env_info=_env_info(env), term_names=terms,
-                           case_offset=case_offset)
-    counts = summary["counts"]
-    if sum(counts.values()) != num_cases:
-        raise RuntimeError(f"outcome counts {counts} do not sum to {num_cases}")
-    result = EvalResult(summary=summary, episodes=df)
+    df = _episode_table(records, env, case_offset, num_cases)
+    result = EvalResult(summary=_summary(df, env, terms, case_offset, num_cases), episodes=df)
     if out_dir is not None:
         result.write(out_dir)
     return result
 
 
-def main(argv: list[str] | None = None) -> dict[str, Any]:
-    """``python -m crowdrl.evaluate RUN [--cases 500] [--out DIR]``: evaluate a trained policy.
+if __name__ == "__main__":  # python -m crowdrl.evaluate: the command line's own module
+    from crowdrl.evaluate_cli import main
 
-    RUN is a run directory (its ``model.pt``, else ``checkpoints/last.pt``) or a model /
-    checkpoint file. Prints the summary as JSON; ``--out`` also writes ``eval.json`` and
-    ``episodes.csv`` there (refusing to replace an existing ``eval.json`` without
-    ``--overwrite``). ``--grid AXIS=V1,V2 ...`` (``scenario``, ``humans``, ``env.<field>``)
-    evaluates the policy on every cell instead and writes ``grid.csv`` and ``grid_sr.png`` into
-    ``--out`` (:mod:`crowdrl.evaluate_grid`).
-    """
-    import argparse
-
-    from crowdrl.policy import load
-
-    ap = argparse.ArgumentParser(prog="python -m crowdrl.evaluate",
-                                 description="Evaluate a trained policy on the fixed test cases.")
-    ap.add_argument("run", help="run directory, model / checkpoint file, or pretrained:<name>")
-    ap.add_argument("--cases", type=int, default=500, help="number of test cases (500)")
-    ap.add_argument("--case-offset", type=int, default=0, help="first test case (0)")
-    ap.add_argument("--batch", type=int, default=100, help="envs run at once (100)")
-    ap.add_argument("--device", default="cpu")
-    ap.add_argument("--threads", type=int, default=0, help="torch threads (0: torch default)")
-    ap.add_argument("--out", type=Path, default=None, help="write eval.json / episodes.csv here")
-    ap.add_argument("--overwrite", action="store_true", help="replace an existing eval.json")
-    ap.add_argument("--no-progress", action="store_true")
-    ap.add_argument("--grid", nargs="+", metavar="AXIS=V1,V2", default=None,
-                    help="evaluate every cell of scenario=..., humans=..., env.<field>=... and "
-                         "write grid.csv and grid_sr.png into --out (crowdrl.evaluate_grid)")
-    args = ap.parse_args(argv)
-    if args.cases < 1 or args.batch < 1 or args.case_offset < 0:
-        ap.error("--cases and --batch must be >= 1 and --case-offset >= 0")
-    if not args.run.startswith("pretrained:") and not Path(args.run).exists():
-        ap.error(f"{args.run} does not exist (expected a run directory, a checkpoint file or "
-                 "pretrained:<name>)")
-    grid = None
-    if args.grid is not None:
-        from crowdrl.evaluate_grid import parse_grid
-
-        try:
-            grid = parse_grid(args.grid)
-        except ValueError as e:
-            ap.error(str(e))
-        if args.out is None:
-            ap.error("--grid needs --out (where grid.csv and grid_sr.png go)")
-    written = "grid.csv" if grid is not None else "eval.json"
-    if args.out is not None and (args.out / written).exists() and not args.overwrite:
-        ap.error(f"{args.out / written} exists; pass --overwrite to replace it")
-    if args.threads:
-        torch.set_num_threads(args.threads)
-    try:
-        pol = load(args.run, device=args.device)
-    except (ValueError, FileNotFoundError) as e:
-        ap.exit(2, f"python -m crowdrl.evaluate: error: {e}\n")
-    if grid is not None:
-        return _main_grid(pol, grid, args)
-    try:
-        res = evaluate(pol.step, lambda n: pol.make_env(n), num_cases=args.cases,
-                       batch_size=args.batch, case_offset=args.case_offset, device=args.device,
-                       progress=not args.no_progress, out_dir=args.out)
-    except KeyboardInterrupt:
-        ap.exit(130, "python -m crowdrl.evaluate: interrupted, nothing written\n")
-    keys = ("num_cases", "SR", "CR", "TR", "NT", "PL", "ITR", "SD")
-    print(json.dumps({k: res.summary[k] for k in keys if k in res.summary}, indent=2))
-    return res.summary
-
-
-def _main_grid(pol: Any, grid: dict[str, list[Any]], args: Any) -> dict[str, Any]:
-    """``main --grid``: the grid table (grid.csv) and its SR heatmap (grid_sr.png) in --out."""
-    from crowdrl.evaluate_grid import run_grid, write_grid
-
-    try:
-        table = run_grid(pol, grid, num_cases=args.cases, batch_size=args.batch,
-                         device=args.device, case_offset=args.case_offset,
-                         progress=not args.no_progress)
-    except ValueError as e:
-        raise SystemExit(f"python -m crowdrl.evaluate: error: {e}") from None
-    except KeyboardInterrupt:
-        raise SystemExit("python -m crowdrl.evaluate: interrupted, nothing written") from None
-    write_grid(table, list(grid), args.out)
-    print(table.to_string(index=False))
-    return {"grid": {k: list(v) for k, v in grid.items()}, "cells": table.to_dict("records")}
-
-
-if __name__ == "__main__":
     main()

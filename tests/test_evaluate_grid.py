@@ -6,7 +6,7 @@ import pandas as pd
 import pytest
 
 from crowdrl import evaluate_grid as G
-from crowdrl.evaluate import main
+from crowdrl.evaluate_cli import main
 
 
 def test_parse_grid_and_cells():
@@ -137,8 +137,8 @@ def test_a_run_evaluates_its_eval_grid_before_it_is_complete(tmp_path):
 
 
 def test_the_eval_grid_is_not_part_of_a_runs_identity():
-    from crowdrl.run import _comparable, _diff
+    from crowdrl.experiment.spec import comparable, record_diff
 
     old = {"seed": 0, "eval": {"num_cases": 500}}  # written before eval.grid existed
     new = {"seed": 0, "eval": {"num_cases": 500, "grid": ["humans=orca,sf"]}}
-    assert _diff(_comparable(old), _comparable(new)) == []
+    assert record_diff(comparable(old), comparable(new)) == []

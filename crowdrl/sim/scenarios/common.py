@@ -14,11 +14,11 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
+from typing import TYPE_CHECKING
 
 import torch
 from torch import Tensor
 
-from crowdrl.sim.config import SimConfig
 from crowdrl.sim.obstacles import circles_clear, make_layout
 from crowdrl.sim.rng import BatchRNG
 from crowdrl.sim.scenario import (
@@ -32,6 +32,9 @@ from crowdrl.sim.scenario import (
     obstacle_clearance,
     sample_attributes,
 )
+
+if TYPE_CHECKING:
+    from crowdrl.sim.config import SimConfig
 
 Layout = tuple[Tensor, Tensor]  # (obstacles [b, P, V, 2], obstacle_vertices [b, P])
 
