@@ -49,6 +49,23 @@ def run(ac, td):
     return td
 
 
+def step_through(ac, seq, h0):
+    """Run the ``[B, T]`` observations ``seq`` one step at a time from the hidden state ``h0``,
+    as the rollout does: the stacked ``loc`` and ``state_value`` ``[B, T, ...]`` and the last
+    hidden state."""
+    state = dict(h0)
+    locs, values = [], []
+    for t in range(seq.shape[1]):
+        step = seq[:, t].clone()
+        for k, v in state.items():
+            step["recurrent_state", k] = v
+        step = run(ac, step)
+        locs.append(step["loc"])
+        values.append(step["state_value"])
+        state = {k: step["next", "recurrent_state", k] for k in state}
+    return torch.stack(locs, 1), torch.stack(values, 1), state
+
+
 POLICY_SIZES = [(p, s) for p in ("hh_attn", "dsrnn") for s in ("paper", "small")]
 
 
@@ -287,24 +304,15 @@ def test_sequence_mode_equals_single_steps(policy: str, size: str) -> None:
     is_init[0, 3] = is_init[1, 5] = is_init[2, 0] = True
     seq["is_init"] = is_init
     h0 = {k: torch.randn(B, *s) for k, s in ac.state_shapes.items()}
-    state = dict(h0)
-    locs, values = [], []
-    for t in range(T):
-        step = seq[:, t].clone()
-        for k, v in state.items():
-            step["recurrent_state", k] = v
-        step = run(ac, step)
-        locs.append(step["loc"])
-        values.append(step["state_value"])
-        state = {k: step["next", "recurrent_state", k] for k in state}
+    locs, values, state = step_through(ac, seq, h0)
     # the stored rollout state: h0 at t=0, then whatever (only t=0 is read)
     for k, s in ac.state_shapes.items():
         stored = torch.randn(B, T, *s)
         stored[:, 0] = h0[k]
         seq["recurrent_state", k] = stored
     out = run(ac, seq)
-    torch.testing.assert_close(out["loc"], torch.stack(locs, 1), atol=2e-5, rtol=1e-4)
-    torch.testing.assert_close(out["state_value"], torch.stack(values, 1), atol=2e-5, rtol=1e-4)
+    torch.testing.assert_close(out["loc"], locs, atol=2e-5, rtol=1e-4)
+    torch.testing.assert_close(out["state_value"], values, atol=2e-5, rtol=1e-4)
     for k in state:
         torch.testing.assert_close(
             out["next", "recurrent_state", k][:, -1], state[k], atol=2e-5, rtol=1e-4

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 import torch
-from test_policies import make_obs, run
+from test_policies import make_obs, run, step_through
 
 from crowdrl.experiment import RunSpec, make_actor_critic
 from crowdrl.methods import get_method
@@ -63,18 +63,10 @@ def test_output_depends_on_the_scan_and_sequence_mode_matches_steps() -> None:
     # sequence mode (the PPO update) = single steps (the rollout), as for HH Attn
     B, T = 2, 5
     seq = with_scan(make_obs((B, T), n=N, seed=2))
-    state = {k: torch.zeros(B, *s) for k, s in ac.state_shapes.items()}
-    locs = []
-    for t in range(T):
-        step = seq[:, t].clone()
-        for k, v in state.items():
-            step["recurrent_state", k] = v
-        step = run(ac, step)
-        locs.append(step["loc"])
-        state = {k: step["next", "recurrent_state", k] for k in state}
+    locs, _, _ = step_through(ac, seq, {k: torch.zeros(B, *s) for k, s in ac.state_shapes.items()})
     for k, s in ac.state_shapes.items():
         seq["recurrent_state", k] = torch.zeros(B, T, *s)
-    torch.testing.assert_close(run(ac, seq)["loc"], torch.stack(locs, 1), atol=2e-5, rtol=1e-4)
+    torch.testing.assert_close(run(ac, seq)["loc"], locs, atol=2e-5, rtol=1e-4)
 
 
 def test_bad_sizes_are_one_line_errors() -> None:
