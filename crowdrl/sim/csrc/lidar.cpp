@@ -6,10 +6,10 @@
 //   range = min(max_range, first obstacle edge hit, first human disc hit), 0 inside a polygon,
 // with the torch code's expressions: an edge a -> b is hit where the segment o -> o + max_range u
 // crosses it (parameter t in [0, 1], range t * max_range; parallel never hits); a disc (c, rho)
-// at b - sqrt(b^2 - (|w|^2 - rho^2)), w = c - o, b = w.u, 0 when o is inside it. One pass per
-// ray instead of [B, R, P, V] temporaries; the range tests are made on the numerators (no
-// division unless an edge is hit, no root unless a disc is ahead), so it agrees with the torch
-// function to rounding.
+// at b - sqrt(b^2 - (|w|^2 - rho^2)), w = c - o, b = w.u, 0 when o is inside it. Per batch
+// element, every valid edge and disc is tested against all rays at once (scanRays, vectorised
+// over the rays) instead of [B, R, P, V] temporaries; it agrees with the torch function to
+// rounding.
 //
 // op crowdrl_lidar::lidar_scan(origin [S,2], dirs [S,R,2], obstacles [S,P,V,2],
 //     obstacle_vertices [S,P] int64, human_pos [S,N,2], human_radius [S,N], human_mask [S,N] bool,
@@ -76,9 +76,10 @@ inline bool crosses(T rx, T ry, T sx, T sy, T wx, T wy, T& tn, T& denom) {
 }
 
 // The obstacles of one batch element: the valid edges as (a, b - a) (a wall segment has one
-// edge, a polygon nv) and per polygon a circle holding it (centre, radius padded so rounding
-// never puts a vertex outside) with its edge range, which lets a ray or segment that passes
-// the circle skip the polygon's edges (a cull only: every edge test that counts is made).
+// edge, a polygon nv) with each polygon's edge range and, if asked (`circles`), a circle holding
+// it (centre, radius padded so rounding never puts a vertex outside), which lets a segment that
+// passes the circle skip the polygon's edges (line_of_sight's cull: every edge test that counts
+// is made; the scan tests all edges and needs no circles).
 template <typename T>
 struct Polys {
   std::vector<T> edges, circles;  // [E, 4]; [Q, 3] (cx, cy, radius)
@@ -87,7 +88,7 @@ struct Polys {
 
   Polys(int64_t p, int64_t v) : edges(4 * p * v), circles(3 * p), first(p + 1) {}
 
-  void gather(const T* verts, const int64_t* counts, int64_t p, int64_t v) {
+  void gather(const T* verts, const int64_t* counts, int64_t p, int64_t v, bool circled) {
     int64_t k = 0;
     q = 0;
     first[0] = 0;
@@ -96,21 +97,7 @@ struct Polys {
       const T* vt = verts + 2 * v * i;
       const int64_t ne = nv == 2 ? 1 : (nv >= 3 ? nv : 0);
       if (ne == 0) continue;
-      T cx = T(0), cy = T(0);
-      for (int64_t e = 0; e < nv; ++e) {
-        cx += vt[2 * e];
-        cy += vt[2 * e + 1];
-      }
-      cx /= T(nv);
-      cy /= T(nv);
-      T rad = T(0);
-      for (int64_t e = 0; e < nv; ++e) {
-        const T dx = vt[2 * e] - cx, dy = vt[2 * e + 1] - cy;
-        rad = std::max(rad, std::sqrt(dx * dx + dy * dy));
-      }
-      circles[3 * q] = cx;
-      circles[3 * q + 1] = cy;
-      circles[3 * q + 2] = rad * T(1.001) + T(1e-4) * (std::abs(cx) + std::abs(cy) + T(1));
+      if (circled) circle(vt, nv, q);
       for (int64_t e = 0; e < ne; ++e) {
         const int64_t f = e + 1 < nv ? e + 1 : 0;
         edges[4 * k] = vt[2 * e];
@@ -121,6 +108,25 @@ struct Polys {
       }
       first[++q] = k;
     }
+  }
+
+  // polygon `slot`'s circle from its nv vertices vt (centroid, farthest vertex, padded)
+  void circle(const T* vt, int64_t nv, int64_t slot) {
+    T cx = T(0), cy = T(0);
+    for (int64_t e = 0; e < nv; ++e) {
+      cx += vt[2 * e];
+      cy += vt[2 * e + 1];
+    }
+    cx /= T(nv);
+    cy /= T(nv);
+    T rad = T(0);
+    for (int64_t e = 0; e < nv; ++e) {
+      const T dx = vt[2 * e] - cx, dy = vt[2 * e + 1] - cy;
+      rad = std::max(rad, std::sqrt(dx * dx + dy * dy));
+    }
+    circles[3 * slot] = cx;
+    circles[3 * slot + 1] = cy;
+    circles[3 * slot + 2] = rad * T(1.001) + T(1e-4) * (std::abs(cx) + std::abs(cy) + T(1));
   }
 };
 
@@ -160,7 +166,7 @@ inline void scanRaysImpl(const Scene<T>& sc, int64_t s, T* best, Polys<T>& polys
     rx[k] = (ox + range * ux[k]) - ox;
     ry[k] = (oy + range * uy[k]) - oy;
   }
-  polys.gather(verts, counts, sc.p, sc.v);
+  polys.gather(verts, counts, sc.p, sc.v, false);
   const T* edges = polys.edges.data();
   for (int64_t e = 0; e < polys.first[polys.q]; ++e) {
     const T wx = edges[4 * e] - ox, wy = edges[4 * e + 1] - oy;
@@ -270,7 +276,7 @@ at::Tensor lineOfSight(const at::Tensor& origin, const at::Tensor& targets,
       Polys<scalar_t> polys(p, v);
       for (int64_t b = s0; b < s1; ++b) {
         const scalar_t ox = o[2 * b], oy = o[2 * b + 1];
-        polys.gather(vs + 2 * v * p * b, cs + p * b, p, v);
+        polys.gather(vs + 2 * v * p * b, cs + p * b, p, v, true);
         for (int64_t j = 0; j < n; ++j) {
           const scalar_t rx = tg[2 * (b * n + j)] - ox, ry = tg[2 * (b * n + j) + 1] - oy;
           bool clear = true;
