@@ -114,12 +114,13 @@ def check_grid_layout(spec: Any, grid: dict[str, list[Any]], *,
     import dataclasses
 
     from crowdrl.experiment import observation_layout
+    from crowdrl.policies.common import reads_layout
 
     want = observation_layout(spec)
     for cell in grid_cells(grid):
         over = cell_overrides(cell, spec.env_overrides)
         got = observation_layout(dataclasses.replace(spec, **over))
-        if got != want and not (any_crowd_size and got[1] == want[1]):
+        if not reads_layout(want, got, any_crowd_size):
             raise ValueError(f"grid cell {cell}: the policy reads {want[0]} humans x {want[1]} "
                              f"edge columns, this cell gives {got[0]} x {got[1]}")
 

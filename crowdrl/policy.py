@@ -30,6 +30,7 @@ from crowdrl.experiment import (
 )
 from crowdrl.io import load_torch
 from crowdrl.methods import with_legacy_options
+from crowdrl.policies.common import reads_layout
 
 
 class LoadedPolicy:
@@ -160,7 +161,7 @@ class LoadedPolicy:
         """Raise ``ValueError`` naming both layouts if ``td``'s observation is not this policy's
         (e.g. a GST policy in an env without predictions), instead of a matmul shape error."""
         got = tuple(td.get("spatial_edges").shape[-2:])
-        if got != self.edges_shape and not (self.any_crowd_size and got[1] == self.edges_shape[1]):
+        if not reads_layout(self.edges_shape, got, self.any_crowd_size):
             want, m = self.edges_shape, self.method
             raise ValueError(
                 f"observation spatial_edges is [{got[0]} humans, {got[1]}] but this policy "

@@ -84,6 +84,13 @@ def head_macs(in_dim: int, hidden: int, action_dim: int = 2) -> int:
 # ----------------------------------------------------------------------------------------------
 # the trunk
 # ----------------------------------------------------------------------------------------------
+def reads_layout(want: tuple[int, ...], got: tuple[int, ...], any_crowd_size: bool) -> bool:
+    """Whether a net sized for the spatial edges ``want`` = (humans, columns) reads ``got``: the
+    same layout, or the same columns for a net that runs on any crowd size
+    (`TrunkBase.any_crowd_size`)."""
+    return tuple(got) == tuple(want) or (any_crowd_size and got[1] == want[1])
+
+
 class TrunkBase(nn.Module):
     """Interface of a recurrent actor-critic base (the part shared by actor and critic).
 
