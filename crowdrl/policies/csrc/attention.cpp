@@ -31,6 +31,8 @@
 #include <cstdint>
 #include <limits>
 #include <tuple>
+#include <type_traits>
+#include <utility>
 #include <vector>
 
 #if defined(__GNUC__) && !defined(__clang__) && defined(__x86_64__)
@@ -44,7 +46,26 @@ namespace {
 
 using namespace crowdrl::vec;  // VT, vload, vstore, vsplat
 
-// x . y over d entries (vector chunks, then the scalar tail)
+// v rotated by S lanes (lane i <- lane (i + S) mod W)
+template <typename T, int S, size_t... k>
+ATTN_INLINE typename VT<T>::V rotate(typename VT<T>::V v, std::index_sequence<k...>) {
+  using E = std::conditional_t<sizeof(T) == 4, int32_t, int64_t>;
+  const typename VT<T>::I m = {static_cast<E>((k + S) % VT<T>::W)...};
+  return __builtin_shuffle(v, m);
+}
+
+// the sum of v's lanes by a tree of log2(W) rotate-and-add steps (a sequential lane sum is a
+// chain of W dependent adds, the kernel's bottleneck when d = W)
+template <typename T, int S = VT<T>::W / 2>
+ATTN_INLINE T hsum(typename VT<T>::V v) {
+  if constexpr (S == 0) {
+    return v[0];
+  } else {
+    return hsum<T, S / 2>(v + rotate<T, S>(v, std::make_index_sequence<VT<T>::W>{}));
+  }
+}
+
+// x . y over d entries (vector chunks, a lane tree, then the scalar tail)
 template <typename T>
 ATTN_INLINE T dot(const T* x, const T* y, int64_t d) {
   using V = typename VT<T>::V;
@@ -54,21 +75,30 @@ ATTN_INLINE T dot(const T* x, const T* y, int64_t d) {
   if (d >= W) {
     V acc = vload(x) * vload(y);
     for (c = W; c + W <= d; c += W) acc += vload(x + c) * vload(y + c);
-    for (int i = 0; i < W; ++i) s += acc[i];
+    s = hsum<T>(acc);
   }
   for (; c < d; ++c) s += x[c] * y[c];
   return s;
 }
 
-// y += a x over d entries
+// out[c] = sum_i coef[i * cs] x[i * xs + c] for c < d: each W-lane chunk is accumulated in a
+// register over the n terms and stored once (no load-add-store chain through memory)
 template <typename T>
-ATTN_INLINE void axpy(T a, const T* x, T* y, int64_t d) {
+ATTN_INLINE void wsum(const T* coef, int64_t cs, const T* x, int64_t xs, int64_t n, int64_t d,
+                      T* out) {
   using V = typename VT<T>::V;
   constexpr int W = VT<T>::W;
   int64_t c = 0;
-  const V av = vsplat(a);
-  for (; c + W <= d; c += W) vstore(y + c, vload(y + c) + av * vload(x + c));
-  for (; c < d; ++c) y[c] += a * x[c];
+  for (; c + W <= d; c += W) {
+    V acc = vsplat(T(0));
+    for (int64_t i = 0; i < n; ++i) acc += vsplat(coef[i * cs]) * vload(x + i * xs + c);
+    vstore(out + c, acc);
+  }
+  for (; c < d; ++c) {
+    T acc = 0;
+    for (int64_t i = 0; i < n; ++i) acc += coef[i * cs] * x[i * xs + c];
+    out[c] = acc;
+  }
 }
 
 struct Shape {
@@ -78,63 +108,59 @@ struct Shape {
 };
 
 // Forward of one position: rows qkv[0 .. n), outputs z[0 .. n), softmax weights into w
-// (h blocks of n x n).
+// (h blocks of n x n). Every output row of every head is written once.
 template <typename T>
 ATTN_CLONES void positionForward(const T* qkv, T* z, T* w, int64_t n, int64_t h, int64_t d,
                                  T scale) {
   const int64_t rs = 3 * h * d, zs = h * d;
-  std::fill(z, z + n * zs, T(0));
   for (int64_t j = 0; j < h; ++j) {
     T* wj = w + j * n * n;
+    const T* k0 = qkv + zs + j * d;
+    const T* v0 = qkv + 2 * zs + j * d;
     for (int64_t a = 0; a < n; ++a) {
       const T* q = qkv + a * rs + j * d;
       T* wa = wj + a * n;
       T m = -std::numeric_limits<T>::infinity();
       for (int64_t b = 0; b < n; ++b) {
-        wa[b] = scale * dot(q, qkv + b * rs + zs + j * d, d);
+        wa[b] = scale * dot(q, k0 + b * rs, d);
         m = std::max(m, wa[b]);
       }
       T sum = 0;
       for (int64_t b = 0; b < n; ++b) sum += (wa[b] = std::exp(wa[b] - m));
       const T inv = T(1) / sum;
-      T* za = z + a * zs + j * d;
-      for (int64_t b = 0; b < n; ++b) {
-        wa[b] *= inv;
-        axpy(wa[b], qkv + b * rs + 2 * zs + j * d, za, d);
-      }
+      for (int64_t b = 0; b < n; ++b) wa[b] *= inv;
+      wsum(wa, 1, v0, rs, n, d, z + a * zs + j * d);  // z_a = sum_b w_ab v_b
     }
   }
 }
 
 // Backward of one position: g (rows [0 .. n) of grad_qkv) from grad_z gz and the weights w;
-// ds is scratch of n x n.
+// ds is scratch of n x n. Every gradient row of every head is written once.
 template <typename T>
 ATTN_CLONES void positionBackward(const T* qkv, const T* w, const T* gz, T* g, T* ds,
                                   int64_t n, int64_t h, int64_t d, T scale) {
   const int64_t rs = 3 * h * d, zs = h * d;
-  std::fill(g, g + n * rs, T(0));
   for (int64_t j = 0; j < h; ++j) {
     const T* wj = w + j * n * n;
+    const T* q0 = qkv + j * d;
+    const T* k0 = qkv + zs + j * d;
+    const T* v0 = qkv + 2 * zs + j * d;
+    const T* gz0 = gz + j * d;
     for (int64_t a = 0; a < n; ++a) {
-      const T* gza = gz + a * zs + j * d;
+      const T* gza = gz0 + a * zs;
       const T* wa = wj + a * n;
       T* dsa = ds + a * n;
       T rowsum = 0;
       for (int64_t b = 0; b < n; ++b) {
-        axpy(wa[b], gza, g + b * rs + 2 * zs + j * d, d);  // dv_b += w_ab dz_a
-        dsa[b] = dot(gza, qkv + b * rs + 2 * zs + j * d, d);  // dw_ab = dz_a . v_b
+        dsa[b] = dot(gza, v0 + b * rs, d);  // dw_ab = dz_a . v_b
         rowsum += dsa[b] * wa[b];
       }
       for (int64_t b = 0; b < n; ++b) dsa[b] = wa[b] * (dsa[b] - rowsum) * scale;
     }
-    for (int64_t a = 0; a < n; ++a) {
-      const T* dsa = ds + a * n;
-      T* gqa = g + a * rs + j * d;
-      const T* qa = qkv + a * rs + j * d;
-      for (int64_t b = 0; b < n; ++b) {
-        axpy(dsa[b], qkv + b * rs + zs + j * d, gqa, d);  // dq_a += ds_ab k_b
-        axpy(dsa[b], qa, g + b * rs + zs + j * d, d);  // dk_b += ds_ab q_a
-      }
+    for (int64_t b = 0; b < n; ++b) {
+      wsum(wj + b, n, gz0, zs, n, d, g + b * rs + 2 * zs + j * d);  // dv_b = sum_a w_ab dz_a
+      wsum(ds + b, n, q0, rs, n, d, g + b * rs + zs + j * d);  // dk_b = sum_a ds_ab q_a
+      wsum(ds + b * n, 1, k0, rs, n, d, g + b * rs + j * d);  // dq_b = sum_a ds_ba k_a
     }
   }
 }
