@@ -299,10 +299,11 @@ def resolve(cfg: DictConfig) -> ResolvedRun:
     if data["eval"].get("grid"):
         from crowdrl.evaluate_grid import check_grid_layout, parse_grid
         from crowdrl.experiment.build import make_actor_critic
+        from crowdrl.policies import policy_any_crowd_size
 
         grid = parse_grid(data["eval"]["grid"])
-        # an untrained net of the run's size answers whether it runs on other crowd sizes
-        any_n = make_actor_critic(spec, train.net_size, device="cpu").trunk.base.any_crowd_size
+        any_n = policy_any_crowd_size(
+            method.policy, lambda: make_actor_critic(spec, train.net_size, device="cpu"))
         _in_group("eval", lambda: check_grid_layout(spec, grid, any_crowd_size=any_n))
     run_dir = Path(data["results_dir"]) / data["sweep"] / run_name(data)
     return ResolvedRun(spec, train, int(data["eval"]["num_cases"]),

@@ -551,3 +551,40 @@ def test_step_is_critic_of_actor(policy: str) -> None:
     assert set(a.keys(True, True)) == set(b.keys(True, True))
     for k in a.keys(True, True):
         assert torch.equal(a[k], b[k]), k
+
+
+def test_registered_trunk_answers_any_crowd_size_without_a_build() -> None:
+    """The registered trunk class says whether a policy runs on any crowd size (no net built);
+    a policy registered without one is asked through a built net; a builder that makes
+    another class than its registered trunk is refused."""
+    from crowdrl.policies import (
+        POLICIES,
+        build_actor_critic,
+        policy_any_crowd_size,
+        register_policy,
+    )
+    from crowdrl.policies.dsrnn import DSRNNNet
+    from crowdrl.policies.registry import POLICY_ENV_FIELDS, POLICY_TRUNKS
+
+    def no_build():
+        raise AssertionError("built a net")
+
+    assert policy_any_crowd_size("hh_attn", no_build)
+    assert policy_any_crowd_size("hh_attn_lidar", no_build)
+    assert not policy_any_crowd_size("dsrnn", no_build)
+    built = []
+    register_policy("t_untyped", POLICIES["hh_attn"])
+    register_policy("t_wrong", POLICIES["hh_attn"], trunk=DSRNNNet)
+    try:
+        def build():
+            built.append(1)
+            return build_actor_critic("t_untyped", size="small", edge_dim=2)
+
+        assert policy_any_crowd_size("t_untyped", build) and built == [1]
+        with pytest.raises(TypeError, match="made a HHAttnNet, not the registered trunk DSRNNNet"):
+            build_actor_critic("t_wrong", size="small", edge_dim=2)
+    finally:
+        for name in ("t_untyped", "t_wrong"):
+            POLICIES.pop(name)
+            POLICY_ENV_FIELDS.pop(name)
+            POLICY_TRUNKS.pop(name, None)

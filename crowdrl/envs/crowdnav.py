@@ -428,7 +428,7 @@ class CrowdNavEnv(EnvBase):
         """Run the predictor on what it needs; write ``pred_pos`` / ``pred_mask`` into ``s``
         and, with the predictor's inputs, into the observation ``out``."""
         b = vis.shape[0]
-        ptd = TensorDict({"visible_masks": vis}, batch_size=[b], device=self.device)
+        ptd = _td({"visible_masks": vis}, b, self.device)
         if self.predictor.needs_history:
             ptd.set("human_pos_history", s["pos_hist"])
             ptd.set("human_visible_history", s["vis_hist"])
@@ -498,12 +498,12 @@ class CrowdNavEnv(EnvBase):
                     "d_min": zeros, "goal_dist": s["potential"].clone(), "time": s["time"].clone(),
                     "intrusion": torch.zeros(b, dtype=torch.bool, device=self.device),
                     "intrusion_dist": zeros}
-        out["info"] = TensorDict(info, batch_size=[b], device=self.device)
+        out["info"] = _td(info, b, self.device)
         if terms is None:
             terms = {k: zeros for k in self.reward_fn.term_names}
-        out["reward_terms"] = TensorDict({k: v.reshape(b, 1) for k, v in terms.items()},
-                                         batch_size=[b], device=self.device)
-        return TensorDict(out, batch_size=[b], device=self.device)
+        out["reward_terms"] = _td({k: v.reshape(b, 1) for k, v in terms.items()}, b,
+                                  self.device)
+        return _td(out, b, self.device)
 
     # ------------------------------------------------------------------ step
     def _intrusion(self, s: dict[str, torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor]:
@@ -531,7 +531,7 @@ class CrowdNavEnv(EnvBase):
             items["d_obst"] = d_obst
         if self.K and s.get("pred_pos") is not None:
             items.update(pred_pos=s["pred_pos"], pred_mask=s["pred_mask"])
-        return TensorDict(items, batch_size=[self.num_envs], device=self.device)
+        return _td(items, self.num_envs, self.device)
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
         cfg, s = self.cfg, self.state
@@ -582,3 +582,10 @@ class CrowdNavEnv(EnvBase):
         out.set("terminated", terminal.reshape(-1, 1))
         out.set("truncated", truncated.reshape(-1, 1))
         return out
+
+
+def _td(items: dict[str, Any], b: int, device: torch.device) -> TensorDict:
+    """A ``[b]`` TensorDict of ``items`` (tensors, or dicts of them, already of batch ``b`` on
+    ``device``: the env builds them so) without the constructor's per-key checks, ~8x cheaper;
+    the step builds ~9 per call."""
+    return TensorDict._new_unsafe(items, batch_size=torch.Size([b]), device=device)

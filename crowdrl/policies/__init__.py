@@ -23,6 +23,7 @@ from .hh_attn_lidar import HHAttnLidarNet
 from .registry import (
     POLICIES,
     build_actor_critic,
+    policy_any_crowd_size,
     policy_env_fields,
     policy_mflops,
     register_policy,
@@ -47,6 +48,7 @@ __all__ = [
     "HHAttnNet",
     "HHAttnSizes",
     "build_actor_critic",
+    "policy_any_crowd_size",
     "policy_env_fields",
     "policy_mflops",
     "register_policy",

@@ -144,4 +144,5 @@ def build(size: str, num_humans: int, edge_dim: int) -> tuple[DSRNNNet, int]:
     return DSRNNNet(SIZES[size], num_humans, edge_dim), SIZES[size].head_hidden
 
 
-register_policy("dsrnn", build, macs=lambda size, n, e: dsrnn_macs(SIZES[size], n, e))
+register_policy("dsrnn", build, trunk=DSRNNNet,
+                macs=lambda size, n, e: dsrnn_macs(SIZES[size], n, e))

@@ -314,5 +314,5 @@ def build(size: str, num_humans: int, edge_dim: int,
         SIZES[size].head_hidden
 
 
-register_policy("hh_attn", build, macs=lambda size, n, e, **kw: hh_attn_macs(SIZES[size], n, e,
-                                                                              **kw))
+register_policy("hh_attn", build, trunk=HHAttnNet,
+                macs=lambda size, n, e, **kw: hh_attn_macs(SIZES[size], n, e, **kw))

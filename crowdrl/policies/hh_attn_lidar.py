@@ -74,6 +74,6 @@ def build(size: str, num_humans: int, edge_dim: int, lidar_rays: int = 0,
     return net, SIZES[size].head_hidden
 
 
-register_policy("hh_attn_lidar", build, env_fields=("lidar_rays",),
+register_policy("hh_attn_lidar", build, env_fields=("lidar_rays",), trunk=HHAttnLidarNet,
                 macs=lambda size, n, e, lidar_rays=32, **kw: hh_attn_lidar_macs(
                     SIZES[size], n, e, lidar_rays=lidar_rays, **kw))

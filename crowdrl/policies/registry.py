@@ -17,15 +17,20 @@ PolicyBuilder = Callable[..., tuple[TrunkBase, int]]
 POLICIES: dict[str, PolicyBuilder] = {}
 POLICY_MACS: dict[str, Callable[..., int]] = {}
 POLICY_ENV_FIELDS: dict[str, tuple[str, ...]] = {}
+POLICY_TRUNKS: dict[str, type[TrunkBase]] = {}
 
 
 def register_policy(name: str, build: PolicyBuilder, *, macs: Callable[..., int] | None = None,
-                    env_fields: tuple[str, ...] = (), replace: bool = False) -> PolicyBuilder:
+                    env_fields: tuple[str, ...] = (), trunk: type[TrunkBase] | None = None,
+                    replace: bool = False) -> PolicyBuilder:
     """Register a policy network: ``build(size, num_humans, edge_dim, **options)`` returns
     ``(base, head_hidden)``, a `TrunkBase` and the width of the actor and value heads put on
     it; ``macs(size, num_humans, edge_dim, **options)`` (optional) its multiply-adds per step.
     ``env_fields``: `crowdrl.sim.config.SimConfig` fields the builder also takes as keyword
     arguments (e.g. a lidar branch's ``lidar_rays``); a run's factory passes the run's values.
+    ``trunk``: the `TrunkBase` subclass ``build`` returns, so that its class attributes (e.g.
+    ``any_crowd_size``, `policy_any_crowd_size`) answer without building a net; checked at
+    every build.
 
     To add a policy: a `TrunkBase` subclass (``obs_keys``, ``state_shapes``, ``feature_dim``,
     ``forward``) and its builder in a file of your own, one ``register_policy`` line, and a
@@ -36,6 +41,9 @@ def register_policy(name: str, build: PolicyBuilder, *, macs: Callable[..., int]
     if macs is not None:
         POLICY_MACS[name] = macs
     POLICY_ENV_FIELDS[name] = tuple(env_fields)
+    POLICY_TRUNKS.pop(name, None)
+    if trunk is not None:
+        POLICY_TRUNKS[name] = trunk
     return build
 
 
@@ -43,6 +51,16 @@ def policy_env_fields(name: str) -> tuple[str, ...]:
     """The `SimConfig` fields a registered policy's builder takes (`register_policy`)."""
     _policy(name)
     return POLICY_ENV_FIELDS.get(name, ())
+
+
+def policy_any_crowd_size(name: str, build: Callable[[], ActorCritic]) -> bool:
+    """Whether the registered policy ``name`` runs on any crowd size (`TrunkBase.any_crowd_size`):
+    its registered trunk class's attribute, else that of the net ``build()`` makes (a policy
+    registered without ``trunk``)."""
+    _policy(name)
+    if name in POLICY_TRUNKS:
+        return bool(POLICY_TRUNKS[name].any_crowd_size)
+    return bool(getattr(build().trunk.base, "any_crowd_size", False))
 
 
 def _policy(name: str) -> PolicyBuilder:
@@ -72,6 +90,10 @@ def build_actor_critic(
             only).
     """
     base, head_hidden = _policy(policy)(size, num_humans, edge_dim, **options)
+    trunk = POLICY_TRUNKS.get(policy)
+    if trunk is not None and not isinstance(base, trunk):
+        raise TypeError(f"policy {policy!r}: its builder made a {type(base).__name__}, not the "
+                        f"registered trunk {trunk.__name__}")
     return ActorCritic(base, head_hidden).to(device)
 
 
