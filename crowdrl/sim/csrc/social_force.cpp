@@ -76,7 +76,7 @@ struct Walls {
 // polygon its edge range and whether it is a polygon (3+ vertices: it has an inside).
 template <typename T>
 struct WallEdges {
-  std::vector<T> edges;  // [E, 5]
+  std::vector<T> edges;  // [E, 5]: start (x, y), direction (x, y), |direction|^2
   std::vector<int64_t> first;  // [Q + 1]
   std::vector<char> closed;  // [Q]
   int64_t q = 0;
@@ -112,9 +112,13 @@ struct WallEdges {
 
 // Adds the wall term of every polygon of `wall` on the agents at `px`, `py` with radii `ra`
 // (n of them, the arrays padded to a whole number of vectors, np) to `fx`, `fy`, in polygon
-// order. Per polygon the nearest point is the first edge's of least distance, and an agent on
-// the boundary (distance 0) gets none. Branch-free loops over the agents, so they vectorise; the
-// exp is the shared vector one (crowdrl/csrc/vec_math.h). `buf` holds 6 np-long scratch rows.
+// order. Per polygon the nearest point is the first edge's of least squared distance (one
+// square root per polygon and agent instead of one per edge; the same point unless two edges'
+// distances tie after the square root), and an agent on the boundary (distance 0) gets none;
+// the projection keeps its division (a product by 1 / |e|^2 puts a point on the edge a rounding
+// error off it, and a wall at distance ~1e-8 pushes with ~1e8). Branch-free loops over the
+// agents, so they vectorise; the exp is the shared vector one (crowdrl/csrc/vec_math.h). `buf`
+// holds 6 np-long scratch rows.
 template <typename T>
 inline void addWalls(const T* px, const T* py, const T* ra, int64_t n, int64_t np,
                      const WallEdges<T>& wall, T A, T B, T* fx, T* fy, T* buf) {
@@ -138,15 +142,16 @@ inline void addWalls(const T* px, const T* py, const T* ra, int64_t n, int64_t n
         t = T(1) < t ? T(1) : t;
         const T cx = ax + t * ex, cy = ay + t * ey;
         const T dx = px[j] - cx, dy = py[j] - cy;
-        const T d = std::sqrt(dx * dx + dy * dy);
-        const bool nearer = d < best[j];
-        best[j] = nearer ? d : best[j];
+        const T d2 = dx * dx + dy * dy;
+        const bool nearer = d2 < best[j];
+        best[j] = nearer ? d2 : best[j];
         qx[j] = nearer ? cx : qx[j];
         qy[j] = nearer ? cy : qy[j];
         ins[j] = ex * (py[j] - ay) - ey * (px[j] - ax) >= T(0) ? ins[j] : T(0);
       }
     }
     for (int64_t j = 0; j < np; ++j) {
+      best[j] = std::sqrt(best[j]);  // the nearest point's distance (sqrt(inf) = inf)
       sgn[j] = ins[j] > T(0) ? T(-1) : T(1);
       arg[j] = (ra[j] - sgn[j] * best[j]) / B;
     }
