@@ -66,7 +66,7 @@ class ReportCallback(Callback):
             return
         sweep_dir = Path(config.results_dir) / config.sweep
         try:
-            from crowdrl.report.cli import build_report
+            from crowdrl.experiment.report import build_report
 
             out = build_report(sweep_dir)
             print(f"[crowdrl] report: {out / 'report.md'}")
@@ -123,7 +123,7 @@ def main(cfg: DictConfig) -> None:
               file=sys.stderr, flush=True)
         sys.exit(130)
     if cfg.report and not multirun:
-        from crowdrl.report.cli import build_report
+        from crowdrl.experiment.report import build_report
 
         out = build_report(run.run_dir.parent)
         print(f"[crowdrl] report: {out / 'report.md'}")

@@ -40,7 +40,7 @@ def grid(out: Path, seeds: str, smoke: bool) -> None:
 
 def report(sweep: Path) -> Path:
     """The neutral report of the grid, TGRF as the baseline; returns its report.md."""
-    from crowdrl.report.cli import main as crowdrl_report
+    from crowdrl.experiment.report import main as crowdrl_report
 
     code = crowdrl_report([str(sweep), "--baseline", "reward=tgrf", "--no-figures", "-q"])
     if code:

@@ -42,6 +42,17 @@ def fixtures_dir() -> Path:
 
 
 @pytest.fixture(scope="module")
+def paper_names():
+    """The paper's method names (`crowdrl.experiment.report.paper_naming`) for a module's report
+    calls: `crowdrl.report` alone keys and labels a method by its plain name."""
+    from crowdrl.experiment.report import paper_naming
+    from crowdrl.report.naming import using_naming
+
+    with using_naming(paper_naming()):
+        yield
+
+
+@pytest.fixture(scope="module")
 def one_thread():
     """Run a module single-threaded (many small ops; 2 threads only add sync overhead)."""
     threads = torch.get_num_threads()

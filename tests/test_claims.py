@@ -15,6 +15,9 @@ from crowdrl.report.cli import build_report
 from crowdrl.report.paper import PAPER_TABLES, paper_cell
 from crowdrl.report.tables import comparison_frame, format_comparison, paper_table
 
+# the method keys, labels and order below are the paper's (crowdrl.experiment.report)
+pytestmark = pytest.mark.usefixtures("paper_names")
+
 DATA = Path(__file__).parent / "data"
 LABELS = {"DS-RNN": "dsrnn", "No pred + HH Attn": "nopred", "Const vel + HH Attn": "constvel",
           "Truth + HH Attn": "truth", "GST + HH Attn": "gst"}

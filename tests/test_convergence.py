@@ -10,6 +10,9 @@ import pytest
 
 from crowdrl.report import convergence as V
 
+# the method keys, labels and order below are the paper's (crowdrl.experiment.report)
+pytestmark = pytest.mark.usefixtures("paper_names")
+
 
 def _series(run: str, srs: list[float], method: str = "gst", reward: str = "tgrf"
             ) -> pd.DataFrame:

@@ -97,6 +97,7 @@ def test_compare_rewards_grid_and_baseline_report(tmp_path):
     assert "r_heading_per_step" in pd.read_csv(tables / "reward_balance.csv").columns
     md = (tmp_path / "res" / "compare" / "report" / "report.md").read_text()
     assert "Table I" not in md and "The paper's claims" not in md
+    assert "Const vel + HH Attn" in md  # crowdrl-report's paper names (experiment.report)
 
 
 def test_examples_leave_no_temporary_folder(tmp_path):

@@ -137,10 +137,11 @@ def test_loading_a_policy_does_not_import_training():
 
 
 def test_light_modules_import_neither_torch_nor_gymnasium():
-    """The report reads run folders without the library's torch stack; ``crowdrl.envs`` leaves
-    gymnasium to the adapter (``crowdrl/__init__.py`` registers it by name)."""
+    """The report reads run folders without the library's torch stack or its methods;
+    ``crowdrl.envs`` leaves gymnasium to the adapter (``crowdrl/__init__.py`` registers it by
+    name)."""
     code = ("import sys, crowdrl.report.cli, crowdrl.train_config, crowdrl.tracking; "
-            "print(sorted(m for m in ('torch', 'crowdrl.render') "
+            "print(sorted(m for m in ('torch', 'crowdrl.render', 'crowdrl.methods') "
             "if m in sys.modules))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "[]"
@@ -149,3 +150,15 @@ def test_light_modules_import_neither_torch_nor_gymnasium():
     for mod in ("envs/__init__.py", "envs/crowdnav.py"):
         src = (PKG / mod).read_text()
         assert "import gymnasium" not in src and "from gymnasium" not in src, mod
+
+
+def test_the_report_imports_no_crowdrl_code_above_it():
+    """``crowdrl/report/`` is a floor of its own: besides itself it imports only ``crowdrl.io``
+    (file writes); the methods' naming is handed in (`crowdrl.experiment.report`)."""
+    def inside(m: str) -> bool:
+        return m == "crowdrl.report" or m.startswith("crowdrl.report.")
+
+    for mod, deps in import_graph().items():
+        if inside(mod):
+            outside = {d for d in deps if not inside(d)} - {"crowdrl", "crowdrl.io"}
+            assert not outside, f"{mod} imports {sorted(outside)}"

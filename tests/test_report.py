@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import json
 import math
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -13,7 +15,8 @@ import yaml
 
 from crowdrl.methods import variant_label
 from crowdrl.report.cli import build_report, main
-from crowdrl.report.collect import collect_runs
+from crowdrl.report.collect import collect_runs, method_label, method_order
+from crowdrl.report.naming import PLAIN, MethodNaming, current_naming, using_naming
 from crowdrl.report.tables import (
     aggregates_frame,
     format_paper_table,
@@ -23,6 +26,9 @@ from crowdrl.report.tables import (
     run_paper_statistic,
     seed_spread,
 )
+
+# the method keys, labels and order below are the paper's (crowdrl.experiment.report)
+pytestmark = pytest.mark.usefixtures("paper_names")
 
 SWEEP = "table1"  # a sweep of the paper's grid: the report adds its tables, claims, Fig. 8
 # test SR (fraction) of seed 0 / seed 1 of each reward x method
@@ -475,6 +481,57 @@ def test_runs_from_before_the_method_options_keep_what_they_ran():
     assert key("constvel", "orca") == "constvel+latest"
     assert key("gst", "orca") == "gst" and key("gst", "sf") == "gst+sfgst"
     assert key("truth", "orca") == "truth"
+
+
+SF_GST = {"name": "gst", "gst_weights": "sf"}  # a variant: the SF-trained GST
+
+
+def test_the_report_builds_without_the_methods(tmp_path: Path):
+    """`crowdrl.report` imports nothing of crowdrl's methods, predictors or torch: a process
+    that builds a report never loads them, and names the methods plainly."""
+    root = tmp_path / "r"
+    make_run(root, "gst", "tgrf", 0, 0.9)
+    make_run(root, "gst", "tgrf", 1, 0.8, method_cfg=SF_GST)
+    code = ("import sys; from crowdrl.report.cli import build_report; "
+            f"build_report({str(root)!r}, figures=False); print(sorted(m for m in "
+            "('crowdrl.methods', 'crowdrl.predict.base', 'torch') if m in sys.modules))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True)
+    assert out.stdout.strip().splitlines()[-1] == "[]"
+    t = pd.read_csv(root / "report" / "tables" / "table1_orca.csv")
+    assert t["method"].tolist() == t["method_label"].tolist() == ["gst"]  # variant not told
+
+
+def test_the_experiment_report_has_the_papers_names_the_plain_one_keys(tmp_path: Path):
+    from crowdrl.experiment import report as paper
+    from crowdrl.report import cli
+
+    root = tmp_path / "r"
+    make_run(root, "gst", "tgrf", 0, 0.9)
+    make_run(root, "gst", "tgrf", 1, 0.8, method_cfg=SF_GST, name="gst+sfgst-tgrf-orca-s1")
+    with using_naming(PLAIN):  # not this module's paper naming: each entry's own
+        named = paper.build_report(root, tmp_path / "paper", figures=False)
+        plain = cli.build_report(root, tmp_path / "plain", figures=False)
+    t = pd.read_csv(named / "tables" / "table1_orca.csv")
+    assert t["method"].tolist() == ["gst", "gst+sfgst"]
+    assert t["method_label"].tolist() == ["GST + HH Attn", "GST + HH Attn (SF-trained GST)"]
+    t = pd.read_csv(plain / "tables" / "table1_orca.csv")
+    assert t["method"].tolist() == t["method_label"].tolist() == ["gst"]
+    assert t["n_seeds"].tolist() == [2]
+    assert "GST + HH Attn" in (named / "report.md").read_text()
+    assert "GST + HH Attn" not in (plain / "report.md").read_text()
+
+
+def test_using_naming_restores_the_previous_naming_also_after_an_error():
+    before = current_naming()
+    shouting = MethodNaming(label=str.upper, order=("truth", "gst"))
+    with pytest.raises(RuntimeError, match="inside"), using_naming(shouting):
+        assert current_naming() is shouting and method_label("gst") == "GST"
+        assert sorted(["gst", "gst+x", "dsrnn", "truth"], key=method_order) == [
+            "truth", "gst", "gst+x", "dsrnn"]
+        raise RuntimeError("inside")
+    assert current_naming() is before
+    assert method_label("gst") == "GST + HH Attn"  # this module's paper naming is back
 
 
 def test_paper_style_and_latex_alignment(results: Path, report: Path, tmp_path: Path):

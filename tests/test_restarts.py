@@ -10,6 +10,9 @@ import pytest
 
 from crowdrl.report import restarts as R
 
+# the method keys, labels and order below are the paper's (crowdrl.experiment.report)
+pytestmark = pytest.mark.usefixtures("paper_names")
+
 
 def _progress(run: str, returns: np.ndarray) -> pd.DataFrame:
     """A progress.csv of 100 updates of 1000 env-steps (budget 1e5) with the given returns."""

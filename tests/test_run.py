@@ -104,6 +104,7 @@ def test_multirun_builds_the_report(grid):
     table = (sweep / "report" / "tables" / "summary.csv").read_text()
     assert "constvel" in table and "nopred" in table
     assert not (sweep / "report" / "tables" / "table1_orca.csv").exists()
+    assert "Const vel + HH Attn" in report.read_text()  # the paper's names (experiment.report)
 
 
 def test_rerun_skips_finished_runs(grid):

@@ -8,6 +8,8 @@
 * `execute`: a run folder from start to ``COMPLETE``: lock, train, evaluate in memory, the
   checkpoint series, the rendered episode (``python -m crowdrl.run`` calls it; imported on its
   own, since it stands above the trainer and the inference API that use the modules here).
+* `report`: the report with the paper's method names (``crowdrl-report``; imported on its own:
+  `crowdrl.report` knows nothing of methods, this hands it their naming).
 
 Every floor below (simulator, env, rewards, predictors, policies, PPO, evaluation) knows
 nothing of runs.

@@ -7,11 +7,18 @@ with CI, IQM, learning curves), comparisons against the baseline the user names,
 histograms, every logged reward term, compute, and the partial and corrupted runs. The paper's
 Tables I-II, claims, Fig. 8 and its extra analyses (`_paper_report`) are added when the folder
 holds the paper's grid (`neutral.PAPER_SWEEPS`) or with ``--paper``. See ``docs/reporting.md``.
+
+Methods are named by the `naming.MethodNaming` handed in (``naming=``), else by the one in force
+(`naming.PLAIN` by default: a method's name is its row key and label). The ``crowdrl-report``
+command is `crowdrl.experiment.report.main`, which hands in the paper's (variant rows, the
+paper's labels and order); ``python -m crowdrl.report.cli`` runs this module's `main`, with
+plain names.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import re
 import sys
 from collections.abc import Sequence
@@ -43,6 +50,7 @@ from crowdrl.report.collect import (
     progress_frame,
     summary_frame,
 )
+from crowdrl.report.naming import MethodNaming, using_naming
 
 
 @dataclass
@@ -642,15 +650,23 @@ def _build(results_dir: str | Path, out: str | Path | None, figures: bool,
     return built
 
 
+def _named(naming: MethodNaming | None) -> contextlib.AbstractContextManager[object]:
+    """The block a build runs in: under ``naming``, or under the naming in force if None."""
+    return using_naming(naming) if naming is not None else contextlib.nullcontext()
+
+
 def build_report(results_dir: str | Path, out: str | Path | None = None, *,
                  figures: bool = True, style: str = "default", paper: bool | None = None,
-                 baseline: str | dict[str, str] | None = None) -> Path:
+                 baseline: str | dict[str, str] | None = None,
+                 naming: MethodNaming | None = None) -> Path:
     """Build the report of every run under ``results_dir`` into ``out`` (default
     ``results_dir/report``); returns the output folder (it holds ``report.md``).
 
     ``figures=False`` skips drawing (tables, aggregates and the plotted data CSVs only).
     ``paper``: add the paper's tables, claims and Fig. 8 (None: when the folder holds the
     paper's grid). ``baseline``: ``"reward=tgrf"`` (or its dict) to compare every group with.
+    ``naming``: how methods are keyed, labelled and ordered (None: the naming in force,
+    `naming.PLAIN` unless set; `crowdrl.experiment.report.build_report` passes the paper's).
 
     Raises ``FileNotFoundError`` / ``NotADirectoryError`` for a bad ``results_dir`` and
     `neutral.BaselineError` for a bad baseline; broken runs never raise, they are listed in
@@ -658,12 +674,13 @@ def build_report(results_dir: str | Path, out: str | Path | None = None, *,
     """
     if isinstance(baseline, str):
         baseline = N.parse_baseline(baseline)
-    with F.figure_style(style):
+    with _named(naming), F.figure_style(style):
         return _build(results_dir, out, figures, paper, baseline).out
 
 
-def main(argv: Sequence[str] | None = None) -> int:
-    """Console entry point ``crowdrl-report``."""
+def main(argv: Sequence[str] | None = None, naming: MethodNaming | None = None) -> int:
+    """The ``crowdrl-report`` command line; ``naming`` as for `build_report` (the console
+    script, `crowdrl.experiment.report.main`, passes the paper's)."""
     p = argparse.ArgumentParser(
         prog="crowdrl-report",
         description="Summary, learning curves and baseline comparisons of a crowdrl results "
@@ -685,7 +702,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = p.parse_args(argv)
     try:
         baseline = N.parse_baseline(args.baseline) if args.baseline is not None else None
-        with F.figure_style(args.style):
+        with _named(naming), F.figure_style(args.style):
             built = _build(args.results_dir, args.out, not args.no_figures, args.paper,
                            baseline)
     except (FileNotFoundError, NotADirectoryError, N.BaselineError) as e:

@@ -10,9 +10,10 @@ A run directory (written by ``crowdrl.run``) holds ``config.yaml``, ``progress.c
 * ``"corrupted"``: an unreadable or invalid ``config.yaml``, ``eval.json`` or ``COMPLETE``, or
   a duplicate of another run; excluded from the tables (its curves are still used if readable).
 
-A run's method is its *variant key* (`crowdrl.methods.variant_key`: ``gst``, ``gst+sfgst``,
-...), so a variant gets its own table row and label. ``checkpoint_evals.csv`` (one 500-case
-test per kept checkpoint) is optional: older runs lack it.
+A run's method is its key under the naming in force (`crowdrl.report.naming`): with the
+paper's (`crowdrl.experiment.report`) its *variant key* (``gst``, ``gst+sfgst``, ...), so a
+variant gets its own table row and label; with the default `naming.PLAIN` its bare name.
+``checkpoint_evals.csv`` (one 500-case test per kept checkpoint) is optional: older runs lack it.
 
 ``reasons`` says why a run is partial or corrupted; ``warnings`` lists problems that do not
 exclude it (e.g. an unreadable ``episodes.csv``). Nothing here raises on a bad run.
@@ -30,13 +31,7 @@ from typing import Any
 import pandas as pd
 import yaml
 
-from crowdrl.methods import (
-    METHODS,
-    option_tags,
-    variant_key,
-    variant_label,
-    with_legacy_options,
-)
+from crowdrl.report.naming import current_naming
 
 RUN_FILES = ("config.yaml", "COMPLETE", "eval.json", "curve.csv", "checkpoint_evals.csv",
              "progress.csv", "episodes.csv")
@@ -50,8 +45,8 @@ CURVE_METRICS = ("SR", "CR", "TR", "NT", "PL", "ITR", "SD")
 CHECKPOINT_FILE = "checkpoint_evals.csv"
 EPISODE_GIF = "episode.gif"  # a single run's rendered test case 0 (crowdrl.experiment.execute)
 
-# the paper's order and labels (crowdrl.methods.METHODS; Tables I-II, Fig. 8)
-METHOD_LABELS = {m.name: m.label for m in METHODS.values()}
+# the paper's order and labels of rewards and human models (Tables I-II, Fig. 8); the methods'
+# come from the naming in force (crowdrl.report.naming)
 REWARD_LABELS = {"liu": "Without TGRF ([13], CN++ constants)",
                  "liu_fork": "Without TGRF ([13], TGRF-fork constants)",
                  "tgrf": "With TGRF (Ours)", "dsrnn": "DS-RNN [17]",
@@ -61,33 +56,24 @@ PAPER_NUM_HUMANS = 20  # the paper's crowd (Tables I-II, Fig. 8); the demo budge
 TABLE_NUMBERS = {"orca": "I", "sf": "II"}
 
 
-def _order(known: dict[str, Any], name: str) -> tuple[int, str]:
+def _order(known: dict[str, Any] | tuple[str, ...], name: str) -> tuple[int, str]:
     keys = list(known)
     return (keys.index(name), name) if name in keys else (len(keys), name)
 
 
-def method_key(method: dict[str, Any]) -> str:
-    """The report's key of a ``config.yaml`` method record: its variant key (``gst``,
-    ``gst+sfgst``), or the bare name for a method crowdrl does not know."""
+def method_key(method: dict[str, Any], humans: str) -> str:
+    """The report's key of a ``config.yaml`` method record of a run with the human model
+    ``humans``, under the naming in force (the paper's: its variant key, ``gst``,
+    ``gst+sfgst``); the bare name for a record the naming cannot key."""
     try:
-        return variant_key(method)
+        return current_naming().key(method, humans)
     except (ValueError, KeyError, TypeError):
         return str(method["name"])
 
 
-def _method_record(key: str) -> dict[str, str] | None:
-    """The method record a variant key stands for (inverse of `variant_key`), or None."""
-    name, *tags = key.split("+")
-    by_tag = {tag: kv for kv, (tag, _) in option_tags().items()}
-    if name not in METHODS or any(t not in by_tag for t in tags):
-        return None
-    rec = {"name": name, **dict(by_tag[t] for t in tags)}
-    return rec if variant_key(rec) == key else None
-
-
 def method_order(key: str) -> tuple[int, int, str]:
-    """Sort key: the paper's method order (a variant right after its method), unknown last."""
-    return (_order(METHOD_LABELS, key.split("+")[0])[0], key.count("+"), key)
+    """Sort key: the naming's method order (a variant right after its method), unknown last."""
+    return (_order(current_naming().order, key.split("+")[0])[0], key.count("+"), key)
 
 
 def humans_order(name: str) -> tuple[int, str]:
@@ -109,10 +95,9 @@ def in_paper_order(df: pd.DataFrame) -> pd.DataFrame:
 
 
 def method_label(key: str) -> str:
-    """The paper's label of a method, with a variant's options in brackets (the key itself if
-    unknown)."""
-    rec = _method_record(key)
-    return variant_label(rec) if rec is not None else METHOD_LABELS.get(key, key)
+    """The label of a method key under the naming in force (the paper's: its label, with a
+    variant's options in brackets; the key itself if unknown)."""
+    return current_naming().label(key)
 
 
 def reward_label(name: str, reconstruction: bool = False) -> str:
@@ -237,8 +222,7 @@ def parse_config(cfg: dict[str, Any]) -> dict[str, Any]:
         out["seed"] = int(_get(cfg, "seed"))
     except (TypeError, ValueError):
         raise LoadError(f"config.yaml: seed {cfg.get('seed')!r} is not an integer") from None
-    # runs made before the method options existed ran the latest-displacement const vel
-    out["method"] = method_key(with_legacy_options(cfg["method"], out["humans"]))
+    out["method"] = method_key(cfg["method"], out["humans"])
     rec = cfg["reward"].get("is_reconstruction", False)
     if not isinstance(rec, bool):
         raise LoadError(f"config.yaml: reward.is_reconstruction {rec!r} is not a boolean")
