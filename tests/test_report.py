@@ -484,11 +484,12 @@ def test_runs_from_before_the_method_options_keep_what_they_ran():
 
 
 SF_GST = {"name": "gst", "gst_weights": "sf"}  # a variant: the SF-trained GST
+PLAIN_KEYS = ["gst[gst_weights=orca,velocity=previous]", "gst[gst_weights=sf]"]  # the two
 
 
 def test_the_report_builds_without_the_methods(tmp_path: Path):
     """`crowdrl.report` imports nothing of crowdrl's methods, predictors or torch: a process
-    that builds a report never loads them, and names the methods plainly."""
+    that builds a report never loads them, and keys the methods by their records."""
     root = tmp_path / "r"
     make_run(root, "gst", "tgrf", 0, 0.9)
     make_run(root, "gst", "tgrf", 1, 0.8, method_cfg=SF_GST)
@@ -499,7 +500,8 @@ def test_the_report_builds_without_the_methods(tmp_path: Path):
                          check=True)
     assert out.stdout.strip().splitlines()[-1] == "[]"
     t = pd.read_csv(root / "report" / "tables" / "table1_orca.csv")
-    assert t["method"].tolist() == t["method_label"].tolist() == ["gst"]  # variant not told
+    # the whole record is the plain key: the variant keeps its own row
+    assert t["method"].tolist() == t["method_label"].tolist() == PLAIN_KEYS
 
 
 def test_the_experiment_report_has_the_papers_names_the_plain_one_keys(tmp_path: Path):
@@ -516,8 +518,8 @@ def test_the_experiment_report_has_the_papers_names_the_plain_one_keys(tmp_path:
     assert t["method"].tolist() == ["gst", "gst+sfgst"]
     assert t["method_label"].tolist() == ["GST + HH Attn", "GST + HH Attn (SF-trained GST)"]
     t = pd.read_csv(plain / "tables" / "table1_orca.csv")
-    assert t["method"].tolist() == t["method_label"].tolist() == ["gst"]
-    assert t["n_seeds"].tolist() == [2]
+    assert t["method"].tolist() == t["method_label"].tolist() == PLAIN_KEYS
+    assert t["n_seeds"].tolist() == [1, 1]
     assert "GST + HH Attn" in (named / "report.md").read_text()
     assert "GST + HH Attn" not in (plain / "report.md").read_text()
 

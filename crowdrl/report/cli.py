@@ -9,10 +9,10 @@ Tables I-II, claims, Fig. 8 and its extra analyses (`_paper_report`) are added w
 holds the paper's grid (`neutral.PAPER_SWEEPS`) or with ``--paper``. See ``docs/reporting.md``.
 
 Methods are named by the `naming.MethodNaming` handed in (``naming=``), else by the one in force
-(`naming.PLAIN` by default: a method's name is its row key and label). The ``crowdrl-report``
-command is `crowdrl.experiment.report.main`, which hands in the paper's (variant rows, the
-paper's labels and order); ``python -m crowdrl.report.cli`` runs this module's `main`, with
-plain names.
+(`naming.PLAIN` by default: a method's whole config record is its row key and label). The
+``crowdrl-report`` command is `crowdrl.experiment.report.main`, which hands in the paper's
+(variant rows, the paper's labels and order); ``python -m crowdrl.report.cli`` runs this
+module's `main`, with the plain keys.
 """
 
 from __future__ import annotations

@@ -4,8 +4,9 @@ The report reads run folders and knows nothing of the methods that made them (it
 crowdrl code outside ``crowdrl/report/``, so it runs without torch or the predictors). The
 naming is handed in from above: `crowdrl.experiment.report.paper_naming` is the paper's
 (variant keys, the paper's labels and order, from ``crowdrl.methods``); without one the report
-uses `PLAIN` (a method's name is its key and label). `using_naming` installs one for a block;
-`crowdrl.report.collect.method_key` / ``method_label`` / ``method_order`` read `current_naming`.
+uses `PLAIN` (a method's record, ``name[field=value,...]``, is its key and label).
+`using_naming` installs one for a block; `crowdrl.report.collect.method_key` /
+``method_label`` / ``method_order`` read `current_naming`.
 """
 
 from __future__ import annotations
@@ -17,8 +18,12 @@ from dataclasses import dataclass
 from typing import Any
 
 
-def _name(record: dict[str, Any], humans: str) -> str:
-    return str(record["name"])
+def _record_key(record: dict[str, Any], humans: str) -> str:
+    """``name[field=value,...]``: a method record's name and its other fields (``budget_factor``
+    aside, a consequence of the name), sorted; two runs share a key iff their records agree."""
+    rest = {k: v for k, v in record.items() if k not in ("name", "budget_factor")}
+    fields = ",".join(f"{k}={rest[k]}" for k in sorted(rest))
+    return f"{record['name']}[{fields}]" if fields else str(record["name"])
 
 
 def _same(key: str) -> str:
@@ -36,12 +41,14 @@ class MethodNaming:
     sorts right after ``name``, and names not in ``order`` come last.
     """
 
-    key: Callable[[dict[str, Any], str], str] = _name
+    key: Callable[[dict[str, Any], str], str] = _record_key
     label: Callable[[str], str] = _same
     order: tuple[str, ...] = ()
 
 
-PLAIN = MethodNaming()  # no knowledge of methods: the name is the key and the label
+# no knowledge of methods: the whole record is the key (a variant is never merged into its
+# method's rows, nor taken for a duplicate of its runs) and the label
+PLAIN = MethodNaming()
 
 _CURRENT: ContextVar[MethodNaming] = ContextVar("crowdrl_report_naming", default=PLAIN)
 
