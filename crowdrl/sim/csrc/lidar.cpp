@@ -25,6 +25,7 @@
 #include <ATen/ops/empty.h>
 #include <torch/library.h>
 
+#include "../../csrc/polygon_edges.h"
 #include "../../csrc/tensor_checks.h"
 
 #include <algorithm>
@@ -89,25 +90,22 @@ struct Polys {
   Polys(int64_t p, int64_t v) : edges(4 * p * v), circles(3 * p), first(p + 1) {}
 
   void gather(const T* verts, const int64_t* counts, int64_t p, int64_t v, bool circled) {
-    int64_t k = 0;
     q = 0;
     first[0] = 0;
-    for (int64_t i = 0; i < p; ++i) {
-      const int64_t nv = counts[i];
-      const T* vt = verts + 2 * v * i;
-      const int64_t ne = nv == 2 ? 1 : (nv >= 3 ? nv : 0);
-      if (ne == 0) continue;
-      if (circled) circle(vt, nv, q);
-      for (int64_t e = 0; e < ne; ++e) {
-        const int64_t f = e + 1 < nv ? e + 1 : 0;
-        edges[4 * k] = vt[2 * e];
-        edges[4 * k + 1] = vt[2 * e + 1];
-        edges[4 * k + 2] = vt[2 * f] - vt[2 * e];
-        edges[4 * k + 3] = vt[2 * f + 1] - vt[2 * e + 1];
-        ++k;
-      }
-      first[++q] = k;
-    }
+    T* ed = edges.data();
+    crowdrl::poly::forEachEdge(
+        verts, counts, p, v,
+        [&](T ax, T ay, T ex, T ey) {
+          ed[0] = ax;
+          ed[1] = ay;
+          ed[2] = ex;
+          ed[3] = ey;
+          ed += 4;
+        },
+        [&](const T* vt, int64_t nv, int64_t, int64_t end) {
+          if (circled) circle(vt, nv, q);
+          first[++q] = end;
+        });
   }
 
   // polygon `slot`'s circle from its nv vertices vt (centroid, farthest vertex, padded)

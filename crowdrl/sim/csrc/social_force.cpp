@@ -23,6 +23,7 @@
 #include <ATen/ops/empty_like.h>
 #include <torch/library.h>
 
+#include "../../csrc/polygon_edges.h"
 #include "../../csrc/tensor_checks.h"
 #include "../../csrc/vec_math.h"
 
@@ -85,28 +86,23 @@ struct WallEdges {
     edges.resize(5 * walls.p * walls.v);
     first.resize(walls.p + 1);
     closed.resize(walls.p);
-    int64_t k = 0;
     q = 0;
     first[0] = 0;
-    for (int64_t i = 0; i < walls.p; ++i) {
-      const int64_t nv = walls.counts[s * walls.p + i];
-      if (nv <= 0) continue;
-      const T* vt = walls.verts + 2 * walls.v * (s * walls.p + i);
-      const int64_t ne = nv == 2 ? 1 : nv;
-      for (int64_t e = 0; e < ne; ++e, ++k) {
-        const T ax = vt[2 * e], ay = vt[2 * e + 1];
-        const int64_t f = e + 1 < nv ? e + 1 : 0;
-        const T ex = vt[2 * f] - ax, ey = vt[2 * f + 1] - ay;
-        T* ed = edges.data() + 5 * k;
-        ed[0] = ax;
-        ed[1] = ay;
-        ed[2] = ex;
-        ed[3] = ey;
-        ed[4] = std::max(ex * ex + ey * ey, std::numeric_limits<T>::min());
-      }
-      closed[q] = nv >= 3;
-      first[++q] = k;
-    }
+    T* ed = edges.data();
+    crowdrl::poly::forEachEdge(
+        walls.verts + 2 * walls.v * walls.p * s, walls.counts + walls.p * s, walls.p, walls.v,
+        [&](T ax, T ay, T ex, T ey) {
+          ed[0] = ax;
+          ed[1] = ay;
+          ed[2] = ex;
+          ed[3] = ey;
+          ed[4] = std::max(ex * ex + ey * ey, std::numeric_limits<T>::min());
+          ed += 5;
+        },
+        [&](const T*, int64_t nv, int64_t, int64_t end) {
+          closed[q] = nv >= 3;
+          first[++q] = end;
+        });
   }
 };
 
