@@ -11,6 +11,8 @@ import pytest
 from crowdrl.report import budget as B
 from crowdrl.report.stats import stratified_welch
 
+pytestmark = pytest.mark.usefixtures("paper_names")  # the paper's method keys and labels
+
 
 def _summary(groups: dict[tuple[str, str, str], list[float]]) -> pd.DataFrame:
     """Summary rows: per (campaign, reward, method) one ORCA run per final SR (%)."""

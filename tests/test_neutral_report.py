@@ -16,6 +16,8 @@ from crowdrl.report import neutral as N
 from crowdrl.report import stats as S
 from crowdrl.report.cli import build_report, main
 
+pytestmark = pytest.mark.usefixtures("paper_names")  # the paper's method keys and labels
+
 # SR of seeds 0, 1, 2 per (method, reward): "mine" is a plugin reward
 SR = {("constvel", "tgrf"): (0.80, 0.84, 0.82), ("constvel", "mine"): (0.90, 0.88, 0.86),
       ("gst", "tgrf"): (0.70, 0.72, 0.74), ("gst", "mine"): (0.70, 0.60, 0.65)}

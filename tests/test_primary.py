@@ -11,6 +11,8 @@ import pytest
 from crowdrl.report import primary as P
 from crowdrl.report.stats import holm, stratified_welch
 
+pytestmark = pytest.mark.usefixtures("paper_names")  # the paper's method keys and labels
+
 
 def _runs(groups: dict[tuple[str, str, str], list[float]], itr: float = 3.0) -> pd.DataFrame:
     """Summary rows: per (humans, reward, method) one run per SR value (seeds 0..n-1), final

@@ -15,6 +15,8 @@ import yaml
 from crowdrl.report import grids as G
 from crowdrl.report.cli import build_report
 
+pytestmark = pytest.mark.usefixtures("paper_names")  # the paper's method keys and labels
+
 SCENARIOS = ("circle_crossing", "parallel_traffic")
 # test SR (under ORCA, under SF) per (reward, training model): the test model matters (a
 # 20-point drop under SF for ORCA-trained runs), the training model's main effect is 0

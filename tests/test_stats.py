@@ -22,6 +22,8 @@ from crowdrl.report.stats import (
     trimmed_mean,
 )
 
+pytestmark = pytest.mark.usefixtures("paper_names")  # the paper's method keys and labels
+
 
 def test_iqm_known_arrays():
     assert iqm(np.arange(1, 9)) == pytest.approx(4.5)  # mean(3, 4, 5, 6)

@@ -12,7 +12,7 @@ A run directory (written by ``crowdrl.run``) holds ``config.yaml``, ``progress.c
 
 A run's method is its key under the naming in force (`crowdrl.report.naming`): with the
 paper's (`crowdrl.experiment.report`) its *variant key* (``gst``, ``gst+sfgst``, ...), so a
-variant gets its own table row and label; with the default `naming.PLAIN` its bare name.
+variant gets its own table row and label; with the default `naming.PLAIN` its whole record.
 ``checkpoint_evals.csv`` (one 500-case test per kept checkpoint) is optional: older runs lack it.
 
 ``reasons`` says why a run is partial or corrupted; ``warnings`` lists problems that do not
