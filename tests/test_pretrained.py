@@ -61,6 +61,25 @@ def test_export_round_trip(run_dir, tmp_path):
         pretrained_path("pretrained:nope", tmp_path)
 
 
+def test_rerecord_restores_the_check_episodes_and_says_why(run_dir, tmp_path):
+    """After a rounding-level code change the check episodes are recorded again from the
+    shipped weights (crowdrl.experiment.pretrained): tampered episodes come back as this code
+    runs them, with the commit and the reason; a reason is required."""
+    from crowdrl.experiment.pretrained import rerecord
+
+    path = export(run_dir, "toy", root=tmp_path)
+    info = pretrained_info("toy", tmp_path)
+    true = info["episodes"]
+    info["episodes"] = [{**e, "steps": e["steps"] + 1} for e in true]
+    path.with_suffix(".json").write_text(json.dumps(info))
+    with pytest.raises(ValueError, match="note"):
+        rerecord("toy", " ", root=tmp_path)
+    out = rerecord("toy", "a kernel's rounding", root=tmp_path)
+    assert out["episodes"] == true == pretrained_info("toy", tmp_path)["episodes"]
+    assert out["episodes_recorded"]["note"] == "a kernel's rounding"
+    _check_episodes(load(path), out["episodes"])
+
+
 @pytest.mark.parametrize("name", list_pretrained())
 def test_pretrained_policy_reproduces_its_episodes(name):
     info = pretrained_info(name)
