@@ -75,8 +75,13 @@ def test_rerecord_restores_the_check_episodes_and_says_why(run_dir, tmp_path):
     with pytest.raises(ValueError, match="note"):
         rerecord("toy", " ", root=tmp_path)
     out = rerecord("toy", "a kernel's rounding", root=tmp_path)
-    assert out["episodes"] == true == pretrained_info("toy", tmp_path)["episodes"]
+    assert out == pretrained_info("toy", tmp_path)
     assert out["episodes_recorded"]["note"] == "a kernel's rounding"
+    # the run's own episodes again (its eval ran in batches of 5, the check in one: rounding)
+    for want, have in zip(true, out["episodes"], strict=True):
+        assert (have["case_id"], have["outcome"], have["steps"]) == (
+            want["case_id"], want["outcome"], want["steps"])
+        assert math.isclose(have["path_length"], want["path_length"], rel_tol=1e-5)
     _check_episodes(load(path), out["episodes"])
 
 
