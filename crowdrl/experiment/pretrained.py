@@ -12,13 +12,12 @@ says when and why (``episodes_recorded``). The ``eval`` summary stays the source
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
 
 from crowdrl.evaluate import evaluate
-from crowdrl.io import code_commit, write_text_atomic
+from crowdrl.io import code_commit
 from crowdrl.policy import load
-from crowdrl.pretrained import DIR, EPISODE_FIELDS, pretrained_info, pretrained_path
+from crowdrl.pretrained import DIR, EPISODE_FIELDS, pretrained_info, pretrained_path, write_info
 
 
 def rerecord(name: str, note: str, root: Path = DIR) -> dict:
@@ -34,7 +33,7 @@ def rerecord(name: str, note: str, root: Path = DIR) -> dict:
     res = evaluate(pol.step, pol.make_env, num_cases=n, batch_size=n, progress=False)
     info["episodes"] = res.episodes.sort_values("case_id")[list(EPISODE_FIELDS)].to_dict("records")
     info["episodes_recorded"] = {"commit": code_commit(), "note": note}
-    write_text_atomic(path.with_suffix(".json"), json.dumps(info, indent=2) + "\n")
+    write_info(path, info)
     return info
 
 
@@ -44,7 +43,10 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("name", help="a shipped policy (python -m crowdrl.pretrained lists them)")
     ap.add_argument("--note", required=True, help="why the episodes are recorded again")
     args = ap.parse_args(argv)
-    info = rerecord(args.name, args.note)
+    try:
+        info = rerecord(args.name, args.note)
+    except ValueError as e:  # an unknown name or an empty note: one line, before any compute
+        raise SystemExit(f"python -m crowdrl.experiment.pretrained: error: {e}") from None
     print(f"{args.name}: {len(info['episodes'])} check episodes recorded at "
           f"{info['episodes_recorded']['commit']}")
 

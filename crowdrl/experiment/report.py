@@ -38,10 +38,8 @@ def method_record(key: str) -> dict[str, Any] | None:
 def paper_label(key: str) -> str:
     """The paper's label of a variant key, with a variant's options in brackets (the key itself
     if unknown)."""
-    rec = method_record(key)
-    if rec is not None:
-        return variant_label(rec)
-    return METHODS[key].label if key in METHODS else key
+    rec = method_record(key)  # a bare method name is its own record
+    return variant_label(rec) if rec is not None else key
 
 
 def paper_naming() -> MethodNaming:

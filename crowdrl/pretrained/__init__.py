@@ -64,8 +64,13 @@ def export(run_dir: str | Path, name: str, root: Path = DIR) -> Path:
     }
     path = save_torch_atomic({"model": saved["model"], "config": saved["config"]},
                              root / f"{name}.pt")
-    write_text_atomic(path.with_suffix(".json"), json.dumps(info, indent=2) + "\n")
+    write_info(path, info)
     return path
+
+
+def write_info(path: Path, info: dict[str, Any]) -> None:
+    """Write the sidecar of the shipped policy ``path`` (``<name>.pt``), atomically."""
+    write_text_atomic(path.with_suffix(".json"), json.dumps(info, indent=2) + "\n")
 
 
 def main(argv: list[str] | None = None) -> None:
